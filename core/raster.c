@@ -165,214 +165,381 @@ static double box_integral(double u0, double u1, double v0, double v1)
     return acc;
 }
 
-/* ---------------------------------------------------------------- summed-area tables */
-/* F(k, l) = fraction of the kernel with u < -1 + k*2/N and v < -1 + l*2/N, k, l = 0..N, with
- * column and row N+1 repeating N (a coordinate clamped to 1, index N and fraction 0, reads the
- * marginal exactly without a branch). Stored interleaved by row pairs, W = N+2 entries per row:
- * T[2 (l W + k)] = F(k, l), T[2 (l W + k) + 1] = F(k, l+1), l = 0..N, so that the four values a
- * corner interpolates, F(k..k+1, l..l+1), are four consecutive doubles. */
-typedef struct { int size; double *F; } sat_table;
-#define SAT_SLOTS 8
-static sat_table sat_cache[SAT_SLOTS];
-static pthread_mutex_t sat_lock = PTHREAD_MUTEX_INITIALIZER;
+/* ---------------------------------------------------------------- the factored table */
+/* The summed-area table of the projected kernel, in factored form.
+ *
+ * C(a, b) = fraction of the kernel in cell (a, b) of an N x N grid over [-1, 1]^2 (units of h; by
+ * quadrature, box_integral). C is symmetric, and even in each index separately (the kernel is
+ * radial), so its eigenvectors are even and come from the quadrant u, v >= 0 alone. With its R
+ * eigenpairs of largest |lambda|, C ~ sum_r lambda_r e_r e_r^T, the fraction of the kernel with
+ * u' < u and v' < v is
+ *     F_R(u, v) = sum_r lambda_r E_r(u) E_r(v),   E_r(u) = sum of e_r over the cells below u
+ *                                                   (linear within a cell),
+ * and the weight of the pixel [u0, u1] x [v0, v1] is its mixed difference
+ *     w = sum_r lambda_r (E_r(u1) - E_r(u0)) (E_r(v1) - E_r(v0)):
+ * R multiply-adds per pixel from a particle's column factors (E_r differences at its pixel columns)
+ * and row factors. At full rank this is the full summed-area table; rank 6 of N = 512 is within
+ * 6e-5 (L1) of exact at every support up to 16 px (docs/accuracy.md). The truncation leaves weights
+ * slightly negative near the kernel's rim (~1e-5 of the particle's mass at rank 6): they are
+ * clamped to 0, and each particle is renormalised by the sum S of its weights over the plane, so
+ * its deposited mass is exact.
+ *
+ * Layout: E[2 k RP + r] = E_r at corner k and E[2 k RP + RP + r] = E_r(k+1) - E_r(k), the slope
+ * in cell k (one fused multiply-add interpolates), for corners k = 0..N (slope 0 at N, so that a
+ * coordinate clamped to 1 reads E(N) without a branch) and r < RP = R rounded up to 4 (padding 0);
+ * lam[r] likewise. */
+#define RANK_MAX 16
+#define RANK_PAD(R) (((R) + 3) & ~3)
+typedef struct { int size, rank, rp; double *E, *lam; } sep_table;
+#define SEP_SLOTS 8
+static sep_table sep_cache[SEP_SLOTS];
+static pthread_mutex_t sep_lock = PTHREAD_MUTEX_INITIALIZER;
 
-static double *sat_build(int N)
+/* Eigen-decomposition of the symmetric p x p matrix A (destroyed; its diagonal ends as the
+ * eigenvalues) by cyclic Jacobi rotations; V receives the eigenvectors as columns. */
+static void jacobi_eigen(int p, double *A, double *V)
 {
-    int N1 = N + 1, W = N + 2, half = N / 2;
-    double *cell = malloc(sizeof(double) * (size_t)N * N);
-    double *F = malloc(sizeof(double) * (size_t)W * W);
-    double *T = malloc(sizeof(double) * 2 * (size_t)N1 * W);
-    if (!cell || !F || !T) { free(cell); free(F); free(T); return NULL; }
-    double d = 2.0 / N;
-    /* one octant by quadrature (u, v >= 0, v >= u), the rest by symmetry */
-    #pragma omp parallel for schedule(dynamic, 4)
-    for (int b = half; b < N; b++)
-        for (int a = half; a <= b; a++) {
-            double u0 = (a - half) * d, v0 = (b - half) * d;
-            double c = box_integral(u0, u0 + d, v0, v0 + d);
-            int ar = N - 1 - a, br = N - 1 - b;
-            cell[(size_t)b * N + a] = cell[(size_t)a * N + b] = c;
-            cell[(size_t)br * N + a] = cell[(size_t)a * N + br] = c;
-            cell[(size_t)b * N + ar] = cell[(size_t)ar * N + b] = c;
-            cell[(size_t)br * N + ar] = cell[(size_t)ar * N + br] = c;
+    for (int i = 0; i < p; i++)
+        for (int j = 0; j < p; j++) V[i * p + j] = i == j;
+    for (int sweep = 0; sweep < 100; sweep++) {
+        double off = 0.0, diag = 0.0;
+        for (int i = 0; i < p; i++) {
+            diag += A[i * p + i] * A[i * p + i];
+            for (int j = i + 1; j < p; j++) off += A[i * p + j] * A[i * p + j];
         }
-    for (int k = 0; k < N1; k++) F[k] = 0.0;
-    for (int l = 1; l < N1; l++) {
-        double row = 0.0;
-        F[(size_t)l * W] = 0.0;
-        for (int k = 1; k < N1; k++) {
-            row += cell[(size_t)(l - 1) * N + (k - 1)];
-            F[(size_t)l * W + k] = F[(size_t)(l - 1) * W + k] + row;
-        }
-    }
-    double total = F[(size_t)N * W + N];
-    for (int l = 0; l < N1; l++) {
-        for (int k = 0; k < N1; k++) F[(size_t)l * W + k] /= total;   /* F(1, 1) = 1 exactly */
-        F[(size_t)l * W + N1] = F[(size_t)l * W + N];
-    }
-    memcpy(F + (size_t)N1 * W, F + (size_t)N * W, sizeof(double) * (size_t)W);
-    for (int l = 0; l < N1; l++)
-        for (int k = 0; k < W; k++) {
-            T[2 * ((size_t)l * W + k)] = F[(size_t)l * W + k];
-            T[2 * ((size_t)l * W + k) + 1] = F[(size_t)(l + 1) * W + k];
-        }
-    free(cell);
-    free(F);
-    return T;
-}
-
-/* The table of size N, cached for the process (tables in use are never freed). With every slot
- * taken, *owned = 1 and the caller frees the uncached table after the call. */
-static double *sat_get(int N, int *owned)
-{
-    double *out = NULL;
-    *owned = 0;
-    pthread_mutex_lock(&sat_lock);
-    int slot = -1;
-    for (int s = 0; s < SAT_SLOTS && !out; s++) {
-        if (sat_cache[s].size == N) out = sat_cache[s].F;
-        else if (!sat_cache[s].size && slot < 0) slot = s;
-    }
-    if (!out) {
-        out = sat_build(N);
-        if (out && slot >= 0) {
-            sat_cache[slot].size = N;
-            sat_cache[slot].F = out;
-        } else if (out) {
-            *owned = 1;
-        }
-    }
-    pthread_mutex_unlock(&sat_lock);
-    return out;
-}
-
-/* Table coordinate of u (units of h): cell index 0..N and fraction, clamped to [-1, 1]. */
-static inline void sat_coord(double u, int N, int *idx, double *frac)
-{
-    double a = (u + 1.0) * (0.5 * N);
-    a = a > 0.0 ? a : 0.0;
-    a = a < (double)N ? a : (double)N;
-    int k = (int)a;
-    *idx = k;
-    *frac = a - k;
-}
-
-/* F at table coordinates (ia, fa), (ib, fb), from t = T + 2 (ib W + ia): mix the two table rows,
- * then along the row. The
- * vector path below performs the same operations lane by lane (no contraction into FMA). */
-static inline double sat_corner(const double *t, double fa, double fb)
-{
-    double m0 = t[0] + fb * (t[1] - t[0]), m1 = t[2] + fb * (t[3] - t[2]);
-    return m0 + fa * (m1 - m0);
-}
-
-/* One corner row v of the table scheme for the corner columns (io = 2 ia, fa)[0..nc) (nc a
- * multiple of 4, from sat_columns): L[c] = F(c) - F(c-1) at the row's corners (c >= 1; lane 0
- * unused). With mrow, the ncol pixels between this row and the previous one (whose differences
- * L holds on entry) receive wm * w and each field wa[k] * w, w = max(L_new - L_old, 0): the
- * mixed difference of F over the pixel, clamped at 0 against rounding. */
-static inline void table_row(const double *restrict F, int N, double v, const int64_t *restrict io,
-                             const double *restrict fa, int64_t nc, const int64_t *restrict lane,
-                             double *restrict L, double *restrict mrow, double *const *arow,
-                             int nfields, double wm, const double *wa)
-{
-    int ib, W = N + 2;
-    double fb;
-    sat_coord(v, N, &ib, &fb);
-    const double *r = F + 2 * (size_t)ib * W;
-#if defined(__AVX2__)
-    const __m256d vb = _mm256_set1_pd(fb), vm = _mm256_set1_pd(wm), zero = _mm256_setzero_pd();
-    __m256d prev = zero;
-    for (int64_t c = 0; c < nc; c += 4) {
-        /* corner q: [F(k,l), F(k,l+1), F(k+1,l), F(k+1,l+1)]; mix the rows of two corners at
-         * once ([m0, m0', m1, m1']), then gather the m0s and the m1s of the four */
-        __m256d x0 = _mm256_loadu_pd(r + io[c]), x1 = _mm256_loadu_pd(r + io[c + 1]);
-        __m256d x2 = _mm256_loadu_pd(r + io[c + 2]), x3 = _mm256_loadu_pd(r + io[c + 3]);
-        __m256d lo01 = _mm256_unpacklo_pd(x0, x1), hi01 = _mm256_unpackhi_pd(x0, x1);
-        __m256d lo23 = _mm256_unpacklo_pd(x2, x3), hi23 = _mm256_unpackhi_pd(x2, x3);
-        __m256d n01 = _mm256_add_pd(lo01, _mm256_mul_pd(vb, _mm256_sub_pd(hi01, lo01)));
-        __m256d n23 = _mm256_add_pd(lo23, _mm256_mul_pd(vb, _mm256_sub_pd(hi23, lo23)));
-        __m256d m0 = _mm256_permute2f128_pd(n01, n23, 0x20), m1 = _mm256_permute2f128_pd(n01, n23, 0x31);
-        __m256d f = _mm256_loadu_pd(fa + c);
-        __m256d cur = _mm256_add_pd(m0, _mm256_mul_pd(f, _mm256_sub_pd(m1, m0)));
-        /* F at corners c-1..c+2: the previous block's last lane, then this block's first three */
-        __m256d left = _mm256_blend_pd(_mm256_permute4x64_pd(cur, 0x90),
-                                       _mm256_permute4x64_pd(prev, 0xff), 1);
-        __m256d ln = _mm256_sub_pd(cur, left);
-        prev = cur;
-        if (mrow) {
-            __m256d d = _mm256_sub_pd(ln, _mm256_loadu_pd(L + c));
-            __m256d w = _mm256_max_pd(d, zero);      /* lanes: pixels c-1..c+2 */
-            __m256i mask = _mm256_loadu_si256((const __m256i *)(lane + c));
-            double *q = mrow + c - 1;
-            if (_mm256_movemask_pd(_mm256_castsi256_pd(mask)) == 0xf) {   /* four pixels */
-                _mm256_storeu_pd(q, _mm256_add_pd(_mm256_loadu_pd(q), _mm256_mul_pd(vm, w)));
-                for (int n = 0; n < nfields; n++) {
-                    double *qa = arow[n] + c - 1;
-                    _mm256_storeu_pd(qa, _mm256_add_pd(_mm256_loadu_pd(qa),
-                                                       _mm256_mul_pd(_mm256_set1_pd(wa[n]), w)));
+        if (!(off > 1e-32 * diag)) break;
+        for (int i = 0; i < p - 1; i++)
+            for (int j = i + 1; j < p; j++) {
+                double aij = A[i * p + j];
+                if (aij == 0.0) continue;
+                double theta = (A[j * p + j] - A[i * p + i]) / (2.0 * aij);
+                double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < p; k++) {          /* A J */
+                    double aki = A[k * p + i], akj = A[k * p + j];
+                    A[k * p + i] = c * aki - s * akj;
+                    A[k * p + j] = s * aki + c * akj;
                 }
-            } else {
-                __m256d old = _mm256_maskload_pd(q, mask);
-                _mm256_maskstore_pd(q, mask, _mm256_add_pd(old, _mm256_mul_pd(vm, w)));
-                for (int n = 0; n < nfields; n++) {
-                    double *qa = arow[n] + c - 1;
-                    __m256d o = _mm256_maskload_pd(qa, mask);
-                    _mm256_maskstore_pd(qa, mask,
-                                        _mm256_add_pd(o, _mm256_mul_pd(_mm256_set1_pd(wa[n]), w)));
+                for (int k = 0; k < p; k++) {          /* J^T (A J) */
+                    double aik = A[i * p + k], ajk = A[j * p + k];
+                    A[i * p + k] = c * aik - s * ajk;
+                    A[j * p + k] = s * aik + c * ajk;
+                }
+                for (int k = 0; k < p; k++) {          /* V J */
+                    double vki = V[k * p + i], vkj = V[k * p + j];
+                    V[k * p + i] = c * vki - s * vkj;
+                    V[k * p + j] = s * vki + c * vkj;
                 }
             }
+    }
+}
+
+/* Orthonormalise the p columns of the n x p row-major Z (modified Gram-Schmidt, twice). */
+static void orthonormalise(int n, int p, double *Z)
+{
+    for (int pass = 0; pass < 2; pass++)
+        for (int j = 0; j < p; j++) {
+            for (int l = 0; l < j; l++) {
+                double dot = 0.0;
+                for (int i = 0; i < n; i++) dot += Z[i * p + l] * Z[i * p + j];
+                for (int i = 0; i < n; i++) Z[i * p + j] -= dot * Z[i * p + l];
+            }
+            double nrm = 0.0;
+            for (int i = 0; i < n; i++) nrm += Z[i * p + j] * Z[i * p + j];
+            nrm = sqrt(nrm);
+            if (nrm > 1e-300)
+                for (int i = 0; i < n; i++) Z[i * p + j] /= nrm;
+            else
+                for (int i = 0; i < n; i++) Z[i * p + j] = i == j;
         }
-        _mm256_storeu_pd(L + c, ln);
+}
+
+/* The R eigenpairs of largest |lambda| of the symmetric n x n matrix M: subspace iteration on
+ * p = 2R + 8 vectors (the ratio |lambda_{p+1} / lambda_R| is ~1e-2 for the kernel), then a
+ * Rayleigh-Ritz step. Deterministic (fixed start, serial). lam[r], vec[r n + i]. */
+static int top_eigen(int n, const double *M, int R, double *lam, double *vec)
+{
+    int p = 2 * R + 8 < n ? 2 * R + 8 : n;
+    double *Q = malloc(sizeof(double) * (size_t)n * p), *Z = malloc(sizeof(double) * (size_t)n * p);
+    double *H = malloc(sizeof(double) * (size_t)p * p), *V = malloc(sizeof(double) * (size_t)p * p);
+    if (!Q || !Z || !H || !V) { free(Q); free(Z); free(H); free(V); return 0; }
+    uint64_t seed = 0x9E3779B97F4A7C15ULL;
+    for (int k = 0; k < n * p; k++) {               /* xorshift: a fixed pseudo-random start */
+        seed ^= seed << 13; seed ^= seed >> 7; seed ^= seed << 17;
+        Q[k] = (double)(seed >> 11) / 9007199254740992.0 - 0.5;
+    }
+    orthonormalise(n, p, Q);
+    for (int it = 0; it < 40; it++) {
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < p; j++) {
+                double acc = 0.0;
+                for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
+                Z[i * p + j] = acc;
+            }
+        orthonormalise(n, p, Z);
+        double *t = Q; Q = Z; Z = t;
+    }
+    for (int i = 0; i < n; i++)                     /* Z = M Q, H = Q^T M Q */
+        for (int j = 0; j < p; j++) {
+            double acc = 0.0;
+            for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
+            Z[i * p + j] = acc;
+        }
+    for (int a = 0; a < p; a++)
+        for (int b = 0; b < p; b++) {
+            double acc = 0.0;
+            for (int i = 0; i < n; i++) acc += Q[i * p + a] * Z[i * p + b];
+            H[a * p + b] = acc;
+        }
+    for (int a = 0; a < p; a++)                      /* symmetrise against rounding */
+        for (int b = a + 1; b < p; b++) H[a * p + b] = H[b * p + a] = 0.5 * (H[a * p + b] + H[b * p + a]);
+    jacobi_eigen(p, H, V);
+    int used[2 * RANK_MAX + 8] = {0};
+    for (int r = 0; r < R; r++) {                    /* largest |lambda| first */
+        int best = -1;
+        for (int a = 0; a < p; a++)
+            if (!used[a] && (best < 0 || fabs(H[a * p + a]) > fabs(H[best * p + best]))) best = a;
+        used[best] = 1;
+        lam[r] = H[best * p + best];
+        for (int i = 0; i < n; i++) {
+            double acc = 0.0;
+            for (int a = 0; a < p; a++) acc += Q[i * p + a] * V[a * p + best];
+            vec[(size_t)r * n + i] = acc;
+        }
+    }
+    free(Q); free(Z); free(H); free(V);
+    return 1;
+}
+
+static int sep_build(int N, int R, sep_table *T)
+{
+    int n = N / 2, RP = RANK_PAD(R);
+    if (R > n) R = n;                                /* the quadrant has n eigenpairs */
+    double d = 2.0 / N;
+    double *M = malloc(sizeof(double) * (size_t)n * n), *vec = malloc(sizeof(double) * (size_t)R * n);
+    double *E = calloc((size_t)(N + 1) * 2 * RP, sizeof(double)), *lam = calloc((size_t)RP, sizeof(double));
+    if (!M || !vec || !E || !lam) goto fail;
+    /* quadrant cells (one octant by quadrature, the rest by symmetry) */
+    #pragma omp parallel for schedule(dynamic, 4)
+    for (int b = 0; b < n; b++)
+        for (int a = 0; a <= b; a++)
+            M[(size_t)a * n + b] = M[(size_t)b * n + a] = box_integral(a * d, (a + 1) * d, b * d, (b + 1) * d);
+    double total = 0.0;
+    for (size_t k = 0; k < (size_t)n * n; k++) total += M[k];
+    /* the even eigenproblem: cells normalised to a whole kernel of 1 (4 quadrants), and an even
+     * vector y of the quadrant (unit length) extended to the full grid as y / sqrt(2) */
+    for (size_t k = 0; k < (size_t)n * n; k++) M[k] *= 2.0 / (4.0 * total);
+    if (!top_eigen(n, M, R, lam, vec)) goto fail;
+    for (int r = 0; r < R; r++) {
+        double acc = 0.0;
+        for (int k = 0; k < N; k++) {
+            int a = k < n ? n - 1 - k : k - n;
+            double next = acc + vec[(size_t)r * n + a] * 0.7071067811865476;
+            E[(size_t)k * 2 * RP + r] = acc;
+            E[(size_t)k * 2 * RP + RP + r] = next - acc;
+            acc = next;
+        }
+        E[(size_t)N * 2 * RP + r] = acc;             /* slope 0: u clamped to 1 reads E(N) */
+    }
+    free(M); free(vec);
+    T->size = N; T->rank = R; T->rp = RP; T->E = E; T->lam = lam;
+    return 1;
+fail:
+    free(M); free(vec); free(E); free(lam);
+    return 0;
+}
+
+/* The table (N, R), cached for the process (tables in use are never freed). With every slot
+ * taken, *owned = 1 and the caller frees the uncached table after the call. */
+static int sep_get(int N, int R, sep_table *out, int *owned)
+{
+    int ok = 0, slot = -1;
+    *owned = 0;
+    pthread_mutex_lock(&sep_lock);
+    for (int s = 0; s < SEP_SLOTS && !ok; s++) {
+        if (sep_cache[s].size == N && sep_cache[s].rank == (R < N / 2 ? R : N / 2)) { *out = sep_cache[s]; ok = 1; }
+        else if (!sep_cache[s].size && slot < 0) slot = s;
+    }
+    if (!ok && (ok = sep_build(N, R, out))) {
+        if (slot >= 0) sep_cache[slot] = *out;
+        else *owned = 1;
+    }
+    pthread_mutex_unlock(&sep_lock);
+    return ok;
+}
+
+/* E at the pixel edges first, first+1, ..., first+ncorner-1 of one axis (u = (edge - p) * ih in
+ * units of h, clamped to [-1, 1], linear within its cell): Ec[c RP + r], for ncorner rounded up
+ * to 4 (the extra edges are valid; callers ignore them). An edge's values depend only on the
+ * edge, never on the range asked for. RP is a constant in each instance (sep_corners below). */
+static inline __attribute__((always_inline)) void
+sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int64_t ncorner,
+              double p, double ih, double *restrict Ec)
+{
+#if defined(__AVX2__)
+    const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
+                  top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd(),
+                  step = _mm256_set_pd(3.0, 2.0, 1.0, 0.0), vp = _mm256_set1_pd(p),
+                  vi = _mm256_set1_pd(ih);
+    for (int64_t c = 0; c < ncorner; c += 4) {
+        __m256d e = _mm256_add_pd(_mm256_set1_pd((double)(first + c)), step);
+        __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, vp), vi), one), half);
+        a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
+        __m128i k = _mm256_cvttpd_epi32(a);
+        __m256d fr = _mm256_sub_pd(a, _mm256_cvtepi32_pd(k));
+        int off[4];
+        double fs[4];
+        _mm_storeu_si128((__m128i *)off, _mm_mullo_epi32(k, _mm_set1_epi32(2 * RP)));
+        _mm256_storeu_pd(fs, fr);
+        for (int l = 0; l < 4; l++) {
+            const double *row = E + off[l];
+            const __m256d f = _mm256_broadcast_sd(fs + l);
+            for (int r = 0; r < RP; r += 4)
+                _mm256_storeu_pd(Ec + (c + l) * RP + r,
+                                 _mm256_fmadd_pd(f, _mm256_loadu_pd(row + RP + r), _mm256_loadu_pd(row + r)));
+        }
     }
 #else
-    double prev = 0.0;
-    for (int64_t c = 0; c < nc; c++) {
-        double cur = sat_corner(r + io[c], fa[c], fb), ln = cur - prev;
-        prev = cur;
-        if (mrow && lane[c]) {
-            double d = ln - L[c], w = d > 0.0 ? d : 0.0;
-            mrow[c - 1] += wm * w;
-            for (int n = 0; n < nfields; n++) arow[n][c - 1] += wa[n] * w;
-        }
-        L[c] = ln;
+    int64_t padded = (ncorner + 3) & ~(int64_t)3;
+    for (int64_t c = 0; c < padded; c++) {
+        double a = (((double)(first + c) - p) * ih + 1.0) * (0.5 * N);
+        a = a > 0.0 ? a : 0.0;
+        a = a < (double)N ? a : (double)N;
+        int k = (int)a;
+        double f = a - k;
+        const double *e0 = E + (size_t)k * 2 * RP;
+        for (int r = 0; r < RP; r++) Ec[c * RP + r] = fma(f, e0[RP + r], e0[r]);
     }
 #endif
 }
 
-/* Table coordinates (sat_coord) of the corner columns c0, c0+1, ... (pixels), ncorner of them
- * rounded up to a multiple of 4 for table_row (the extra ones are valid and never deposited);
- * returns that count. */
-static inline int64_t sat_columns(int N, double c0, double px, double ihx, int64_t ncorner,
-                                  int64_t *restrict io, double *restrict fa)
+/* Column factors of pixel columns col0 .. col0+ncol-1, transposed for the weights:
+ * At[r lda + c] = E_r(right edge of c) - E_r(left edge of c), r < RP; columns ncol..lda-1 (lda =
+ * ncol rounded up to 4) are 0. Ec: scratch of (lda + 1) RP. */
+static inline __attribute__((always_inline)) void
+sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double px, double ihx,
+            double *restrict At, int64_t lda, double *restrict Ec)
 {
-    int64_t padded = (ncorner + 3) & ~(int64_t)3, c = 0;
+    sep_corners_k(T->E, T->size, RP, col0, ncol + 1, px, ihx, Ec);
+    for (int64_t c = ncol + 1; c <= lda; c++)       /* padding columns: zero width */
+        for (int r = 0; r < RP; r += 4)
+            for (int l = 0; l < 4; l++) Ec[c * RP + r + l] = Ec[ncol * RP + r + l];
 #if defined(__AVX2__)
-    /* sat_coord, four columns at a time (the same operations) */
-    const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
-                  top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd(),
-                  step = _mm256_set_pd(3.0, 2.0, 1.0, 0.0), vx = _mm256_set1_pd(px),
-                  vi = _mm256_set1_pd(ihx);
-    for (; c < padded; c += 4) {
-        __m256d col = _mm256_add_pd(_mm256_set1_pd(c0 + (double)c), step);
-        __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(col, vx), vi), one), half);
-        a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
-        __m128i k = _mm256_cvttpd_epi32(a);
-        _mm256_storeu_si256((__m256i *)(io + c), _mm256_slli_epi64(_mm256_cvtepi32_epi64(k), 1));
-        _mm256_storeu_pd(fa + c, _mm256_sub_pd(a, _mm256_cvtepi32_pd(k)));
+    for (int64_t c = 0; c < lda; c += 4)
+        for (int r = 0; r < RP; r += 4) {           /* 4 columns x 4 factors, transposed */
+            __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 1) * RP + r), _mm256_loadu_pd(Ec + c * RP + r));
+            __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 2) * RP + r), _mm256_loadu_pd(Ec + (c + 1) * RP + r));
+            __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 3) * RP + r), _mm256_loadu_pd(Ec + (c + 2) * RP + r));
+            __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 4) * RP + r), _mm256_loadu_pd(Ec + (c + 3) * RP + r));
+            __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
+            __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
+            _mm256_storeu_pd(At + (r + 0) * lda + c, _mm256_permute2f128_pd(t0, t2, 0x20));
+            _mm256_storeu_pd(At + (r + 1) * lda + c, _mm256_permute2f128_pd(t1, t3, 0x20));
+            _mm256_storeu_pd(At + (r + 2) * lda + c, _mm256_permute2f128_pd(t0, t2, 0x31));
+            _mm256_storeu_pd(At + (r + 3) * lda + c, _mm256_permute2f128_pd(t1, t3, 0x31));
+        }
+#else
+    for (int64_t c = 0; c < lda; c++)
+        for (int r = 0; r < RP; r++) At[r * lda + c] = Ec[(c + 1) * RP + r] - Ec[c * RP + r];
+#endif
+}
+
+/* Row factors of pixel rows row0 .. row0+nrow-1: B[j RP + r] = lam_r (E_r(v_{j+1}) - E_r(v_j)).
+ * Ec: scratch of (nrow + 1) RP. */
+static inline __attribute__((always_inline)) void
+sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double py, double ihy,
+         double *restrict B, double *restrict Ec)
+{
+    sep_corners_k(T->E, T->size, RP, row0, nrow + 1, py, ihy, Ec);
+#if defined(__AVX2__)
+    for (int r = 0; r < RP; r += 4) {
+        const __m256d lam = _mm256_loadu_pd(T->lam + r);
+        __m256d lo = _mm256_loadu_pd(Ec + r);
+        for (int64_t j = 0; j < nrow; j++) {
+            __m256d hi = _mm256_loadu_pd(Ec + (j + 1) * RP + r);
+            _mm256_storeu_pd(B + j * RP + r, _mm256_mul_pd(lam, _mm256_sub_pd(hi, lo)));
+            lo = hi;
+        }
     }
 #else
-    for (; c < padded; c++) {
-        int k;
-        sat_coord((c0 + (double)c - px) * ihx, N, &k, &fa[c]);
-        io[c] = 2 * k;
+    for (int64_t j = 0; j < nrow; j++)
+        for (int r = 0; r < RP; r++) B[j * RP + r] = T->lam[r] * (Ec[(j + 1) * RP + r] - Ec[j * RP + r]);
+#endif
+}
+
+/* Weights of nrow pixel rows: w[j ldw + c] = max(sum_r B[j RP + r] At[r lda + c], 0), c < lda
+ * (r in order, by fused multiply-adds: the vector and scalar paths give the same bits); ldw = 0
+ * overwrites one row. S[4] accumulates the weights lane by lane (lane = column mod 4): each row's
+ * blocks are summed in order, then added to S, rows in order; the same order wherever a
+ * particle's sum is computed. R and RP are constants in each instance (sep_weights below). */
+static inline __attribute__((always_inline)) void
+sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
+              const double *restrict B, int64_t nrow, double *restrict w, int64_t ldw,
+              double *restrict S)
+{
+#if defined(__AVX2__)
+    const __m256d zero = _mm256_setzero_pd();
+    __m256d s4 = _mm256_loadu_pd(S);
+    for (int64_t j = 0; j < nrow; j++) {
+        const double *b = B + j * RP;
+        double *wr = w + j * ldw;
+        __m256d rs = zero;
+        for (int64_t c = 0; c < lda; c += 4) {
+            __m256d a0 = _mm256_mul_pd(_mm256_broadcast_sd(b), _mm256_loadu_pd(At + c));
+            for (int r = 1; r < R; r++)
+                a0 = _mm256_fmadd_pd(_mm256_broadcast_sd(b + r), _mm256_loadu_pd(At + r * lda + c), a0);
+            a0 = _mm256_max_pd(a0, zero);
+            _mm256_storeu_pd(wr + c, a0);
+            rs = _mm256_add_pd(rs, a0);
+        }
+        s4 = _mm256_add_pd(s4, rs);
+    }
+    _mm256_storeu_pd(S, s4);
+#else
+    for (int64_t j = 0; j < nrow; j++) {
+        const double *b = B + j * RP;
+        double *wr = w + j * ldw, rs[4] = {0.0, 0.0, 0.0, 0.0};
+        for (int64_t c = 0; c < lda; c++) {
+            double acc = b[0] * At[c];
+            for (int r = 1; r < R; r++) acc = fma(b[r], At[r * lda + c], acc);
+            wr[c] = acc > 0.0 ? acc : 0.0;
+            rs[c & 3] += wr[c];
+        }
+        for (int l = 0; l < 4; l++) S[l] += rs[l];
     }
 #endif
-    return padded;
+}
+
+static inline double sep_total(const double *S) { return (S[0] + S[1]) + (S[2] + S[3]); }
+
+
+/* q[j ldq + c] += s * w[j ldw + c] for rows j < nrow and c < n (w readable up to n rounded up
+ * to 4). */
+static inline void deposit(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw,
+                           int64_t nrow, int64_t n, double s)
+{
+#if defined(__AVX2__)
+    const __m256d vs = _mm256_set1_pd(s);
+    const int64_t full = n & ~(int64_t)3;
+    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - full), _mm256_set_epi64x(3, 2, 1, 0));
+    for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw) {
+        for (int64_t c = 0; c < full; c += 4)
+            _mm256_storeu_pd(q + c, _mm256_add_pd(_mm256_loadu_pd(q + c), _mm256_mul_pd(vs, _mm256_loadu_pd(w + c))));
+        if (full < n) {
+            __m256d old = _mm256_maskload_pd(q + full, mask);
+            _mm256_maskstore_pd(q + full, mask, _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + full))));
+        }
+    }
+#else
+    for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw)
+        for (int64_t c = 0; c < n; c++) q[c] += s * w[c];
+#endif
 }
 
 /* ---------------------------------------------------------------- one particle */
 #define FIELDS_MAX 64
+#define TILE_ROWS 64      /* tiles of the window: a tile's mass rows stay in L1/L2 */
+#define TILE_COLS 128
 enum { SCHEME_NONE, SCHEME_TABLE, SCHEME_GAUSS, SCHEME_EXACT };
 
 typedef struct {          /* a particle in pixel units of the plane */
@@ -386,8 +553,7 @@ typedef struct {          /* a particle in pixel units of the plane */
 typedef struct {
     int64_t nx, ny;
     double xmin, ymin, dx, dy, idx, idy;   /* idx = 1/dx */
-    const double *F;      /* summed-area table (table scheme) */
-    int N;
+    sep_table T;          /* factored table (table scheme) */
     int gpts;             /* Gauss points per axis */
     double large;         /* large_support */
     int exact;
@@ -448,25 +614,28 @@ static double fraction_inside(const footprint *f)
     return box_integral(ua, ub, va, vb);
 }
 
-/* Scratch per thread: per-column data of one particle, for up to ncol_max columns. */
-typedef struct { int64_t *io, *lane; double *fa, *L, *w, *cu, *cv; } scratch;
+/* Scratch per thread for particles up to ncol_max columns wide: the table's column factors A
+ * (RP rows), row factors B of ROW_CHUNK rows, edge values Ec, wrows rows of weights w (stride ncol
+ * rounded up to 4), the Gauss points' offsets cu, cv. */
+#define ROW_CHUNK 64
+typedef struct { double *A, *B, *Ec, *w, *cu, *cv; } scratch;
 
-static int scratch_alloc(scratch *s, int64_t ncol_max, int gpts)
+static int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t wrows)
 {
-    size_t n = (size_t)ncol_max + 8, g = (size_t)gpts;   /* + padding of the corner rows */
-    s->io = malloc(n * sizeof(int64_t));
-    s->fa = malloc(n * sizeof(double));
-    s->lane = malloc(n * sizeof(int64_t));
-    s->L = malloc(n * sizeof(double));
-    s->w = malloc(n * sizeof(double));
+    size_t n = (size_t)ncol_max + 8, g = (size_t)gpts, r = (size_t)(rp > 0 ? rp : 4);
+    size_t ne = n > ROW_CHUNK + 8 ? n : ROW_CHUNK + 8;
+    s->A = malloc(n * r * sizeof(double));
+    s->B = malloc(ROW_CHUNK * r * sizeof(double));
+    s->Ec = malloc(ne * r * sizeof(double));
+    s->w = malloc(n * (size_t)wrows * sizeof(double));
     s->cu = malloc(n * g * sizeof(double));
     s->cv = malloc(g * sizeof(double));
-    return s->io && s->lane && s->fa && s->L && s->w && s->cu && s->cv;
+    return s->A && s->B && s->Ec && s->w && s->cu && s->cv;
 }
 
 static void scratch_free(scratch *s)
 {
-    free(s->io); free(s->lane); free(s->fa); free(s->L); free(s->w); free(s->cu); free(s->cv);
+    free(s->A); free(s->B); free(s->Ec); free(s->w); free(s->cu); free(s->cv);
 }
 
 /* The Gauss sums of a whole kernel are 1 to < 3e-8 from these supports on (measured: the
@@ -477,55 +646,88 @@ static inline int gauss_sum_is_one(int g, double hp)
     return (g >= 2 && hp >= 16.0) || (g == 1 && hp >= 24.0);
 }
 
-/* Normalisation (prepass): (exact fraction inside the plane) / (sum of the scheme's weights
- * over the plane); 1 for the exact scheme and for unclipped table particles (F(1,1) = 1). */
-static double particle_scale(const plane *P, const footprint *f, scratch *s)
+/* Add wm * w (and wa[k] * w to each field accumulator) on nrow rows of ncol pixels from offset
+ * off of the window (row stride nx), the weights at w (row stride ldw). */
+static inline void deposit_rows(double *mass, double **acc, int64_t off, int64_t nx, int nfields,
+                                double wm, const double *wa, const double *w, int64_t ldw,
+                                int64_t nrow, int64_t ncol)
 {
-    if (f->scheme == SCHEME_EXACT) return 1.0;
+    deposit(mass + off, nx, w, ldw, nrow, ncol, wm);
+    for (int k = 0; k < nfields; k++) deposit(acc[k] + off, nx, w, ldw, nrow, ncol, wa[k]);
+}
+
+/* Table weights of a particle on pixels [ca, cb] x [ra, rb], row by row: each row's weights go
+ * to s->w + (j - ra) * lda (keep) or s->w (not keep; then deposited at once with wm, wa into
+ * rows of the window starting at plane row j0, when mass is not NULL). Returns their sum S in
+ * the order of sep_weights (the particle's normalisation when the range is its whole footprint). */
+static inline __attribute__((always_inline)) double
+table_range_k(const sep_table *T, const int R, const int RP, const footprint *f, int64_t ra,
+              int64_t rb, int64_t ca, int64_t cb, scratch *s, int keep, int64_t nx, int64_t j0,
+              double *mass, double **acc, int nfields, double wm, const double *wa)
+{
+    int64_t ncol = cb - ca + 1, lda = (ncol + 3) & ~(int64_t)3;
+    double S[4] = {0.0, 0.0, 0.0, 0.0};
+    sep_columns(T, RP, ca, ncol, f->px, f->ihx, s->A, lda, s->Ec);
+    for (int64_t jc = ra; jc <= rb; jc += ROW_CHUNK) {
+        int64_t nrow = rb - jc + 1 < ROW_CHUNK ? rb - jc + 1 : ROW_CHUNK;
+        double *w = keep ? s->w + (jc - ra) * lda : s->w;
+        sep_rows(T, RP, jc, nrow, f->py, f->ihy, s->B, s->Ec);
+        sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S);
+        if (mass)
+            deposit_rows(mass, acc, (jc - j0) * nx + ca, nx, nfields, wm, wa, w, lda, nrow, ncol);
+    }
+    return sep_total(S);
+}
+
+/* table_range_k for the table's rank (constants inside each case, so the loops unroll; ranks
+ * above 8 share one instance). */
+static double table_range(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
+                          int64_t ca, int64_t cb, scratch *s, int keep, int64_t nx, int64_t j0,
+                          double *mass, double **acc, int nfields, double wm, const double *wa)
+{
+    switch (T->rank) {
+#define RANK_CASE(k) case k: return table_range_k(T, k, RANK_PAD(k), f, ra, rb, ca, cb, s, keep, \
+                                                  nx, j0, mass, acc, nfields, wm, wa);
+    RANK_CASE(1) RANK_CASE(2) RANK_CASE(3) RANK_CASE(4) RANK_CASE(5) RANK_CASE(6) RANK_CASE(7)
+    RANK_CASE(8)
+#undef RANK_CASE
+    default: return table_range_k(T, T->rank, T->rp, f, ra, rb, ca, cb, s, keep, nx, j0, mass,
+                                  acc, nfields, wm, wa);
+    }
+}
+
+/* The sum S of a table particle's weights over its whole plane footprint. */
+static double table_footprint(const sep_table *T, const footprint *f, scratch *s, int keep)
+{
+    return table_range(T, f, f->k0, f->k1, f->i0, f->i1, s, keep, 0, 0, NULL, NULL, 0, 0.0, NULL);
+}
+
+/* Normalisation of a table-scheme particle: (exact fraction fe of its kernel inside the plane) /
+ * (sum of its clamped weights over the plane). */
+static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
+
+/* Normalisation of a Gauss-scheme particle (prepass): fe / (sum of its weights over the plane). */
+static double gauss_scale(const plane *P, const footprint *f, scratch *s)
+{
     double fe = fraction_inside(f);
-    if (fe == 1.0 && f->scheme == SCHEME_TABLE) return 1.0;
     if (fe == 1.0 && gauss_sum_is_one(P->gpts, f->hx < f->hy ? f->hx : f->hy)) return 1.0;
     if (!(fe > 0.0)) return 0.0;
     double sum = 0.0;
-    if (f->scheme == SCHEME_TABLE) {
-        /* the corners of the clip box, through the same arithmetic as the render */
-        int N = P->N, ia[2], ib[2];
-        double fa[2], fb[2];
-        sat_coord(((double)f->i0 - f->px) * f->ihx, N, &ia[0], &fa[0]);
-        sat_coord(((double)f->i1 + 1.0 - f->px) * f->ihx, N, &ia[1], &fa[1]);
-        sat_coord(((double)f->k0 - f->py) * f->ihy, N, &ib[0], &fb[0]);
-        sat_coord(((double)f->k1 + 1.0 - f->py) * f->ihy, N, &ib[1], &fb[1]);
-        double C[2][2];
-        for (int r = 0; r < 2; r++)
-            for (int c = 0; c < 2; c++)
-                C[r][c] = sat_corner(P->F + 2 * ((size_t)ib[r] * (N + 2) + ia[c]), fa[c], fb[r]);
-        sum = (C[1][1] - C[1][0]) - (C[0][1] - C[0][0]);
-    } else {
-        int g = P->gpts;
-        double area = f->ihx * f->ihy;
-        gauss_offsets(g, f->px, f->ihx, f->i0, f->i1, s->cu);
-        for (int64_t j = f->k0; j <= f->k1; j++) {
-            gauss_offsets(g, f->py, f->ihy, j, j, s->cv);
-            for (int64_t i = f->i0; i <= f->i1; i++)
-                sum += gauss_pixel(g, s->cu + (i - f->i0) * g, s->cv, area);
-        }
+    int g = P->gpts;
+    double area = f->ihx * f->ihy;
+    gauss_offsets(g, f->px, f->ihx, f->i0, f->i1, s->cu);
+    for (int64_t j = f->k0; j <= f->k1; j++) {
+        gauss_offsets(g, f->py, f->ihy, j, j, s->cv);
+        for (int64_t i = f->i0; i <= f->i1; i++)
+            sum += gauss_pixel(g, s->cu + (i - f->i0) * g, s->cv, area);
     }
     return sum > 0.0 ? fe / sum : 0.0;
 }
 
-/* Add wm * w (and wa[k] * w to each field accumulator) along one row of ncol pixels. */
-static inline void deposit_row(double *mrow, double **acc, int64_t off, int nfields, double wm,
-                               const double *wa, const double *w, int64_t ncol)
-{
-    for (int64_t c = 0; c < ncol; c++) mrow[c] += wm * w[c];
-    for (int k = 0; k < nfields; k++) {
-        double *arow = acc[k] + off;
-        for (int64_t c = 0; c < ncol; c++) arow[c] += wa[k] * w[c];
-    }
-}
 
 /* Deposit a particle on pixels [ca, cb] x [ra, rb] (inclusive; inside one tile of the window
- * whose first row is j0). Weights depend only on the pixel, never on the tile. */
+ * whose first row is j0) with weight factor wm (its mass times its normalisation) and wa[k] =
+ * wm * A_k. Weights depend only on the pixel, never on the tile. */
 static void render_particle(const plane *P, const footprint *f, double wm, const double *wa,
                             int nfields, int64_t ra, int64_t rb, int64_t ca, int64_t cb,
                             int64_t j0, double *mass, double **acc, scratch *s)
@@ -533,22 +735,7 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
     int64_t nx = P->nx, ncol = cb - ca + 1;
     double *w = s->w;
     if (f->scheme == SCHEME_TABLE) {
-        const int N = P->N;
-        double *arow[FIELDS_MAX];
-        int64_t nc = sat_columns(N, (double)ca, f->px, f->ihx, ncol + 1, s->io, s->fa);
-        for (int64_t c = 0; c < nc; c++) s->lane[c] = c >= 1 && c <= ncol ? -1 : 0;
-        table_row(P->F, N, ((double)ra - f->py) * f->ihy, s->io, s->fa, nc, s->lane, s->L, NULL,
-                  arow, 0, wm, wa);
-        for (int64_t j = ra; j <= rb; j++) {
-            int64_t off = (j - j0) * nx + ca;
-            for (int k = 0; k < nfields; k++) arow[k] = acc[k] + off;
-            double v = ((double)j + 1.0 - f->py) * f->ihy;
-            if (nfields)
-                table_row(P->F, N, v, s->io, s->fa, nc, s->lane, s->L, mass + off, arow, nfields,
-                          wm, wa);
-            else      /* the same call with the field loop compiled out (the common case) */
-                table_row(P->F, N, v, s->io, s->fa, nc, s->lane, s->L, mass + off, arow, 0, wm, wa);
-        }
+        table_range(&P->T, f, ra, rb, ca, cb, s, 1, nx, j0, mass, acc, nfields, wm, wa);
     } else if (f->scheme == SCHEME_GAUSS) {
         int g = P->gpts;
         double area = f->ihx * f->ihy;
@@ -557,7 +744,7 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
             gauss_offsets(g, f->py, f->ihy, j, j, s->cv);
             for (int64_t c = 0; c < ncol; c++) w[c] = gauss_pixel(g, s->cu + c * g, s->cv, area);
             int64_t off = (j - j0) * nx + ca;
-            deposit_row(mass + off, acc, off, nfields, wm, wa, w, ncol);
+            deposit_rows(mass, acc, off, nx, nfields, wm, wa, w, 0, 1, ncol);
         }
     } else {
         for (int64_t j = ra; j <= rb; j++) {
@@ -568,14 +755,12 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
                 w[c] = box_integral(u0, u1, v0, v1);
             }
             int64_t off = (j - j0) * nx + ca;
-            deposit_row(mass + off, acc, off, nfields, wm, wa, w, ncol);
+            deposit_rows(mass, acc, off, nx, nfields, wm, wa, w, 0, 1, ncol);
         }
     }
 }
 
 /* ---------------------------------------------------------------- driver */
-#define TILE_ROWS 32      /* tiles of the window: a tile's mass rows stay in L1/L2 */
-#define TILE_COLS 128
 #define PREFETCH 16       /* list entries ahead */
 
 typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/columns */
@@ -591,6 +776,13 @@ static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span
     t->c0 = f->i0 / TILE_COLS;
     t->c1 = f->i1 / TILE_COLS;
     return 1;
+}
+
+/* Whether footprint f (touching tiles t) lies wholly inside one tile of the window [j0, j1): then
+ * its table weights are computed once, in the render, and normalised there. */
+static inline int single_tile(const footprint *f, const tile_span *t, int64_t j0, int64_t j1)
+{
+    return t->r0 == t->r1 && t->c0 == t->c1 && f->k0 >= j0 && f->k1 < j1;
 }
 
 /* The tiles particle i touches (0 when it misses the window or has no weight). */
@@ -615,19 +807,18 @@ int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *
     if (n < 0 || n > 4294967295LL || nx <= 0 || ny <= 0 || !(dx > 0.0) || !(dy > 0.0) ||
         j0 < 0 || j1 > ny || j1 <= j0 || nfields < 0 || nfields > FIELDS_MAX || !params ||
         params->table_size < 8 || params->table_size > 8192 || params->table_size % 2 ||
-        params->large_points < 1 || params->large_points > 8 || !(params->large_support >= 0.0))
+        params->rank < 1 || params->rank > RANK_MAX || params->large_points < 1 || params->large_points > 8 || !(params->large_support >= 0.0))
         return GAEPSI_EINVAL;
     if (threads < 1) threads = 1;
     pthread_once(&once, init_once);
 
-    plane P = {nx, ny, xmin, ymin, dx, dy, 1.0 / dx, 1.0 / dy, NULL, params->table_size,
+    plane P = {nx, ny, xmin, ymin, dx, dy, 1.0 / dx, 1.0 / dy, {0, 0, 0, NULL, NULL},
                params->large_points, params->large_support, params->exact != 0};
     int owned = 0;
-    double *table = NULL;
-    if (!P.exact && !(P.F = table = sat_get(P.N, &owned))) return GAEPSI_ENOMEM;
+    if (!P.exact && !sep_get(params->table_size, params->rank, &P.T, &owned)) return GAEPSI_ENOMEM;
     int code = raster_plane(&P, n, x, y, h, m, nfields, fields, j0, j1, threads, mass, means,
                             contributions);
-    if (owned) free(table);
+    if (owned) { free(P.T.E); free(P.T.lam); }
     return code;
 }
 
@@ -698,13 +889,15 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     const int64_t nx = P.nx;
 
     const int64_t nrows = j1 - j0, npix = nrows * nx;
-    #pragma omp parallel for num_threads(threads) schedule(static)
-    for (int64_t j = 0; j < nrows; j++) {      /* first touch in parallel */
-        memset(mass + j * nx, 0, sizeof(double) * (size_t)nx);
-        for (int k = 0; k < nfields; k++) memset(means[k] + j * nx, 0, sizeof(double) * (size_t)nx);
-    }
     if (contributions) *contributions = 0;
-    if (n == 0) goto finish;
+    if (n == 0) {                  /* else each tile zeroes its own pixels just before its render */
+        #pragma omp parallel for num_threads(threads) schedule(static)
+        for (int64_t j = 0; j < nrows; j++) {
+            memset(mass + j * nx, 0, sizeof(double) * (size_t)nx);
+            for (int k = 0; k < nfields; k++) memset(means[k] + j * nx, 0, sizeof(double) * (size_t)nx);
+        }
+        goto finish;
+    }
 
     const int64_t ntr = (nrows + TILE_ROWS - 1) / TILE_ROWS, ntc = (nx + TILE_COLS - 1) / TILE_COLS;
     const int64_t ntiles = ntr * ntc;
@@ -730,15 +923,20 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         footprint f;
         tile_span ts;
         scratch s;
-        if (!scratch_alloc(&s, nx, P.gpts)) {
+        if (!scratch_alloc(&s, nx, P.T.rp, P.gpts, 1)) {
             #pragma omp atomic write
             failed = 1;
         } else {
             for (int64_t i = a; i < b; i++) {
                 wm[i] = 0.0;
                 if (m[i] > 0.0 && make_footprint(&P, x[i], y[i], h[i], &f) &&
-                    footprint_tiles(&f, j0, j1, &ts))
-                    wm[i] = m[i] * particle_scale(&P, &f, &s);
+                    footprint_tiles(&f, j0, j1, &ts)) {
+                    if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
+                    else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(&P, &f, &s);
+                    else if (fraction_inside(&f) > 0.0)   /* one tile: normalised in the render */
+                        wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
+                                m[i] * table_scale(fraction_inside(&f), table_footprint(&P.T, &f, &s, 0));
+                }
                 if (wm[i] != 0.0)
                     for (int64_t r = ts.r0; r <= ts.r1; r++)
                         for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
@@ -778,7 +976,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     #pragma omp parallel num_threads(threads) reduction(+ : total)
     {
         scratch s;
-        int ok = scratch_alloc(&s, TILE_COLS, P.gpts);
+        int ok = scratch_alloc(&s, TILE_COLS, P.T.rp, P.gpts, TILE_ROWS);
         if (!ok) {
             #pragma omp atomic write
             failed = 1;
@@ -790,9 +988,11 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
             int64_t tr = k / ntc, tc = k % ntc;
             int64_t lo = j0 + tr * TILE_ROWS, hi = lo + TILE_ROWS < j1 ? lo + TILE_ROWS : j1;
             int64_t cl = tc * TILE_COLS, ch = cl + TILE_COLS < nx ? cl + TILE_COLS : nx;
-            if (start[k] == start[k + 1]) continue;
-            for (int64_t j = lo; j < hi; j++)              /* bring the tile's rows in */
-                for (int64_t c = cl; c < ch; c += 8) __builtin_prefetch(mass + (j - j0) * nx + c, 1);
+            for (int64_t j = lo; j < hi; j++) {    /* zeroed here: the rows stay in cache */
+                memset(mass + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+                for (int q = 0; q < nfields; q++)
+                    memset(means[q] + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+            }
             for (int64_t e = start[k]; e < start[k + 1]; e++) {
                 if (nfields && e + PREFETCH < start[k + 1])   /* fields: in input order */
                     for (int q = 0; q < nfields; q++) __builtin_prefetch(fields[q] + list[e + PREFETCH].i);
@@ -802,9 +1002,19 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 if (!make_footprint(&P, p->x, p->y, p->h, &f)) continue;   /* binned: never */
                 int64_t ra = f.k0 > lo ? f.k0 : lo, rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
                 int64_t ca = f.i0 > cl ? f.i0 : cl, cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
+                total += (rb - ra + 1) * (cb - ca + 1);
+                if (f.scheme == SCHEME_TABLE && f.k0 >= lo && f.k1 < hi && f.i0 >= cl && f.i1 < ch) {
+                    /* wholly in this tile (single_tile): weights once, normalised, deposited */
+                    double S = table_footprint(&P.T, &f, &s, 1);
+                    double wmp = p->wm * table_scale(fraction_inside(&f), S);
+                    int64_t ncol = f.i1 - f.i0 + 1, lda = (ncol + 3) & ~(int64_t)3;
+                    for (int q = 0; q < nfields; q++) wa[q] = wmp * fields[q][i];
+                    deposit_rows(mass, means, (ra - j0) * nx + ca, nx, nfields, wmp, wa, s.w, lda,
+                                 rb - ra + 1, ncol);
+                    continue;
+                }
                 for (int q = 0; q < nfields; q++) wa[q] = p->wm * fields[q][i];
                 render_particle(&P, &f, p->wm, wa, nfields, ra, rb, ca, cb, j0, mass, means, &s);
-                total += (rb - ra + 1) * (cb - ca + 1);
             }
         }
         scratch_free(&s);

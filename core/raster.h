@@ -10,13 +10,16 @@
  * Schemes (chosen per particle from its support in pixels, hp = min(h/dx, h/dy)):
  *   exact = 1                 every pixel by Gauss-Legendre quadrature of the closed-form projected
  *                             kernel, split at its non-smooth circles (~1e-11; the test reference);
- *   hp <= large_support       summed-area table F(u, v) of the projected kernel (table_size cells
- *                             per axis over [-h, h], bilinear): pixel weight = mixed difference of F
- *                             at its corners, exact for sub-pixel particles on any number of pixels;
+ *   hp <= large_support       factored summed-area table: F(u, v) of the projected kernel (cells
+ *                             of table_size per axis over [-h, h]) as its rank-`rank` eigen-
+ *                             expansion sum_r lambda_r E_r(u) E_r(v); pixel weight = mixed
+ *                             difference of F at its corners = rank multiply-adds, clamped at 0;
+ *                             exact for sub-pixel particles on any number of pixels;
  *   hp >  large_support       large_points x large_points Gauss-Legendre points of Sigma per pixel
  *                             (1 = the paper's centre value x pixel area).
  * Table and Gauss schemes are renormalised per particle to deposit exactly its kernel fraction
- * inside the whole plane (not the window), computed in closed form (or by quadrature at corners).
+ * inside the whole plane (not the window), computed in closed form (or by quadrature at corners),
+ * divided by the sum of the particle's weights over the plane.
  */
 #ifndef GAEPSI_RASTER_H
 #define GAEPSI_RASTER_H
@@ -25,6 +28,7 @@
 /* CDEF BEGIN */
 typedef struct {
     int table_size;        /* summed-area table cells per axis over [-h, h]; even, 8..8192 */
+    int rank;              /* terms of its factored form, 1..16 (at most table_size / 2 used) */
     double large_support;  /* support in pixels above which the Gauss scheme is used */
     int large_points;      /* Gauss-Legendre points per axis per pixel there (1..8) */
     int exact;             /* 1: every pixel by quadrature (ignores the two above) */

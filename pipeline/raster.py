@@ -11,8 +11,10 @@ rows of the plane, bit-identical to the same rows of a full render, for any thre
 
 Accuracy presets (docs/accuracy.md has their measured errors and costs):
 
-* ``"fast"``    — 128² summed-area table up to 24 px supports, centre value × area beyond;
-* ``"default"`` — 256² summed-area table up to 16 px supports, 2×2 Gauss points per pixel beyond;
+* ``"fast"``    — 128² summed-area table in rank-2 factored form up to 24 px supports, centre
+  value × area beyond;
+* ``"default"`` — 512² summed-area table in rank-4 factored form up to 16 px supports, 2×2 Gauss
+  points per pixel beyond;
 * ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
@@ -35,18 +37,20 @@ class Accuracy:
     """The parameters of the raster schemes (see core/raster.h).
 
     table_size:    summed-area table cells per axis over [-h, h] (even, 8…8192);
+    rank:          terms of the table's factored form (1…16; cost per pixel ∝ rank);
     large_support: support radius in pixels above which pixels take Gauss points of Σ;
     large_points:  Gauss–Legendre points per axis per pixel there (1 = centre value × area);
     exact:         integrate every pixel by quadrature (ignores the others; the reference).
     """
-    table_size: int = 256
+    table_size: int = 512
+    rank: int = 4
     large_support: float = 16.0
     large_points: int = 2
     exact: bool = False
 
 
 PRESETS = {
-    "fast": Accuracy(table_size=128, large_support=24.0, large_points=1),
+    "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1),
     "default": Accuracy(),
     "exact": Accuracy(exact=True),
 }
@@ -77,6 +81,8 @@ def resolve_accuracy(accuracy) -> Accuracy:
             and acc.table_size % 2 == 0):
         raise InputError("table_size must be an even integer in 8..8192",
                          where="accuracy.table_size", value=acc.table_size)
+    if not (isinstance(acc.rank, (int, np.integer)) and 1 <= acc.rank <= 16):
+        raise InputError("rank must be an integer in 1..16", where="accuracy.rank", value=acc.rank)
     if not (np.isfinite(acc.large_support) and acc.large_support >= 0):
         raise InputError("large_support must be finite and >= 0", where="accuracy.large_support",
                          value=acc.large_support)
@@ -167,8 +173,9 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     mass = np.empty((out_rows, nx), dtype=np.float64)
     means = {name: np.empty((out_rows, nx), dtype=np.float64) for name in field_arrays}
     params = ffi.new("gaepsi_raster_params *", {
-        "table_size": int(acc.table_size), "large_support": float(acc.large_support),
-        "large_points": int(acc.large_points), "exact": int(bool(acc.exact))})
+        "table_size": int(acc.table_size), "rank": int(acc.rank),
+        "large_support": float(acc.large_support), "large_points": int(acc.large_points),
+        "exact": int(bool(acc.exact))})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
