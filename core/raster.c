@@ -3,10 +3,11 @@
  * Layout of the work:
  *   1. prepass and tile counts (parallel over contiguous chunks of particles): each particle's
  *      footprint in the whole plane, scheme and normalisation -> wm[i] = m_i * scale_i (0 when
- *      it misses the window), and the number of particles per tile;
+ *      it misses the window; m_i for a table particle wholly inside one tile, normalised in the
+ *      render), and the number of particles per tile;
  *   2. binning (same chunks, order-preserving): copies of the particles into tiles of the window;
- *   3. render (parallel over tiles, each thread owns its tiles' pixels): every pixel receives its
- *      contributions in particle order; no per-thread image copy;
+ *   3. render (parallel over tiles, each thread owns its tiles' pixels, zeroes them and renders
+ *      them): every pixel receives its contributions in particle order; no per-thread image copy;
  *   4. means = accumulated m*A*w / mass (NaN where mass = 0).
  * Lengths inside the kernel code are in units of h; positions relative to the plane in pixels,
  * in double (float32 inputs near 1e6 keep their sub-pixel offsets: Python converts to double).
@@ -178,11 +179,11 @@ static double box_integral(double u0, double u1, double v0, double v1)
  * and the weight of the pixel [u0, u1] x [v0, v1] is its mixed difference
  *     w = sum_r lambda_r (E_r(u1) - E_r(u0)) (E_r(v1) - E_r(v0)):
  * R multiply-adds per pixel from a particle's column factors (E_r differences at its pixel columns)
- * and row factors. At full rank this is the full summed-area table; rank 6 of N = 512 is within
- * 6e-5 (L1) of exact at every support up to 16 px (docs/accuracy.md). The truncation leaves weights
- * slightly negative near the kernel's rim (~1e-5 of the particle's mass at rank 6): they are
- * clamped to 0, and each particle is renormalised by the sum S of its weights over the plane, so
- * its deposited mass is exact.
+ * and row factors. At full rank this is the full summed-area table; of N = 512, rank 4 is within
+ * 5e-4 (L1) of exact at every support up to 16 px and rank 6 within 7e-5 (docs/accuracy.md). The
+ * truncation leaves weights slightly negative near the kernel's rim (up to 2e-5 of the particle's
+ * mass at rank 4, 7e-6 at rank 6): they are clamped to 0, and each particle is renormalised by the
+ * sum S of its weights over the plane, so its deposited mass is exact.
  *
  * Layout: E[2 k RP + r] = E_r at corner k and E[2 k RP + RP + r] = E_r(k+1) - E_r(k), the slope
  * in cell k (one fused multiply-add interpolates), for corners k = 0..N (slope 0 at N, so that a
@@ -292,7 +293,8 @@ static int top_eigen(int n, const double *M, int R, double *lam, double *vec)
             H[a * p + b] = acc;
         }
     for (int a = 0; a < p; a++)                      /* symmetrise against rounding */
-        for (int b = a + 1; b < p; b++) H[a * p + b] = H[b * p + a] = 0.5 * (H[a * p + b] + H[b * p + a]);
+        for (int b = a + 1; b < p; b++)
+            H[a * p + b] = H[b * p + a] = 0.5 * (H[a * p + b] + H[b * p + a]);
     jacobi_eigen(p, H, V);
     int used[2 * RANK_MAX + 8] = {0};
     for (int r = 0; r < R; r++) {                    /* largest |lambda| first */
@@ -316,14 +318,17 @@ static int sep_build(int N, int R, sep_table *T)
     int n = N / 2, RP = RANK_PAD(R);
     if (R > n) R = n;                                /* the quadrant has n eigenpairs */
     double d = 2.0 / N;
-    double *M = malloc(sizeof(double) * (size_t)n * n), *vec = malloc(sizeof(double) * (size_t)R * n);
-    double *E = calloc((size_t)(N + 1) * 2 * RP, sizeof(double)), *lam = calloc((size_t)RP, sizeof(double));
+    double *M = malloc(sizeof(double) * (size_t)n * n);
+    double *vec = malloc(sizeof(double) * (size_t)R * n);
+    double *E = calloc((size_t)(N + 1) * 2 * RP, sizeof(double));
+    double *lam = calloc((size_t)RP, sizeof(double));
     if (!M || !vec || !E || !lam) goto fail;
     /* quadrant cells (one octant by quadrature, the rest by symmetry) */
     #pragma omp parallel for schedule(dynamic, 4)
     for (int b = 0; b < n; b++)
         for (int a = 0; a <= b; a++)
-            M[(size_t)a * n + b] = M[(size_t)b * n + a] = box_integral(a * d, (a + 1) * d, b * d, (b + 1) * d);
+            M[(size_t)a * n + b] = M[(size_t)b * n + a] =
+                box_integral(a * d, (a + 1) * d, b * d, (b + 1) * d);
     double total = 0.0;
     for (size_t k = 0; k < (size_t)n * n; k++) total += M[k];
     /* the even eigenproblem: cells normalised to a whole kernel of 1 (4 quadrants), and an even
@@ -357,7 +362,10 @@ static int sep_get(int N, int R, sep_table *out, int *owned)
     *owned = 0;
     pthread_mutex_lock(&sep_lock);
     for (int s = 0; s < SEP_SLOTS && !ok; s++) {
-        if (sep_cache[s].size == N && sep_cache[s].rank == (R < N / 2 ? R : N / 2)) { *out = sep_cache[s]; ok = 1; }
+        if (sep_cache[s].size == N && sep_cache[s].rank == (R < N / 2 ? R : N / 2)) {
+            *out = sep_cache[s];
+            ok = 1;
+        }
         else if (!sep_cache[s].size && slot < 0) slot = s;
     }
     if (!ok && (ok = sep_build(N, R, out))) {
@@ -383,7 +391,8 @@ sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int6
                   vi = _mm256_set1_pd(ih);
     for (int64_t c = 0; c < ncorner; c += 4) {
         __m256d e = _mm256_add_pd(_mm256_set1_pd((double)(first + c)), step);
-        __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, vp), vi), one), half);
+        __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, vp), vi), one),
+                                  half);
         a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
         __m128i k = _mm256_cvttpd_epi32(a);
         __m256d fr = _mm256_sub_pd(a, _mm256_cvtepi32_pd(k));
@@ -396,7 +405,8 @@ sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int6
             const __m256d f = _mm256_broadcast_sd(fs + l);
             for (int r = 0; r < RP; r += 4)
                 _mm256_storeu_pd(Ec + (c + l) * RP + r,
-                                 _mm256_fmadd_pd(f, _mm256_loadu_pd(row + RP + r), _mm256_loadu_pd(row + r)));
+                                 _mm256_fmadd_pd(f, _mm256_loadu_pd(row + RP + r),
+                                                 _mm256_loadu_pd(row + r)));
         }
     }
 #else
@@ -422,15 +432,14 @@ sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double
 {
     sep_corners_k(T->E, T->size, RP, col0, ncol + 1, px, ihx, Ec);
     for (int64_t c = ncol + 1; c <= lda; c++)       /* padding columns: zero width */
-        for (int r = 0; r < RP; r += 4)
-            for (int l = 0; l < 4; l++) Ec[c * RP + r + l] = Ec[ncol * RP + r + l];
+        memcpy(Ec + c * RP, Ec + ncol * RP, sizeof(double) * RP);
 #if defined(__AVX2__)
     for (int64_t c = 0; c < lda; c += 4)
         for (int r = 0; r < RP; r += 4) {           /* 4 columns x 4 factors, transposed */
-            __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 1) * RP + r), _mm256_loadu_pd(Ec + c * RP + r));
-            __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 2) * RP + r), _mm256_loadu_pd(Ec + (c + 1) * RP + r));
-            __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 3) * RP + r), _mm256_loadu_pd(Ec + (c + 2) * RP + r));
-            __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(Ec + (c + 4) * RP + r), _mm256_loadu_pd(Ec + (c + 3) * RP + r));
+#define EC(q) _mm256_loadu_pd(Ec + (c + (q)) * RP + r)
+            __m256d d0 = _mm256_sub_pd(EC(1), EC(0)), d1 = _mm256_sub_pd(EC(2), EC(1));
+            __m256d d2 = _mm256_sub_pd(EC(3), EC(2)), d3 = _mm256_sub_pd(EC(4), EC(3));
+#undef EC
             __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
             __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
             _mm256_storeu_pd(At + (r + 0) * lda + c, _mm256_permute2f128_pd(t0, t2, 0x20));
@@ -463,7 +472,8 @@ sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double py
     }
 #else
     for (int64_t j = 0; j < nrow; j++)
-        for (int r = 0; r < RP; r++) B[j * RP + r] = T->lam[r] * (Ec[(j + 1) * RP + r] - Ec[j * RP + r]);
+        for (int r = 0; r < RP; r++)
+            B[j * RP + r] = T->lam[r] * (Ec[(j + 1) * RP + r] - Ec[j * RP + r]);
 #endif
 }
 
@@ -483,11 +493,12 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
     for (int64_t j = 0; j < nrow; j++) {
         const double *b = B + j * RP;
         double *wr = w + j * ldw;
-        __m256d rs = zero;
+        __m256d rs = zero, bs[RANK_MAX];
+        for (int r = 0; r < R; r++) bs[r] = _mm256_broadcast_sd(b + r);
         for (int64_t c = 0; c < lda; c += 4) {
-            __m256d a0 = _mm256_mul_pd(_mm256_broadcast_sd(b), _mm256_loadu_pd(At + c));
+            __m256d a0 = _mm256_mul_pd(bs[0], _mm256_loadu_pd(At + c));
             for (int r = 1; r < R; r++)
-                a0 = _mm256_fmadd_pd(_mm256_broadcast_sd(b + r), _mm256_loadu_pd(At + r * lda + c), a0);
+                a0 = _mm256_fmadd_pd(bs[r], _mm256_loadu_pd(At + r * lda + c), a0);
             a0 = _mm256_max_pd(a0, zero);
             _mm256_storeu_pd(wr + c, a0);
             rs = _mm256_add_pd(rs, a0);
@@ -521,13 +532,16 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
 #if defined(__AVX2__)
     const __m256d vs = _mm256_set1_pd(s);
     const int64_t full = n & ~(int64_t)3;
-    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - full), _mm256_set_epi64x(3, 2, 1, 0));
+    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - full),
+                                            _mm256_set_epi64x(3, 2, 1, 0));
     for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw) {
         for (int64_t c = 0; c < full; c += 4)
-            _mm256_storeu_pd(q + c, _mm256_add_pd(_mm256_loadu_pd(q + c), _mm256_mul_pd(vs, _mm256_loadu_pd(w + c))));
+            _mm256_storeu_pd(q + c, _mm256_add_pd(_mm256_loadu_pd(q + c),
+                                                  _mm256_mul_pd(vs, _mm256_loadu_pd(w + c))));
         if (full < n) {
             __m256d old = _mm256_maskload_pd(q + full, mask);
-            _mm256_maskstore_pd(q + full, mask, _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + full))));
+            _mm256_maskstore_pd(q + full, mask,
+                                _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + full))));
         }
     }
 #else
@@ -559,15 +573,17 @@ typedef struct {
     int exact;
 } plane;
 
-static inline int make_footprint(const plane *P, double x, double y, double h, footprint *f)
+/* The footprint of a particle at (px, py) pixels from the plane origin with support h and ih =
+ * 1 / h (0 when it misses the plane). */
+static inline int footprint_at(const plane *P, double px, double py, double h, double ih,
+                               footprint *f)
 {
-    f->px = (x - P->xmin) * P->idx;
-    f->py = (y - P->ymin) * P->idy;
+    f->px = px;
+    f->py = py;
     f->hx = h * P->idx;
     f->hy = h * P->idy;
     double a = f->px - f->hx, b = f->px + f->hx, c = f->py - f->hy, d = f->py + f->hy;
     if (!(b > 0.0 && a < (double)P->nx && d > 0.0 && c < (double)P->ny)) return 0;
-    double ih = 1.0 / h;
     f->ihx = ih * P->dx;
     f->ihy = ih * P->dy;
     f->i0 = a > 0.0 ? (int64_t)a : 0;
@@ -579,6 +595,11 @@ static inline int make_footprint(const plane *P, double x, double y, double h, f
     double hp = f->hx < f->hy ? f->hx : f->hy;
     f->scheme = P->exact ? SCHEME_EXACT : hp > P->large ? SCHEME_GAUSS : SCHEME_TABLE;
     return 1;
+}
+
+static inline int make_footprint(const plane *P, double x, double y, double h, footprint *f)
+{
+    return footprint_at(P, (x - P->xmin) * P->idx, (y - P->ymin) * P->idy, h, 1.0 / h, f);
 }
 
 /* Gauss scheme: squared offsets (units of h) of the Gauss points of pixels i0..i1 of one axis. */
@@ -603,15 +624,19 @@ static inline double gauss_pixel(int g, const double *cu, const double *cv, doub
 }
 
 /* Exact fraction of the kernel inside the plane: closed form when clipped along one axis. */
-static double fraction_inside(const footprint *f)
+static double fraction_clipped(double ua, double ub, double va, double vb, int cx, int cy)
+{
+    if (!cy) return kernel_marginal_cdf(ub) - kernel_marginal_cdf(ua);
+    if (!cx) return kernel_marginal_cdf(vb) - kernel_marginal_cdf(va);
+    return box_integral(ua, ub, va, vb);
+}
+
+static inline double fraction_inside(const footprint *f)
 {
     double ua = ((double)f->i0 - f->px) * f->ihx, ub = ((double)f->i1 + 1.0 - f->px) * f->ihx;
     double va = ((double)f->k0 - f->py) * f->ihy, vb = ((double)f->k1 + 1.0 - f->py) * f->ihy;
     int cx = ua > -1.0 || ub < 1.0, cy = va > -1.0 || vb < 1.0;
-    if (!cx && !cy) return 1.0;
-    if (!cy) return kernel_marginal_cdf(ub) - kernel_marginal_cdf(ua);
-    if (!cx) return kernel_marginal_cdf(vb) - kernel_marginal_cdf(va);
-    return box_integral(ua, ub, va, vb);
+    return !cx && !cy ? 1.0 : fraction_clipped(ua, ub, va, vb, cx, cy);
 }
 
 /* Scratch per thread for particles up to ncol_max columns wide: the table's column factors A
@@ -656,10 +681,11 @@ static inline void deposit_rows(double *mass, double **acc, int64_t off, int64_t
     for (int k = 0; k < nfields; k++) deposit(acc[k] + off, nx, w, ldw, nrow, ncol, wa[k]);
 }
 
-/* Table weights of a particle on pixels [ca, cb] x [ra, rb], row by row: each row's weights go
- * to s->w + (j - ra) * lda (keep) or s->w (not keep; then deposited at once with wm, wa into
- * rows of the window starting at plane row j0, when mass is not NULL). Returns their sum S in
- * the order of sep_weights (the particle's normalisation when the range is its whole footprint). */
+/* Table weights of a particle on pixels [ca, cb] x [ra, rb] (at most ROW_CHUNK rows at a time):
+ * row j's weights go to s->w + (j - ra) * lda (keep) or all to s->w (not keep: only their sum is
+ * wanted). With mass (and keep), each chunk of rows is then deposited with wm, wa into the window
+ * whose first row is plane row j0. Returns the sum S of the weights in the order of sep_weights
+ * (the particle's normalisation when the range is its whole footprint). */
 static inline __attribute__((always_inline)) double
 table_range_k(const sep_table *T, const int R, const int RP, const footprint *f, int64_t ra,
               int64_t rb, int64_t ca, int64_t cb, scratch *s, int keep, int64_t nx, int64_t j0,
@@ -764,7 +790,7 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
 #define PREFETCH 16       /* list entries ahead */
 
 typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/columns */
-typedef struct { double x, y, h, wm; int64_t i; } entry;   /* a particle in a tile's list */
+typedef struct { double px, py, h, ih, wm; int64_t i; } entry;   /* a particle in a tile's list */
 
 /* The tiles of the window [j0, j1) that footprint f touches (0 when none). */
 static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span *t)
@@ -807,7 +833,8 @@ int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *
     if (n < 0 || n > 4294967295LL || nx <= 0 || ny <= 0 || !(dx > 0.0) || !(dy > 0.0) ||
         j0 < 0 || j1 > ny || j1 <= j0 || nfields < 0 || nfields > FIELDS_MAX || !params ||
         params->table_size < 8 || params->table_size > 8192 || params->table_size % 2 ||
-        params->rank < 1 || params->rank > RANK_MAX || params->large_points < 1 || params->large_points > 8 || !(params->large_support >= 0.0))
+        params->rank < 1 || params->rank > RANK_MAX || params->large_points < 1 ||
+        params->large_points > 8 || !(params->large_support >= 0.0))
         return GAEPSI_EINVAL;
     if (threads < 1) threads = 1;
     pthread_once(&once, init_once);
@@ -894,7 +921,8 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         #pragma omp parallel for num_threads(threads) schedule(static)
         for (int64_t j = 0; j < nrows; j++) {
             memset(mass + j * nx, 0, sizeof(double) * (size_t)nx);
-            for (int k = 0; k < nfields; k++) memset(means[k] + j * nx, 0, sizeof(double) * (size_t)nx);
+            for (int k = 0; k < nfields; k++)
+                memset(means[k] + j * nx, 0, sizeof(double) * (size_t)nx);
         }
         goto finish;
     }
@@ -935,11 +963,13 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                     else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(&P, &f, &s);
                     else if (fraction_inside(&f) > 0.0)   /* one tile: normalised in the render */
                         wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
-                                m[i] * table_scale(fraction_inside(&f), table_footprint(&P.T, &f, &s, 0));
+                                m[i] * table_scale(fraction_inside(&f),
+                                                   table_footprint(&P.T, &f, &s, 0));
                 }
-                if (wm[i] != 0.0)
-                    for (int64_t r = ts.r0; r <= ts.r1; r++)
-                        for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
+                if (wm[i] == 0.0) continue;
+                if (ts.r0 == ts.r1 && ts.c0 == ts.c1) { my[ts.r0 * ntc + ts.c0]++; continue; }
+                for (int64_t r = ts.r0; r <= ts.r1; r++)
+                    for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
             }
         }
         scratch_free(&s);
@@ -962,7 +992,11 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         if (!failed)
             for (int64_t i = a; i < b; i++)
                 if (particle_tiles(&P, x, y, h, wm, i, j0, j1, &f, &ts)) {
-                    entry q = {x[i], y[i], h[i], wm[i], i};
+                    entry q = {f.px, f.py, h[i], 1.0 / h[i], wm[i], i};
+                    if (ts.r0 == ts.r1 && ts.c0 == ts.c1) {
+                        list[my[ts.r0 * ntc + ts.c0]++] = q;
+                        continue;
+                    }
                     for (int64_t r = ts.r0; r <= ts.r1; r++)
                         for (int64_t c = ts.c0; c <= ts.c1; c++) list[my[r * ntc + c]++] = q;
                 }
@@ -995,15 +1029,17 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
             }
             for (int64_t e = start[k]; e < start[k + 1]; e++) {
                 if (nfields && e + PREFETCH < start[k + 1])   /* fields: in input order */
-                    for (int q = 0; q < nfields; q++) __builtin_prefetch(fields[q] + list[e + PREFETCH].i);
+                    for (int q = 0; q < nfields; q++)
+                        __builtin_prefetch(fields[q] + list[e + PREFETCH].i);
                 const entry *p = list + e;
                 int64_t i = p->i;
                 footprint f;
-                if (!make_footprint(&P, p->x, p->y, p->h, &f)) continue;   /* binned: never */
+                if (!footprint_at(&P, p->px, p->py, p->h, p->ih, &f)) continue;   /* never */
                 int64_t ra = f.k0 > lo ? f.k0 : lo, rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
                 int64_t ca = f.i0 > cl ? f.i0 : cl, cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
                 total += (rb - ra + 1) * (cb - ca + 1);
-                if (f.scheme == SCHEME_TABLE && f.k0 >= lo && f.k1 < hi && f.i0 >= cl && f.i1 < ch) {
+                if (f.scheme == SCHEME_TABLE && f.k0 >= lo && f.k1 < hi && f.i0 >= cl &&
+                    f.i1 < ch) {
                     /* wholly in this tile (single_tile): weights once, normalised, deposited */
                     double S = table_footprint(&P.T, &f, &s, 1);
                     double wmp = p->wm * table_scale(fraction_inside(&f), S);

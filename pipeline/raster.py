@@ -12,9 +12,10 @@ rows of the plane, bit-identical to the same rows of a full render, for any thre
 Accuracy presets (docs/accuracy.md has their measured errors and costs):
 
 * ``"fast"``    — 128² summed-area table in rank-2 factored form up to 24 px supports, centre
-  value × area beyond;
+  value × area beyond (worst L1 ~2e-3);
 * ``"default"`` — 512² summed-area table in rank-4 factored form up to 16 px supports, 2×2 Gauss
-  points per pixel beyond;
+  points per pixel beyond (worst L1 ~5e-4);
+* ``"fine"``    — as default with rank 6 (worst L1 ~7e-5, ~20 % slower);
 * ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
@@ -52,6 +53,7 @@ class Accuracy:
 PRESETS = {
     "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1),
     "default": Accuracy(),
+    "fine": Accuracy(rank=6),
     "exact": Accuracy(exact=True),
 }
 

@@ -15,7 +15,7 @@ from pipeline.errors import InputError
 from pipeline.raster import Accuracy, rasterize
 
 LIB = _core.lib()
-PRESETS_TOL = {"fast": 1e-2, "default": 1e-3}
+PRESETS_TOL = {"fast": 1e-2, "default": 1e-3, "fine": 2e-4}
 
 
 def one(x, y, h, n, accuracy="default", m=1.0, extent=None):
@@ -64,7 +64,7 @@ def test_box_quadrature_matches_scipy_and_marginal():
 
 
 # ---------------------------------------------------------------- accuracy and mass
-@pytest.mark.parametrize("preset", ["fast", "default"])
+@pytest.mark.parametrize("preset", ["fast", "default", "fine"])
 @pytest.mark.parametrize("hp", [0.02, 0.37, 1.3, 3.7, 11.0, 19.0, 40.0])
 def test_preset_error_against_exact(preset, hp):
     rng = np.random.default_rng(int(hp * 100))
@@ -228,10 +228,40 @@ def test_accuracy_parameters():
         assert mass.sum() == pytest.approx(1.0, abs=1e-12)
     with pytest.raises(InputError, match="table_size"):
         rasterize(x, y, h, [1.0], (9, 9), (0, 9, 0, 9), accuracy={"table_size": 7})
+    for rank in (0, 17, 2.5):
+        with pytest.raises(InputError, match="accuracy.rank"):
+            rasterize(x, y, h, [1.0], (9, 9), (0, 9, 0, 9), accuracy={"rank": rank})
     with pytest.raises(InputError, match="accuracy.bogus"):
         rasterize(x, y, h, [1.0], (9, 9), (0, 9, 0, 9), accuracy={"bogus": 1})
     with pytest.raises(InputError, match="preset"):
         rasterize(x, y, h, [1.0], (9, 9), (0, 9, 0, 9), accuracy="best")
+
+
+@pytest.mark.parametrize("hp", [0.7, 2.6, 6.1, 14.0])
+def test_factored_table_converges_with_rank(hp):
+    """The table scheme is the rank-R eigen-expansion of the kernel's summed-area table: its
+    error against exact falls with the rank until the table's cells limit it."""
+    rng = np.random.default_rng(int(hp * 10))
+    n = int(2 * hp) + 4
+    x, y = n / 2 + rng.random(), n / 2 + rng.random()
+    ref = one(x, y, hp, n, "exact")
+    err = {r: l1(one(x, y, hp, n, {"table_size": 512, "rank": r}), ref) for r in (1, 2, 4, 6, 8)}
+    assert err[1] > 1e-3                          # rank 1 is a separable kernel: visibly wrong
+    assert err[2] > err[4] > err[6] or err[6] < 1e-4
+    assert err[4] < 1e-3 and err[6] < 2e-4 and err[8] < 2e-4
+
+
+@pytest.mark.parametrize("preset", ["fast", "default", "fine"])
+def test_table_weights_are_clamped_and_renormalised(preset):
+    """Truncating the expansion leaves weights slightly negative at the kernel's rim: they are
+    clamped to 0 and each particle renormalised, so isolated particles give no negative pixel
+    and exactly their mass, at any size and sub-pixel offset."""
+    rng = np.random.default_rng(11)
+    for hp in np.exp(rng.uniform(np.log(0.05), np.log(16.0), 40)):
+        n = int(2 * hp) + 6
+        mass = one(n / 2 + rng.random(), n / 2 + rng.random(), float(hp), n, preset, m=3.5)
+        assert mass.min() >= 0.0
+        assert mass.sum() == pytest.approx(3.5, rel=1e-13)
 
 
 # ---------------------------------------------------------------- determinism
@@ -243,7 +273,8 @@ def _scene(n, seed=2):
     return x, y, h, m, {"T": rng.uniform(1, 100, n), "Z": rng.uniform(0, 0.02, n)}
 
 
-@pytest.mark.parametrize("preset,n", [("fast", 3000), ("default", 3000), ("exact", 40)])
+@pytest.mark.parametrize("preset,n", [("fast", 3000), ("default", 3000), ("fine", 1000),
+                                      ("exact", 40)])
 def test_bit_identical_for_threads_and_row_windows(preset, n):
     x, y, h, m, fields = _scene(n)
     shape, extent = (50, 70), (0, 70, 0, 50)
@@ -264,15 +295,16 @@ def test_bit_identical_for_threads_and_row_windows(preset, n):
 
 @pytest.mark.parametrize("preset", ["fast", "default"])
 def test_particle_cut_by_tile_edges_deposits_as_inside_one_tile(preset):
-    """The render cuts a footprint at tile edges (every 128 columns, 32 rows) and handles each
-    row in blocks of corners with masked tails: a particle straddling a tile corner must give
-    the same weights, bit for bit, as the same particle (same sub-pixel offset) inside one tile,
-    for every footprint width, and nothing outside its footprint."""
+    """The render cuts a footprint at tile edges (every 128 columns, 64 rows; such a particle is
+    normalised in the prepass, one inside a tile in the render) and handles each row in blocks
+    with masked tails: a particle straddling a tile corner must give the same weights, bit for
+    bit, as the same particle (same sub-pixel offset) inside one tile, for every footprint width,
+    and nothing outside its footprint."""
     shape, extent = (96, 256), (0, 256, 0, 96)
     fx, fy = 0.375, 0.625                          # exact in binary: shifts keep the offsets
     for hp in (0.3, 0.6, 1.1, 1.6, 2.2, 2.9, 3.5, 4.4, 5.5, 7.25, 9.75, 12.5, 15.0):
         maps = []
-        for cx, cy in ((128, 32), (60, 16)):       # across a tile corner; inside tile (0, 0)
+        for cx, cy in ((128, 64), (60, 24)):       # across a tile corner; inside tile (0, 0)
             mass, _ = rasterize([cx + fx], [cy + fy], [hp], [1.0], shape, extent,
                                 accuracy=preset, threads=2)
             box = mass[cy - 16:cy + 17, cx - 16:cx + 17]

@@ -100,6 +100,7 @@ properties:
     default: {width: 512}
   accuracy:
     type: string
+    enum: [fast, default, fine, exact]
     default: default
     description: raster accuracy preset (docs/accuracy.md)
   threads:
