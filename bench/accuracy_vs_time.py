@@ -1,6 +1,6 @@
 """What accuracy costs: error against time for every preset and for sweeps of the raster
-parameters (summed-area table size, the support above which pixels take Gauss points, the number
-of those points).
+parameters (summed-area table size, the rank of its factored form, the support above which pixels
+take Gauss points, the number of those points).
 
     .venv/bin/python bench/accuracy_vs_time.py [--quick]
 
@@ -28,10 +28,11 @@ SIZES = [0.1, 0.3, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 40.0, 100.0]
 
 
 def configurations():
-    out = [("preset", name, PRESETS[name]) for name in ("fast", "default")]
-    out += [("table_size", f"table {n}", Accuracy(table_size=n)) for n in (32, 64, 128, 512, 1024)]
+    out = [("preset", name, PRESETS[name]) for name in ("fast", "default", "fine")]
+    out += [("rank", f"rank {r}", Accuracy(rank=r)) for r in (1, 2, 3, 5, 8)]
+    out += [("table_size", f"table {n}", Accuracy(table_size=n)) for n in (32, 64, 128, 256, 1024)]
     out += [("large_support", f"Gauss above {s:g} px", Accuracy(large_support=s))
-            for s in (2.0, 4.0, 8.0, 32.0, 64.0)]
+            for s in (2.0, 4.0, 8.0, 16.0, 32.0)]
     out += [("large_points", f"{p}x{p} points above 4 px", Accuracy(large_support=4.0,
                                                                  large_points=p))
             for p in (1, 2, 3)]
@@ -89,7 +90,8 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7.5, 5))
-    markers = {"preset": "*", "table_size": "o", "large_support": "s", "large_points": "^"}
+    markers = {"preset": "*", "rank": "D", "table_size": "o", "large_support": "s",
+               "large_points": "^"}
     for family, marker in markers.items():
         sel = [r for r in rows if r["family"] == family]
         ax.scatter([r["cpu_s"] for r in sel], [r["worst_l1"] for r in sel], marker=marker,

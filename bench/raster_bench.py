@@ -26,13 +26,14 @@ from raster_common import RESULTS, SIZES, ErrorCurve, machine, realistic_scene, 
 from pipeline import _core  # noqa: E402
 from pipeline.raster import PRESETS, rasterize  # noqa: E402
 
-TARGET_L1 = {"fast": 1e-2, "default": 1e-3}
+TARGET_L1 = {"fast": 1e-2, "default": 1e-3, "fine": 1e-3}   # fine: no target of its own
+TABLE_PRESETS = ("fast", "default", "fine")
 
 
 def error_curve(sizes):
     curve = ErrorCurve(sizes, threads=2)
     out = {}
-    for preset in ("fast", "default"):
+    for preset in TABLE_PRESETS:
         rows = []
         for hp in sizes:
             errs = curve.l1(hp, preset)
@@ -63,7 +64,7 @@ def mass_conservation(big_n):
                      for a, b, c in zip(x, y, h)])
     want = math.fsum(m * frac)
     out = {"wide_range": {"particles": n, "mass_range": [float(m.min()), float(m.max())]}}
-    for preset in ("fast", "default", "exact"):
+    for preset in TABLE_PRESETS + ("exact",):
         sub = slice(None) if preset != "exact" else slice(0, 2000)
         w = want if preset != "exact" else math.fsum(m[sub] * frac[sub])
         mass, _ = rasterize(x[sub], y[sub], h[sub], m[sub], (384, 512), extent, accuracy=preset)
@@ -96,7 +97,7 @@ def speed(n, side):
                                         threads=t))[1] for t in (1, 2)}
     out["empty_image_cpu_s"] = empty
     print(f"  empty {side}^2 image: {empty[1]:.3f} s CPU (1 thread), {empty[2]:.3f} s (2 threads)")
-    for preset in ("fast", "default", "exact"):
+    for preset in TABLE_PRESETS + ("exact",):
         sub = slice(None) if preset != "exact" else slice(0, max(n // 50, 1000))
         for threads in (1, 2):
             stats = {}
@@ -120,6 +121,22 @@ def speed(n, side):
     out["default/2+2fields"] = {"wall_s": wall, "cpu_s": cpu,
                                 "per_core_wall": stats["contributions"] / wall / 2}
     print(f"  default with 2 fields, 2 threads: {wall:.3f} s wall")
+    # the same count of particles, larger or smaller: what a contribution costs against what a
+    # particle costs (binning, footprint, factors: a fixed part per particle)
+    sweep = {}
+    for median in (1.0, 2.0, 3.0, 5.0, 8.0):
+        x, y, h, m, _ = realistic_scene(n, side, median_h=median)
+        stats = {}
+        wall, cpu, _ = timed(lambda: rasterize(x, y, h, m, (side, side), (0, side, 0, side),
+                                               threads=1, stats=stats))
+        c = stats["contributions"]
+        sweep[str(median)] = {"contributions": c, "cpu_s": cpu, "per_core_cpu": c / cpu,
+                              "per_core_cpu_net": c / max(cpu - empty[1], 1e-9),
+                              "ns_per_particle": cpu / n * 1e9}
+        print(f"  default, 1 thread, median support {median:g} px: {c / n:.0f} contributions per "
+              f"particle, {c / cpu:.3g}/s per CPU second ({c / max(cpu - empty[1], 1e-9):.3g} "
+              f"net), {cpu / n * 1e9:.0f} ns per particle")
+    out["default_by_median_support"] = sweep
     return out
 
 
@@ -229,7 +246,7 @@ print(base, status("VmHWM"))
 def determinism(n, side):
     x, y, h, m, fields = realistic_scene(n, side, median_h=4.0, sigma_ln=1.0, nfields=1)
     out = {}
-    for preset in ("fast", "default"):
+    for preset in TABLE_PRESETS:
         ref, rm = rasterize(x, y, h, m, (side, side), (0, side, 0, side), fields, preset, threads=1)
         same = True
         for threads in (2, 3, 8):
@@ -296,7 +313,7 @@ def summary(res) -> str:
                   f"{empty.get('1', float('nan')):.3f} s CPU).", "",
                   "| preset | worst L1 (target) | 1 thread | 1 thread, net | 2 threads | "
                   "2 threads, net |", "|---|---|---|---|---|---|"]
-        for preset in ("fast", "default", "exact"):
+        for preset in TABLE_PRESETS + ("exact",):
             e = err.get(preset, {})
             l1 = f"{e['worst_l1']:.1e} (≤ {e['target']:.0e})" if e else "~1e-11 (reference)"
             cells = []
@@ -306,10 +323,16 @@ def summary(res) -> str:
                           f"{r.get('per_core_cpu_net', float('nan')):.3g}"]
             lines.append(f"| `{preset}` | {l1} | " + " | ".join(cells) + " |")
         lines.append("")
+        sweep = sp.get("default_by_median_support")
+        if sweep:
+            lines += ["`default`, 1 thread, the same particles scaled to other median supports: " +
+                      "; ".join(f"{k} px: {v['per_core_cpu']:.3g} ({v['per_core_cpu_net']:.3g} net, "
+                                f"{v['ns_per_particle']:.0f} ns per particle)"
+                                for k, v in sweep.items()) + ".", ""]
     if "mass" in res:
         wr = res["mass"]["wide_range"]
         lines.append("Mass (masses 1e-10…1e10, partly outside): relative error " + ", ".join(
-            f"{k} {wr[k]:.1e}" for k in ("fast", "default", "exact") if k in wr) +
+            f"{k} {wr[k]:.1e}" for k in TABLE_PRESETS + ("exact",) if k in wr) +
             f"; {res['mass']['one_pixel']['contributions']:.0e} contributions into one pixel: "
             f"{res['mass']['one_pixel']['relative_error']:.1e}.")
     if "determinism" in res:

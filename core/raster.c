@@ -1041,6 +1041,13 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 if (f.scheme == SCHEME_TABLE && f.k0 >= lo && f.k1 < hi && f.i0 >= cl &&
                     f.i1 < ch) {
                     /* wholly in this tile (single_tile): weights once, normalised, deposited */
+                    if (f.i0 == f.i1 && f.k0 == f.k1) {      /* in one pixel: all of it there */
+                        double wmp = p->wm * fraction_inside(&f);
+                        int64_t off = (ra - j0) * nx + ca;
+                        mass[off] += wmp;
+                        for (int q = 0; q < nfields; q++) means[q][off] += wmp * fields[q][i];
+                        continue;
+                    }
                     double S = table_footprint(&P.T, &f, &s, 1);
                     double wmp = p->wm * table_scale(fraction_inside(&f), S);
                     int64_t ncol = f.i1 - f.i0 + 1, lda = (ncol + 3) & ~(int64_t)3;

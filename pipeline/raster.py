@@ -13,9 +13,9 @@ Accuracy presets (docs/accuracy.md has their measured errors and costs):
 
 * ``"fast"``    — 128² summed-area table in rank-2 factored form up to 24 px supports, centre
   value × area beyond (worst L1 ~2e-3);
-* ``"default"`` — 512² summed-area table in rank-4 factored form up to 16 px supports, 2×2 Gauss
-  points per pixel beyond (worst L1 ~5e-4);
-* ``"fine"``    — as default with rank 6 (worst L1 ~7e-5, ~20 % slower);
+* ``"default"`` — 512² summed-area table in rank-4 factored form up to 64 px supports, 2×2 Gauss
+  points per pixel beyond (worst L1 ~6e-4);
+* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond (worst L1 ~7e-5, ~15 % slower);
 * ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
@@ -45,7 +45,7 @@ class Accuracy:
     """
     table_size: int = 512
     rank: int = 4
-    large_support: float = 16.0
+    large_support: float = 64.0
     large_points: int = 2
     exact: bool = False
 
@@ -53,7 +53,7 @@ class Accuracy:
 PRESETS = {
     "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1),
     "default": Accuracy(),
-    "fine": Accuracy(rank=6),
+    "fine": Accuracy(rank=6, large_support=16.0),
     "exact": Accuracy(exact=True),
 }
 
