@@ -552,8 +552,8 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
 
 /* ---------------------------------------------------------------- one particle */
 #define FIELDS_MAX 64
-#define TILE_ROWS 64      /* tiles of the window: a tile's mass rows stay in L1/L2 */
-#define TILE_COLS 128
+#define TILE_ROWS 128     /* tiles of the window: a tile's mass rows (256 KB) stay in L2 */
+#define TILE_COLS 256
 enum { SCHEME_NONE, SCHEME_TABLE, SCHEME_GAUSS, SCHEME_EXACT };
 
 typedef struct {          /* a particle in pixel units of the plane */

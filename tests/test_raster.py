@@ -295,16 +295,16 @@ def test_bit_identical_for_threads_and_row_windows(preset, n):
 
 @pytest.mark.parametrize("preset", ["fast", "default"])
 def test_particle_cut_by_tile_edges_deposits_as_inside_one_tile(preset):
-    """The render cuts a footprint at tile edges (every 128 columns, 64 rows; such a particle is
+    """The render cuts a footprint at tile edges (every 256 columns, 128 rows; such a particle is
     normalised in the prepass, one inside a tile in the render) and handles each row in blocks
     with masked tails: a particle straddling a tile corner must give the same weights, bit for
     bit, as the same particle (same sub-pixel offset) inside one tile, for every footprint width,
     and nothing outside its footprint."""
-    shape, extent = (96, 256), (0, 256, 0, 96)
+    shape, extent = (160, 320), (0, 320, 0, 160)
     fx, fy = 0.375, 0.625                          # exact in binary: shifts keep the offsets
     for hp in (0.3, 0.6, 1.1, 1.6, 2.2, 2.9, 3.5, 4.4, 5.5, 7.25, 9.75, 12.5, 15.0):
         maps = []
-        for cx, cy in ((128, 64), (60, 24)):       # across a tile corner; inside tile (0, 0)
+        for cx, cy in ((256, 128), (60, 24)):      # across a tile corner; inside tile (0, 0)
             mass, _ = rasterize([cx + fx], [cy + fy], [hp], [1.0], shape, extent,
                                 accuracy=preset, threads=2)
             box = mass[cy - 16:cy + 17, cx - 16:cx + 17]
