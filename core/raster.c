@@ -192,7 +192,7 @@ static double box_integral(double u0, double u1, double v0, double v1)
 #define RANK_MAX 16
 #define RANK_PAD(R) (((R) + 3) & ~3)
 typedef struct { int size, rank, rp; double *E, *lam; } sep_table;
-#define SEP_SLOTS 8
+#define SEP_SLOTS 32      /* tables kept per process (a few tens of KB each) */
 static sep_table sep_cache[SEP_SLOTS];
 static pthread_mutex_t sep_lock = PTHREAD_MUTEX_INITIALIZER;
 
