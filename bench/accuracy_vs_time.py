@@ -75,14 +75,14 @@ def main(argv=None):
              f"Error: worst L1 over one particle of support {curve.sizes[0]:g}–{curve.sizes[-1]:g} px "
              f"at random sub-pixel offsets, against the exact preset. Time: one thread, {n} "
              f"particles (log-normal supports, median 3 px) on a {side}² image.\n",
-             "| configuration | table_size | large_support | large_points | worst L1 | CPU s | "
-             "contributions / CPU s |", "|---|---|---|---|---|---|---|"]
+             "| configuration | table_size | rank | large_support | large_points | worst L1 | CPU s | "
+             "contributions / CPU s |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         a = r["accuracy"]
-        lines.append(f"| {r['label']} | {a['table_size']} | {a['large_support']:g} | "
+        lines.append(f"| {r['label']} | {a['table_size']} | {a['rank']} | {a['large_support']:g} | "
                      f"{a['large_points']} | {r['worst_l1']:.1e} | {r['cpu_s']:.3f} | "
                      f"{r['contributions_per_cpu_s']:.3g} |")
-    lines.append(f"| exact (reference) | – | – | – | ~1e-12 | {exact['cpu_s_scaled']:.1f} "
+    lines.append(f"| exact (reference) | – | – | – | – | ~1e-12 | {exact['cpu_s_scaled']:.1f} "
                  f"(scaled from {n // 20}) | {exact['contributions_per_cpu_s']:.3g} |")
     (RESULTS / "accuracy_vs_time.md").write_text("\n".join(lines) + "\n")
 
