@@ -481,7 +481,7 @@ sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double py
  * (r in order, by fused multiply-adds: the vector and scalar paths give the same bits); ldw = 0
  * overwrites one row. S[4] accumulates the weights lane by lane (lane = column mod 4): each row's
  * blocks are summed in order, then added to S, rows in order; the same order wherever a
- * particle's sum is computed. R and RP are constants in each instance (sep_weights below). */
+ * particle's sum is computed. R and RP are constants in each instance (table_range below). */
 static inline __attribute__((always_inline)) void
 sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
               const double *restrict B, int64_t nrow, double *restrict w, int64_t ldw,
