@@ -255,6 +255,17 @@ static void orthonormalise(int n, int p, double *Z)
         }
 }
 
+/* Z = M Q for the n x n M and the n x p row-major Q. */
+static void times(int n, int p, const double *M, const double *Q, double *Z)
+{
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < p; j++) {
+            double acc = 0.0;
+            for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
+            Z[i * p + j] = acc;
+        }
+}
+
 /* The R eigenpairs of largest |lambda| of the symmetric n x n matrix M: subspace iteration on
  * p = 2R + 8 vectors (the ratio |lambda_{p+1} / lambda_R| is ~1e-2 for the kernel), then a
  * Rayleigh-Ritz step. Deterministic (fixed start, serial). lam[r], vec[r n + i]. */
@@ -271,21 +282,11 @@ static int top_eigen(int n, const double *M, int R, double *lam, double *vec)
     }
     orthonormalise(n, p, Q);
     for (int it = 0; it < 40; it++) {
-        for (int i = 0; i < n; i++)
-            for (int j = 0; j < p; j++) {
-                double acc = 0.0;
-                for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
-                Z[i * p + j] = acc;
-            }
+        times(n, p, M, Q, Z);
         orthonormalise(n, p, Z);
         double *t = Q; Q = Z; Z = t;
     }
-    for (int i = 0; i < n; i++)                     /* Z = M Q, H = Q^T M Q */
-        for (int j = 0; j < p; j++) {
-            double acc = 0.0;
-            for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
-            Z[i * p + j] = acc;
-        }
+    times(n, p, M, Q, Z);                           /* Z = M Q, H = Q^T M Q */
     for (int a = 0; a < p; a++)
         for (int b = 0; b < p; b++) {
             double acc = 0.0;
@@ -379,7 +380,7 @@ static int sep_get(int N, int R, sep_table *out, int *owned)
 /* E at the pixel edges first, first+1, ..., first+ncorner-1 of one axis (u = (edge - p) * ih in
  * units of h, clamped to [-1, 1], linear within its cell): Ec[c RP + r], for ncorner rounded up
  * to 4 (the extra edges are valid; callers ignore them). An edge's values depend only on the
- * edge, never on the range asked for. RP is a constant in each instance (sep_corners below). */
+ * edge, never on the range asked for. RP is a constant in each instance (table_range below). */
 static inline __attribute__((always_inline)) void
 sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int64_t ncorner,
               double p, double ih, double *restrict Ec)
@@ -684,7 +685,7 @@ static inline void deposit_rows(double *mass, double **acc, int64_t off, int64_t
 /* Table weights of a particle on pixels [ca, cb] x [ra, rb] (at most ROW_CHUNK rows at a time):
  * row j's weights go to s->w + (j - ra) * lda (keep) or all to s->w (not keep: only their sum is
  * wanted). With mass (and keep), each chunk of rows is then deposited with wm, wa into the window
- * whose first row is plane row j0. Returns the sum S of the weights in the order of sep_weights
+ * whose first row is plane row j0. Returns the sum S of the weights in the order of sep_weights_k
  * (the particle's normalisation when the range is its whole footprint). */
 static inline __attribute__((always_inline)) double
 table_range_k(const sep_table *T, const int R, const int RP, const footprint *f, int64_t ra,
@@ -961,10 +962,12 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                     footprint_tiles(&f, j0, j1, &ts)) {
                     if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
                     else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(&P, &f, &s);
-                    else if (fraction_inside(&f) > 0.0)   /* one tile: normalised in the render */
-                        wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
-                                m[i] * table_scale(fraction_inside(&f),
-                                                   table_footprint(&P.T, &f, &s, 0));
+                    else {                 /* one tile: normalised in the render */
+                        double fe = fraction_inside(&f);
+                        if (fe > 0.0)
+                            wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
+                                    m[i] * table_scale(fe, table_footprint(&P.T, &f, &s, 0));
+                    }
                 }
                 if (wm[i] == 0.0) continue;
                 if (ts.r0 == ts.r1 && ts.c0 == ts.c1) { my[ts.r0 * ntc + ts.c0]++; continue; }
