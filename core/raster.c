@@ -653,7 +653,8 @@ static int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t
     s->A = malloc(n * r * sizeof(double));
     s->B = malloc(ROW_CHUNK * r * sizeof(double));
     s->Ec = malloc(ne * r * sizeof(double));
-    s->w = malloc(n * (size_t)wrows * sizeof(double));
+    size_t nw = n * (size_t)wrows > ROW_CHUNK * 16 ? n * (size_t)wrows : ROW_CHUNK * 16;
+    s->w = malloc(nw * sizeof(double));   /* table_small keeps every row */
     s->cu = malloc(n * g * sizeof(double));
     s->cv = malloc(g * sizeof(double));
     return s->A && s->B && s->Ec && s->w && s->cu && s->cv;
@@ -706,12 +707,134 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
     return sep_total(S);
 }
 
+/* Normalisation of a table-scheme particle: (exact fraction fe of its kernel inside the plane) /
+ * (sum of its clamped weights over the plane). */
+static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
+
+#if defined(__AVX2__)
+/* q[j nx + c] += s * w[j 4NG + c], c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit() with the
+ * column loop fixed at compile time (same operations, same bits). */
+static inline __attribute__((always_inline)) void
+deposit_small(double *restrict q, int64_t nx, const double *restrict w, const int NG,
+              int64_t nrow, int64_t ncol, double s)
+{
+    const __m256d vs = _mm256_set1_pd(s);
+    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(ncol - 4 * (NG - 1)),
+                                            _mm256_set_epi64x(3, 2, 1, 0));
+    for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG) {
+        for (int g = 0; g < NG - 1; g++)
+            _mm256_storeu_pd(q + 4 * g, _mm256_add_pd(_mm256_loadu_pd(q + 4 * g),
+                                                      _mm256_mul_pd(vs, _mm256_loadu_pd(w + 4 * g))));
+        __m256d old = _mm256_maskload_pd(q + 4 * (NG - 1), mask);
+        _mm256_maskstore_pd(q + 4 * (NG - 1), mask,
+                            _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + 4 * (NG - 1)))));
+    }
+}
+
+/* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4, ncol
+ * <= 4 NG and nrow <= ROW_CHUNK: the same operations in the same order (so the same weights and the
+ * same S, to the bit), with the column factors held in registers and the column loops fixed at
+ * compile time. Weights go to w (stride 4 NG); returns their sum S. */
+static inline __attribute__((always_inline)) double
+table_small_k(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
+              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w, double *restrict Ec)
+{
+    __m256d A[4][4];                               /* [group][r]: 4 columns' factor r */
+    sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->px, f->ihx, Ec);
+    for (int64_t c = ncol + 1; c <= 4 * NG; c++)   /* padding columns: zero width */
+        _mm256_storeu_pd(Ec + c * 4, _mm256_loadu_pd(Ec + ncol * 4));
+    for (int g = 0; g < NG; g++) {
+        const double *e = Ec + 16 * g;
+        __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(e + 4), _mm256_loadu_pd(e));
+        __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(e + 8), _mm256_loadu_pd(e + 4));
+        __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(e + 12), _mm256_loadu_pd(e + 8));
+        __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(e + 16), _mm256_loadu_pd(e + 12));
+        __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
+        __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
+        A[g][0] = _mm256_permute2f128_pd(t0, t2, 0x20);
+        A[g][1] = _mm256_permute2f128_pd(t1, t3, 0x20);
+        A[g][2] = _mm256_permute2f128_pd(t0, t2, 0x31);
+        A[g][3] = _mm256_permute2f128_pd(t1, t3, 0x31);
+    }
+    sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->py, f->ihy, Ec);
+    const __m256d lam = _mm256_loadu_pd(T->lam), zero = _mm256_setzero_pd();
+    __m256d s4 = zero, lo = _mm256_loadu_pd(Ec);
+    for (int64_t j = 0; j < nrow; j++, w += 4 * NG) {
+        __m256d hi = _mm256_loadu_pd(Ec + (j + 1) * 4);
+        __m256d b = _mm256_mul_pd(lam, _mm256_sub_pd(hi, lo)), bs[4], rs = zero;
+        lo = hi;
+        bs[0] = _mm256_permute4x64_pd(b, 0x00);
+        bs[1] = _mm256_permute4x64_pd(b, 0x55);
+        bs[2] = _mm256_permute4x64_pd(b, 0xAA);
+        bs[3] = _mm256_permute4x64_pd(b, 0xFF);
+        for (int g = 0; g < NG; g++) {
+            __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
+            for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
+            a0 = _mm256_max_pd(a0, zero);
+            _mm256_storeu_pd(w + 4 * g, a0);
+            rs = _mm256_add_pd(rs, a0);
+        }
+        s4 = _mm256_add_pd(s4, rs);
+    }
+    double S[4];
+    _mm256_storeu_pd(S, s4);
+    return sep_total(S);
+}
+
+/* One instance of table_small (below). */
+static inline __attribute__((always_inline)) double
+table_small_case(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
+                 int64_t nrow, int64_t ca, int64_t ncol, scratch *s, int norm, double wm,
+                 double *mass, double **acc, int64_t off, int64_t nx, int nfields,
+                 const double *wa, const double *const *fields, int64_t i)
+{
+    double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w, s->Ec);
+    if (!mass) return S;
+    if (norm) wm *= table_scale(fraction_inside(f), S);
+    deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm);
+    for (int q = 0; q < nfields; q++)
+        deposit_small(acc[q] + off, nx, s->w, NG, nrow, ncol, norm ? wm * fields[q][i] : wa[q]);
+    return S;
+}
+
+/* Table weights on pixels [ca, cb] x [ra, rb] by table_small_k where the table's rank and the
+ * width allow (*done = 0 otherwise): returns their sum S; with mass, deposits them at offset off of
+ * the window, with wm and wa[k] or, when norm (the range is the particle's whole footprint, inside
+ * one tile), with wm' = wm fe / S and wm' A_k = wm' fields[k][i]. */
+static inline __attribute__((always_inline)) double
+table_small(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
+                          int64_t ca, int64_t cb, scratch *s, int norm, double wm, double *mass,
+                          double **acc, int64_t off, int64_t nx, int nfields, const double *wa,
+                          const double *const *fields, int64_t i, int *done)
+{
+    int64_t ncol = cb - ca + 1, nrow = rb - ra + 1;
+    *done = ncol <= 16 && nrow <= ROW_CHUNK && T->rp == 4 && (T->rank == 4 || T->rank == 2);
+    if (!*done) return 0.0;
+    int ng = (int)((ncol + 3) >> 2);
+#define SMALL_CASE(r, g) \
+    if (T->rank == r && ng == g) \
+        return table_small_case(T, r, g, f, ra, nrow, ca, ncol, s, norm, wm, mass, acc, off, nx, \
+                                nfields, wa, fields, i);
+    SMALL_CASE(4, 1) SMALL_CASE(4, 2) SMALL_CASE(4, 3) SMALL_CASE(4, 4)
+    SMALL_CASE(2, 1) SMALL_CASE(2, 2) SMALL_CASE(2, 3) SMALL_CASE(2, 4)
+#undef SMALL_CASE
+    *done = 0;
+    return 0.0;
+}
+#endif
+
 /* table_range_k for the table's rank (constants inside each case, so the loops unroll; ranks
  * above 8 share one instance). */
 static double table_range(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
                           int64_t ca, int64_t cb, scratch *s, int keep, int64_t nx, int64_t j0,
                           double *mass, double **acc, int nfields, double wm, const double *wa)
 {
+#if defined(__AVX2__)
+    int done;
+    double S = table_small(T, f, ra, rb, ca, cb, s, 0, wm, mass, acc, (ra - j0) * nx + ca, nx,
+                           nfields, wa, NULL, 0, &done);
+    if (done) return S;
+#endif
     switch (T->rank) {
 #define RANK_CASE(k) case k: return table_range_k(T, k, RANK_PAD(k), f, ra, rb, ca, cb, s, keep, \
                                                   nx, j0, mass, acc, nfields, wm, wa);
@@ -729,9 +852,6 @@ static double table_footprint(const sep_table *T, const footprint *f, scratch *s
     return table_range(T, f, f->k0, f->k1, f->i0, f->i1, s, keep, 0, 0, NULL, NULL, 0, 0.0, NULL);
 }
 
-/* Normalisation of a table-scheme particle: (exact fraction fe of its kernel inside the plane) /
- * (sum of its clamped weights over the plane). */
-static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
 
 /* Normalisation of a Gauss-scheme particle (prepass): fe / (sum of its weights over the plane). */
 static double gauss_scale(const plane *P, const footprint *f, scratch *s)
@@ -931,15 +1051,19 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     const int64_t ntr = (nrows + TILE_ROWS - 1) / TILE_ROWS, ntc = (nx + TILE_COLS - 1) / TILE_COLS;
     const int64_t ntiles = ntr * ntc;
     double *wm = pool_get(sizeof(double) * (size_t)n);
+    int32_t *tile = pool_get(sizeof(int32_t) * (size_t)n);
     int64_t *cnt = calloc((size_t)threads * (size_t)ntiles + 1, sizeof(int64_t));
     int64_t *start = calloc((size_t)ntiles + 1, sizeof(int64_t));
-    if (!wm || !cnt || !start) { pool_put(wm); free(cnt); free(start); return GAEPSI_ENOMEM; }
+    if (!wm || !tile || !cnt || !start) {
+        pool_put(wm); pool_put(tile); free(cnt); free(start);
+        return GAEPSI_ENOMEM;
+    }
 
     /* 1. prepass and tile counts: thread t takes the contiguous chunk t of particles, sets
-     * wm[i] = m_i * scale_i (0 for particles that miss the window) and counts the particles of
-     * each tile; 2. tiles: each holds copies of the particles touching it, in particle order (so
-     * that the render reads them sequentially whatever the input order), chunk t's at its offset
-     * within each tile. */
+     * wm[i] = m_i * scale_i (0 for particles that miss the window), tile[i] (the one tile
+     * particle i touches; -1: none; -2: several) and counts the particles of each tile; 2. tiles:
+     * each holds copies of the particles touching it, in particle order (so that the render reads
+     * them sequentially whatever the input order), chunk t's at its offset within each tile. */
     int failed = 0;
     entry *list = NULL;
     int nchunks = 1;
@@ -958,6 +1082,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         } else {
             for (int64_t i = a; i < b; i++) {
                 wm[i] = 0.0;
+                tile[i] = -1;
                 if (m[i] > 0.0 && make_footprint(&P, x[i], y[i], h[i], &f) &&
                     footprint_tiles(&f, j0, j1, &ts)) {
                     if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
@@ -970,7 +1095,13 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                     }
                 }
                 if (wm[i] == 0.0) continue;
-                if (ts.r0 == ts.r1 && ts.c0 == ts.c1) { my[ts.r0 * ntc + ts.c0]++; continue; }
+                if (ts.r0 == ts.r1 && ts.c0 == ts.c1) {
+                    int64_t k = ts.r0 * ntc + ts.c0;
+                    my[k]++;
+                    tile[i] = k <= INT32_MAX ? (int32_t)k : -2;
+                    continue;
+                }
+                tile[i] = -2;
                 for (int64_t r = ts.r0; r <= ts.r1; r++)
                     for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
             }
@@ -993,19 +1124,21 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
             if (!list) failed = 1;
         }
         if (!failed)
-            for (int64_t i = a; i < b; i++)
-                if (particle_tiles(&P, x, y, h, wm, i, j0, j1, &f, &ts)) {
+            for (int64_t i = a; i < b; i++) {
+                if (tile[i] >= 0) {        /* one tile: its position as make_footprint has it */
+                    entry q = {(x[i] - P.xmin) * P.idx, (y[i] - P.ymin) * P.idy, h[i], 1.0 / h[i],
+                               wm[i], i};
+                    list[my[tile[i]]++] = q;
+                } else if (tile[i] == -2 && particle_tiles(&P, x, y, h, wm, i, j0, j1, &f, &ts)) {
                     entry q = {f.px, f.py, h[i], 1.0 / h[i], wm[i], i};
-                    if (ts.r0 == ts.r1 && ts.c0 == ts.c1) {
-                        list[my[ts.r0 * ntc + ts.c0]++] = q;
-                        continue;
-                    }
                     for (int64_t r = ts.r0; r <= ts.r1; r++)
                         for (int64_t c = ts.c0; c <= ts.c1; c++) list[my[r * ntc + c]++] = q;
                 }
+            }
     }
     free(cnt);
     pool_put(wm);
+    pool_put(tile);
     if (failed) { pool_put(list); free(start); return GAEPSI_ENOMEM; }
 
     /* 3. render: each tile's pixels belong to one thread; particles in order within it */
@@ -1051,6 +1184,12 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                         for (int q = 0; q < nfields; q++) means[q][off] += wmp * fields[q][i];
                         continue;
                     }
+#if defined(__AVX2__)
+                    int done;
+                    table_small(&P.T, &f, ra, rb, ca, cb, &s, 1, p->wm, mass, means,
+                                (ra - j0) * nx + ca, nx, nfields, NULL, fields, i, &done);
+                    if (done) continue;
+#endif
                     double S = table_footprint(&P.T, &f, &s, 1);
                     double wmp = p->wm * table_scale(fraction_inside(&f), S);
                     int64_t ncol = f.i1 - f.i0 + 1, lda = (ncol + 3) & ~(int64_t)3;
