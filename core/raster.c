@@ -553,8 +553,8 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
 
 /* ---------------------------------------------------------------- one particle */
 #define FIELDS_MAX 64
-#define TILE_ROWS 128     /* tiles of the window: a tile's mass rows (256 KB) stay in L2 */
-#define TILE_COLS 256
+#define TILE_ROWS 128     /* tiles of the window: a tile's mass rows (512 KB) stay in L2; rows of */
+#define TILE_COLS 512     /* 4 KB are whole pages (measured fastest of 64-256 x 256-1024) */
 enum { SCHEME_NONE, SCHEME_TABLE, SCHEME_GAUSS, SCHEME_EXACT };
 
 typedef struct {          /* a particle in pixel units of the plane */
@@ -1218,6 +1218,8 @@ finish:
     }
     return GAEPSI_OK;
 }
+
+void gaepsi_raster_tile(int64_t *rows, int64_t *cols) { *rows = TILE_ROWS; *cols = TILE_COLS; }
 
 double gaepsi_kernel_w(double q) { return kernel_w(q); }
 double gaepsi_kernel_sigma(double s) { return kernel_sigma(s); }

@@ -45,6 +45,10 @@ int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *
                      int64_t j0, int64_t j1, const gaepsi_raster_params *params, int threads,
                      double *mass, double **means, int64_t *contributions);
 
+/* The render's tile, rows x columns of the window (for tests that place particles across tile
+ * edges; results never depend on it). */
+void gaepsi_raster_tile(int64_t *rows, int64_t *cols);
+
 /* The kernel (core/kernel.h), units of h, for tests: 3D W(q); projected Sigma(s); the fraction
  * of the kernel inside the box [u0,u1] x [v0,v1] by quadrature; the closed-form fraction with
  * x-offset below u. */

@@ -293,18 +293,22 @@ def test_bit_identical_for_threads_and_row_windows(preset, n):
                                   equal_nan=True)
 
 
-@pytest.mark.parametrize("preset", ["fast", "default"])
+@pytest.mark.parametrize("preset", ["fast", "default", "fine"])
 def test_particle_cut_by_tile_edges_deposits_as_inside_one_tile(preset):
-    """The render cuts a footprint at tile edges (every 256 columns, 128 rows; such a particle is
-    normalised in the prepass, one inside a tile in the render) and handles each row in blocks
+    """The render cuts a footprint at tile edges (such a particle is normalised in the prepass,
+    one inside a tile in the render; rank 2 and 4 particles up to 16 columns wide take a
+    register-held path, wider ones and other ranks the general one) and handles each row in blocks
     with masked tails: a particle straddling a tile corner must give the same weights, bit for
     bit, as the same particle (same sub-pixel offset) inside one tile, for every footprint width,
     and nothing outside its footprint."""
-    shape, extent = (160, 320), (0, 320, 0, 160)
+    rows, cols = _core.ffi.new("int64_t *"), _core.ffi.new("int64_t *")
+    _core.lib().gaepsi_raster_tile(rows, cols)
+    ty, tx = int(rows[0]), int(cols[0])
+    shape, extent = (ty + 32, tx + 64), (0, tx + 64, 0, ty + 32)
     fx, fy = 0.375, 0.625                          # exact in binary: shifts keep the offsets
     for hp in (0.3, 0.6, 1.1, 1.6, 2.2, 2.9, 3.5, 4.4, 5.5, 7.25, 9.75, 12.5, 15.0):
         maps = []
-        for cx, cy in ((256, 128), (60, 24)):      # across a tile corner; inside tile (0, 0)
+        for cx, cy in ((tx, ty), (60, 24)):        # across a tile corner; inside tile (0, 0)
             mass, _ = rasterize([cx + fx], [cy + fy], [hp], [1.0], shape, extent,
                                 accuracy=preset, threads=2)
             box = mass[cy - 16:cy + 17, cx - 16:cx + 17]
