@@ -525,8 +525,8 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
 static inline double sep_total(const double *S) { return (S[0] + S[1]) + (S[2] + S[3]); }
 
 
-/* q[j ldq + c] += s * w[j ldw + c] for rows j < nrow and c < n (w readable up to n rounded up
- * to 4). */
+/* q[j ldq + c] += s * w[j ldw + c] (one fused multiply-add) for rows j < nrow and c < n (w
+ * readable up to n rounded up to 4). */
 static inline void deposit(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw,
                            int64_t nrow, int64_t n, double s)
 {
@@ -537,17 +537,17 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
                                             _mm256_set_epi64x(3, 2, 1, 0));
     for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw) {
         for (int64_t c = 0; c < full; c += 4)
-            _mm256_storeu_pd(q + c, _mm256_add_pd(_mm256_loadu_pd(q + c),
-                                                  _mm256_mul_pd(vs, _mm256_loadu_pd(w + c))));
+            _mm256_storeu_pd(q + c, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + c),
+                                                    _mm256_loadu_pd(q + c)));
         if (full < n) {
             __m256d old = _mm256_maskload_pd(q + full, mask);
             _mm256_maskstore_pd(q + full, mask,
-                                _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + full))));
+                                _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + full), old));
         }
     }
 #else
     for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw)
-        for (int64_t c = 0; c < n; c++) q[c] += s * w[c];
+        for (int64_t c = 0; c < n; c++) q[c] = fma(s, w[c], q[c]);
 #endif
 }
 
@@ -555,6 +555,7 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
 #define FIELDS_MAX 64
 #define TILE_ROWS 128     /* tiles of the window: a tile's mass rows (512 KB) stay in L2; rows of */
 #define TILE_COLS 512     /* 4 KB are whole pages (measured fastest of 64-256 x 256-1024) */
+_Static_assert(TILE_ROWS == 1 << 7 && TILE_COLS == 1 << 9, "prepass4 shifts by 7 and 9");
 enum { SCHEME_NONE, SCHEME_TABLE, SCHEME_GAUSS, SCHEME_EXACT };
 
 typedef struct {          /* a particle in pixel units of the plane */
@@ -712,7 +713,7 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
 static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
 
 #if defined(__AVX2__)
-/* q[j nx + c] += s * w[j 4NG + c], c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit() with the
+/* q[j nx + c] += s * w[j 4NG + c] (fused), c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit() with the
  * column loop fixed at compile time (same operations, same bits). */
 static inline __attribute__((always_inline)) void
 deposit_small(double *restrict q, int64_t nx, const double *restrict w, const int NG,
@@ -723,11 +724,11 @@ deposit_small(double *restrict q, int64_t nx, const double *restrict w, const in
                                             _mm256_set_epi64x(3, 2, 1, 0));
     for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG) {
         for (int g = 0; g < NG - 1; g++)
-            _mm256_storeu_pd(q + 4 * g, _mm256_add_pd(_mm256_loadu_pd(q + 4 * g),
-                                                      _mm256_mul_pd(vs, _mm256_loadu_pd(w + 4 * g))));
+            _mm256_storeu_pd(q + 4 * g, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * g),
+                                                        _mm256_loadu_pd(q + 4 * g)));
         __m256d old = _mm256_maskload_pd(q + 4 * (NG - 1), mask);
         _mm256_maskstore_pd(q + 4 * (NG - 1), mask,
-                            _mm256_add_pd(old, _mm256_mul_pd(vs, _mm256_loadu_pd(w + 4 * (NG - 1)))));
+                            _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * (NG - 1)), old));
     }
 }
 
@@ -911,7 +912,7 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
 #define PREFETCH 16       /* list entries ahead */
 
 typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/columns */
-typedef struct { double px, py, h, ih, wm; int64_t i; } entry;   /* a particle in a tile's list */
+typedef struct { double px, py, h, wm; uint32_t i; } entry;   /* a particle in a tile's list */
 
 /* The tiles of the window [j0, j1) that footprint f touches (0 when none). */
 static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span *t)
@@ -1027,6 +1028,106 @@ static void pool_put(void *p)
     if (s == POOL_SLOTS) free(p);
 }
 
+/* Prepass of particle i (layout step 1): wm[i] = m_i * scale_i (0 when it misses the window or
+ * has no mass), tile[i] = the one tile it touches (-1: none, -2: several), and its tiles' counts
+ * in my. */
+static inline void prepass_one(const plane *P, const double *x, const double *y, const double *h,
+                               const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
+                               double *wm, int32_t *tile, int64_t *my, scratch *s)
+{
+    footprint f;
+    tile_span ts;
+    wm[i] = 0.0;
+    tile[i] = -1;
+    if (m[i] > 0.0 && make_footprint(P, x[i], y[i], h[i], &f) && footprint_tiles(&f, j0, j1, &ts)) {
+        if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
+        else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(P, &f, s);
+        else {                         /* one tile: normalised in the render */
+            double fe = fraction_inside(&f);
+            if (fe > 0.0)
+                wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
+                        m[i] * table_scale(fe, table_footprint(&P->T, &f, s, 0));
+        }
+    }
+    if (wm[i] == 0.0) return;
+    if (ts.r0 == ts.r1 && ts.c0 == ts.c1) {
+        int64_t k = ts.r0 * ntc + ts.c0;
+        my[k]++;
+        tile[i] = k <= INT32_MAX ? (int32_t)k : -2;
+        return;
+    }
+    tile[i] = -2;
+    for (int64_t r = ts.r0; r <= ts.r1; r++)
+        for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
+}
+
+#if defined(__AVX2__)
+/* prepass_one for particles i..i+3 at once, for the common case only: a table particle with mass
+ * whose footprint lies inside the plane (fraction 1, computed as fraction_inside does) and inside
+ * one tile of the window. Returns the lanes done (bit l: particle i + l); the caller gives the
+ * others to prepass_one. Needs !exact, nx and ny < 2^30 and at most INT32_MAX tiles. */
+static inline int prepass4(const plane *P, const double *x, const double *y, const double *h,
+                           const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
+                           double *wm, int32_t *tile, int64_t *my)
+{
+    const __m256d vh = _mm256_loadu_pd(h + i), vm = _mm256_loadu_pd(m + i);
+    const __m256d px = _mm256_mul_pd(_mm256_sub_pd(_mm256_loadu_pd(x + i),
+                                                   _mm256_set1_pd(P->xmin)), _mm256_set1_pd(P->idx));
+    const __m256d py = _mm256_mul_pd(_mm256_sub_pd(_mm256_loadu_pd(y + i),
+                                                   _mm256_set1_pd(P->ymin)), _mm256_set1_pd(P->idy));
+    const __m256d hx = _mm256_mul_pd(vh, _mm256_set1_pd(P->idx));
+    const __m256d hy = _mm256_mul_pd(vh, _mm256_set1_pd(P->idy));
+    const __m256d ih = _mm256_div_pd(_mm256_set1_pd(1.0), vh);
+    const __m256d ihx = _mm256_mul_pd(ih, _mm256_set1_pd(P->dx));
+    const __m256d ihy = _mm256_mul_pd(ih, _mm256_set1_pd(P->dy));
+    const __m256d A = _mm256_sub_pd(px, hx), B = _mm256_add_pd(px, hx);
+    const __m256d C = _mm256_sub_pd(py, hy), D = _mm256_add_pd(py, hy);
+    const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0),
+                  mone = _mm256_set1_pd(-1.0);
+    __m256d ok = _mm256_and_pd(_mm256_cmp_pd(A, zero, _CMP_GT_OQ),
+                               _mm256_cmp_pd(B, _mm256_set1_pd((double)P->nx), _CMP_LT_OQ));
+    ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(C, zero, _CMP_GT_OQ),
+                                         _mm256_cmp_pd(D, _mm256_set1_pd((double)P->ny),
+                                                       _CMP_LT_OQ)));
+    ok = _mm256_and_pd(ok, _mm256_cmp_pd(vm, zero, _CMP_GT_OQ));
+    ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_min_pd(hx, hy), _mm256_set1_pd(P->large),
+                                         _CMP_LE_OQ));
+    if (!_mm256_movemask_pd(ok)) return 0;
+    const __m128i i0 = _mm256_cvttpd_epi32(A), i1 = _mm256_cvttpd_epi32(B);
+    const __m128i k0 = _mm256_cvttpd_epi32(C), k1 = _mm256_cvttpd_epi32(D);
+    /* not clipped: fraction_inside's ua <= -1, ub >= 1, va <= -1, vb >= 1, the same operations */
+    __m256d ua = _mm256_mul_pd(_mm256_sub_pd(_mm256_cvtepi32_pd(i0), px), ihx);
+    __m256d ub = _mm256_mul_pd(_mm256_sub_pd(_mm256_add_pd(_mm256_cvtepi32_pd(i1), one), px), ihx);
+    __m256d va = _mm256_mul_pd(_mm256_sub_pd(_mm256_cvtepi32_pd(k0), py), ihy);
+    __m256d vb = _mm256_mul_pd(_mm256_sub_pd(_mm256_add_pd(_mm256_cvtepi32_pd(k1), one), py), ihy);
+    ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(ua, mone, _CMP_LE_OQ),
+                                         _mm256_cmp_pd(ub, one, _CMP_GE_OQ)));
+    ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(va, mone, _CMP_LE_OQ),
+                                         _mm256_cmp_pd(vb, one, _CMP_GE_OQ)));
+    /* inside the window's rows [j0, j1) and one tile (single_tile) */
+    const __m128i vj0 = _mm_set1_epi32((int)j0);
+    const __m128i r0 = _mm_srai_epi32(_mm_sub_epi32(k0, vj0), 7);   /* TILE_ROWS = 128 */
+    const __m128i r1 = _mm_srai_epi32(_mm_sub_epi32(k1, vj0), 7);
+    const __m128i c0 = _mm_srai_epi32(i0, 9), c1 = _mm_srai_epi32(i1, 9);   /* TILE_COLS = 512 */
+    __m128i iok = _mm_and_si128(_mm_cmpgt_epi32(k0, _mm_set1_epi32((int)j0 - 1)),
+                                _mm_cmpgt_epi32(_mm_set1_epi32((int)j1), k1));
+    iok = _mm_and_si128(iok, _mm_and_si128(_mm_cmpeq_epi32(r0, r1), _mm_cmpeq_epi32(c0, c1)));
+    ok = _mm256_and_pd(ok, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(iok)));
+    int done = _mm256_movemask_pd(ok);
+    int rr[4], cc[4];
+    _mm_storeu_si128((__m128i *)rr, r0);
+    _mm_storeu_si128((__m128i *)cc, c0);
+    for (int l = 0; l < 4; l++)
+        if (done >> l & 1) {
+            int64_t k = (int64_t)rr[l] * ntc + cc[l];
+            wm[i + l] = m[i + l];
+            tile[i + l] = (int32_t)k;
+            my[k]++;
+        }
+    return done;
+}
+#endif
+
 /* The body of gaepsi_rasterize once the plane (and its table) is set up. */
 static int raster_plane(const plane *pl, int64_t n, const double *x, const double *y,
                         const double *h, const double *m, int nfields, const double *const *fields,
@@ -1067,6 +1168,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     int failed = 0;
     entry *list = NULL;
     int nchunks = 1;
+    const int fast4 = !P.exact && nx < (1 << 30) && P.ny < (1 << 30) && ntiles <= INT32_MAX;
     #pragma omp parallel num_threads(threads)
     {
         #pragma omp single
@@ -1080,31 +1182,17 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
             #pragma omp atomic write
             failed = 1;
         } else {
-            for (int64_t i = a; i < b; i++) {
-                wm[i] = 0.0;
-                tile[i] = -1;
-                if (m[i] > 0.0 && make_footprint(&P, x[i], y[i], h[i], &f) &&
-                    footprint_tiles(&f, j0, j1, &ts)) {
-                    if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
-                    else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(&P, &f, &s);
-                    else {                 /* one tile: normalised in the render */
-                        double fe = fraction_inside(&f);
-                        if (fe > 0.0)
-                            wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
-                                    m[i] * table_scale(fe, table_footprint(&P.T, &f, &s, 0));
-                    }
+            int64_t i = a;
+#if defined(__AVX2__)
+            if (fast4)                 /* four at a time; the others one by one, below */
+                for (; i + 4 <= b; i += 4) {
+                    int done = prepass4(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my);
+                    for (int l = 0; l < 4; l++)
+                        if (!(done >> l & 1))
+                            prepass_one(&P, x, y, h, m, i + l, j0, j1, ntc, wm, tile, my, &s);
                 }
-                if (wm[i] == 0.0) continue;
-                if (ts.r0 == ts.r1 && ts.c0 == ts.c1) {
-                    int64_t k = ts.r0 * ntc + ts.c0;
-                    my[k]++;
-                    tile[i] = k <= INT32_MAX ? (int32_t)k : -2;
-                    continue;
-                }
-                tile[i] = -2;
-                for (int64_t r = ts.r0; r <= ts.r1; r++)
-                    for (int64_t c = ts.c0; c <= ts.c1; c++) my[r * ntc + c]++;
-            }
+#endif
+            for (; i < b; i++) prepass_one(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my, &s);
         }
         scratch_free(&s);
         #pragma omp barrier
@@ -1126,11 +1214,11 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         if (!failed)
             for (int64_t i = a; i < b; i++) {
                 if (tile[i] >= 0) {        /* one tile: its position as make_footprint has it */
-                    entry q = {(x[i] - P.xmin) * P.idx, (y[i] - P.ymin) * P.idy, h[i], 1.0 / h[i],
-                               wm[i], i};
+                    entry q = {(x[i] - P.xmin) * P.idx, (y[i] - P.ymin) * P.idy, h[i], wm[i],
+                               (uint32_t)i};
                     list[my[tile[i]]++] = q;
                 } else if (tile[i] == -2 && particle_tiles(&P, x, y, h, wm, i, j0, j1, &f, &ts)) {
-                    entry q = {f.px, f.py, h[i], 1.0 / h[i], wm[i], i};
+                    entry q = {f.px, f.py, h[i], wm[i], (uint32_t)i};
                     for (int64_t r = ts.r0; r <= ts.r1; r++)
                         for (int64_t c = ts.c0; c <= ts.c1; c++) list[my[r * ntc + c]++] = q;
                 }
@@ -1170,7 +1258,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 const entry *p = list + e;
                 int64_t i = p->i;
                 footprint f;
-                if (!footprint_at(&P, p->px, p->py, p->h, p->ih, &f)) continue;   /* never */
+                if (!footprint_at(&P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;   /* never */
                 int64_t ra = f.k0 > lo ? f.k0 : lo, rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
                 int64_t ca = f.i0 > cl ? f.i0 : cl, cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
                 total += (rb - ra + 1) * (cb - ca + 1);
