@@ -713,8 +713,8 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
 static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
 
 #if defined(__AVX2__)
-/* q[j nx + c] += s * w[j 4NG + c] (fused), c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit() with the
- * column loop fixed at compile time (same operations, same bits). */
+/* q[j nx + c] += s * w[j 4NG + c] (fused), c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit()
+ * with the column loop fixed at compile time (same operations, same bits). */
 static inline __attribute__((always_inline)) void
 deposit_small(double *restrict q, int64_t nx, const double *restrict w, const int NG,
               int64_t nrow, int64_t ncol, double s)
@@ -1071,12 +1071,12 @@ static inline int prepass4(const plane *P, const double *x, const double *y, con
                            double *wm, int32_t *tile, int64_t *my)
 {
     const __m256d vh = _mm256_loadu_pd(h + i), vm = _mm256_loadu_pd(m + i);
+    const __m256d vidx = _mm256_set1_pd(P->idx), vidy = _mm256_set1_pd(P->idy);
     const __m256d px = _mm256_mul_pd(_mm256_sub_pd(_mm256_loadu_pd(x + i),
-                                                   _mm256_set1_pd(P->xmin)), _mm256_set1_pd(P->idx));
+                                                   _mm256_set1_pd(P->xmin)), vidx);
     const __m256d py = _mm256_mul_pd(_mm256_sub_pd(_mm256_loadu_pd(y + i),
-                                                   _mm256_set1_pd(P->ymin)), _mm256_set1_pd(P->idy));
-    const __m256d hx = _mm256_mul_pd(vh, _mm256_set1_pd(P->idx));
-    const __m256d hy = _mm256_mul_pd(vh, _mm256_set1_pd(P->idy));
+                                                   _mm256_set1_pd(P->ymin)), vidy);
+    const __m256d hx = _mm256_mul_pd(vh, vidx), hy = _mm256_mul_pd(vh, vidy);
     const __m256d ih = _mm256_div_pd(_mm256_set1_pd(1.0), vh);
     const __m256d ihx = _mm256_mul_pd(ih, _mm256_set1_pd(P->dx));
     const __m256d ihy = _mm256_mul_pd(ih, _mm256_set1_pd(P->dy));
