@@ -12,7 +12,7 @@
  * Lengths inside the kernel code are in units of h; positions relative to the plane in pixels,
  * in double (float32 inputs near 1e6 keep their sub-pixel offsets: Python converts to double).
  */
-#define _DEFAULT_SOURCE   /* madvise(MADV_HUGEPAGE) */
+#define _DEFAULT_SOURCE   /* mmap's MAP_ANONYMOUS, MAP_POPULATE */
 #include <math.h>
 #include <omp.h>
 #include <pthread.h>
@@ -732,24 +732,52 @@ deposit_small(double *restrict q, int64_t nx, const double *restrict w, const in
     }
 }
 
-/* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4, ncol
- * <= 4 NG and nrow <= ROW_CHUNK: the same operations in the same order (so the same weights and the
- * same S, to the bit), with the column factors held in registers and the column loops fixed at
+/* E at the pixel edges first + min(c_l, cmax) (lanes l < nl of c = c0 + {0, 1, 2, 3}; one axis,
+ * RP = 4): Ev[l] (ranks in lanes). The arithmetic of sep_corners_k, so the same bits. */
+static inline __attribute__((always_inline)) void
+corners4(const double *restrict E, int N, int64_t first, int64_t c0, int64_t cmax, double p,
+         double ih, const int nl, __m256d *Ev)
+{
+    const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
+                  top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd();
+    __m256d c = _mm256_add_pd(_mm256_set1_pd((double)c0), _mm256_set_pd(3.0, 2.0, 1.0, 0.0));
+    __m256d e = _mm256_add_pd(_mm256_min_pd(c, _mm256_set1_pd((double)cmax)),
+                              _mm256_set1_pd((double)first));   /* integers: exact */
+    __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, _mm256_set1_pd(p)),
+                                                          _mm256_set1_pd(ih)), one), half);
+    a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
+    __m128i k = _mm256_cvttpd_epi32(a);
+    __m256d fr = _mm256_sub_pd(a, _mm256_cvtepi32_pd(k));
+    k = _mm_slli_epi32(k, 3);                                   /* 2 RP doubles per corner */
+#define CORNER(l, imm)                                                                      \
+    if (nl > l) {                                                                          \
+        const double *row = E + _mm_extract_epi32(k, l);                                   \
+        Ev[l] = _mm256_fmadd_pd(_mm256_permute4x64_pd(fr, imm), _mm256_loadu_pd(row + 4),   \
+                                _mm256_loadu_pd(row));                                     \
+    }
+    CORNER(0, 0x00) CORNER(1, 0x55) CORNER(2, 0xAA) CORNER(3, 0xFF)
+#undef CORNER
+}
+
+/* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4 and
+ * ncol <= 4 NG: the same operations in the same order (so the same weights and the same S, to the
+ * bit), with the edge values and column factors held in registers and the column loops fixed at
  * compile time. Weights go to w (stride 4 NG); returns their sum S. */
 static inline __attribute__((always_inline)) double
 table_small_k(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
-              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w, double *restrict Ec)
+              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w)
 {
-    __m256d A[4][4];                               /* [group][r]: 4 columns' factor r */
-    sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->px, f->ihx, Ec);
-    for (int64_t c = ncol + 1; c <= 4 * NG; c++)   /* padding columns: zero width */
-        _mm256_storeu_pd(Ec + c * 4, _mm256_loadu_pd(Ec + ncol * 4));
+    const double *E = T->E;
+    const int N = T->size;
+    __m256d Ec[4 * 4 + 4], A[4][4];                /* column edges; [group][r]: factor r */
+    for (int g = 0; g < NG; g++)                   /* edges past ncol: the edge ncol again */
+        corners4(E, N, ca, 4 * g, ncol, f->px, f->ihx, 4, Ec + 4 * g);
+    corners4(E, N, ca, 4 * NG, ncol, f->px, f->ihx, 1, Ec + 4 * NG);
     for (int g = 0; g < NG; g++) {
-        const double *e = Ec + 16 * g;
-        __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(e + 4), _mm256_loadu_pd(e));
-        __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(e + 8), _mm256_loadu_pd(e + 4));
-        __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(e + 12), _mm256_loadu_pd(e + 8));
-        __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(e + 16), _mm256_loadu_pd(e + 12));
+        __m256d d0 = _mm256_sub_pd(Ec[4 * g + 1], Ec[4 * g]);
+        __m256d d1 = _mm256_sub_pd(Ec[4 * g + 2], Ec[4 * g + 1]);
+        __m256d d2 = _mm256_sub_pd(Ec[4 * g + 3], Ec[4 * g + 2]);
+        __m256d d3 = _mm256_sub_pd(Ec[4 * g + 4], Ec[4 * g + 3]);
         __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
         __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
         A[g][0] = _mm256_permute2f128_pd(t0, t2, 0x20);
@@ -757,25 +785,27 @@ table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
         A[g][2] = _mm256_permute2f128_pd(t0, t2, 0x31);
         A[g][3] = _mm256_permute2f128_pd(t1, t3, 0x31);
     }
-    sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->py, f->ihy, Ec);
     const __m256d lam = _mm256_loadu_pd(T->lam), zero = _mm256_setzero_pd();
-    __m256d s4 = zero, lo = _mm256_loadu_pd(Ec);
-    for (int64_t j = 0; j < nrow; j++, w += 4 * NG) {
-        __m256d hi = _mm256_loadu_pd(Ec + (j + 1) * 4);
-        __m256d b = _mm256_mul_pd(lam, _mm256_sub_pd(hi, lo)), bs[4], rs = zero;
-        lo = hi;
-        bs[0] = _mm256_permute4x64_pd(b, 0x00);
-        bs[1] = _mm256_permute4x64_pd(b, 0x55);
-        bs[2] = _mm256_permute4x64_pd(b, 0xAA);
-        bs[3] = _mm256_permute4x64_pd(b, 0xFF);
-        for (int g = 0; g < NG; g++) {
-            __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
-            for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
-            a0 = _mm256_max_pd(a0, zero);
-            _mm256_storeu_pd(w + 4 * g, a0);
-            rs = _mm256_add_pd(rs, a0);
+    __m256d s4 = zero, lo, Er[4];
+    corners4(E, N, ra, 0, nrow, f->py, f->ihy, 1, &lo);
+    for (int64_t jb = 0; jb < nrow; jb += 4) {
+        corners4(E, N, ra, jb + 1, nrow, f->py, f->ihy, 4, Er);
+        for (int l = 0; l < 4 && jb + l < nrow; l++, w += 4 * NG) {
+            __m256d b = _mm256_mul_pd(lam, _mm256_sub_pd(Er[l], lo)), bs[4], rs = zero;
+            lo = Er[l];
+            bs[0] = _mm256_permute4x64_pd(b, 0x00);
+            bs[1] = _mm256_permute4x64_pd(b, 0x55);
+            bs[2] = _mm256_permute4x64_pd(b, 0xAA);
+            bs[3] = _mm256_permute4x64_pd(b, 0xFF);
+            for (int g = 0; g < NG; g++) {
+                __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
+                for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
+                a0 = _mm256_max_pd(a0, zero);
+                _mm256_storeu_pd(w + 4 * g, a0);
+                rs = _mm256_add_pd(rs, a0);
+            }
+            s4 = _mm256_add_pd(s4, rs);
         }
-        s4 = _mm256_add_pd(s4, rs);
     }
     double S[4];
     _mm256_storeu_pd(S, s4);
@@ -789,7 +819,7 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
                  double *mass, double **acc, int64_t off, int64_t nx, int nfields,
                  const double *wa, const double *const *fields, int64_t i)
 {
-    double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w, s->Ec);
+    double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w);
     if (!mass) return S;
     if (norm) wm *= table_scale(fraction_inside(f), S);
     deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm);
@@ -971,26 +1001,40 @@ int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *
     return code;
 }
 
-/* A large scratch array on transparent huge pages where the system offers them on request:
- * tens of MB written once per call, where 4 KiB page faults would cost more than the writes. */
+/* A large array (scratch, or output maps through gaepsi_buffer_get), its pages mapped and zeroed
+ * by the kernel in one go (MAP_POPULATE) rather than fault by fault as it is first written: on
+ * this project's VM, faulting 128 MB in costs 0.08 s in 4 KiB pages and 0.43 s in transparent
+ * huge pages, populating it 0.06 s. The mapping's size is kept in the page before the array. */
+#define BIG_HEAD ((size_t)4096)
+#ifndef MAP_POPULATE
+#define MAP_POPULATE 0
+#endif
 static void *big_alloc(size_t bytes)
 {
-    const size_t align = (size_t)1 << 21;
-    size_t size = (bytes + align - 1) / align * align;
-    void *p = NULL;
-    if (posix_memalign(&p, align, size ? size : align)) return NULL;
-#if defined(MADV_HUGEPAGE)
-    madvise(p, size, MADV_HUGEPAGE);      /* advice only: failure changes nothing */
-#endif
-    return p;
+    size_t size = ((bytes ? bytes : 1) + BIG_HEAD + 4095) / 4096 * 4096;
+    char *p = mmap(NULL, size, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS | MAP_POPULATE,
+                   -1, 0);
+    if (p == MAP_FAILED) return NULL;
+    *(size_t *)p = size;
+    return p + BIG_HEAD;
+}
+
+static void big_free(void *q)
+{
+    if (!q) return;
+    char *p = (char *)q - BIG_HEAD;
+    munmap(p, *(size_t *)p);
 }
 
 /* Scratch arrays kept for the process between calls: fresh pages cost the kernel's zeroing of
  * them (half the binning time of a fresh 4096² frame in a profile), reused ones do not. A few
- * slots of at most POOL_KEEP bytes each; a bigger request, or one with every slot busy, is
- * allocated and freed as usual. Contents are never read before being written. */
-#define POOL_SLOTS 4
+ * slots of at most POOL_KEEP bytes each, POOL_TOTAL in all; a bigger request, or one with every
+ * slot busy, is allocated and freed as usual. Contents are never read before being written. The
+ * output maps of pipeline/raster.py come from the same pool (gaepsi_buffer_get): a process that
+ * renders frame after frame reuses the pages of the maps it has dropped. */
+#define POOL_SLOTS 8
 #define POOL_KEEP ((size_t)1 << 29)
+#define POOL_TOTAL ((size_t)1 << 31)
 static struct { void *p; size_t size; int busy; } pool[POOL_SLOTS];
 static pthread_mutex_t pool_lock = PTHREAD_MUTEX_INITIALIZER;
 
@@ -1000,6 +1044,8 @@ static void *pool_get(size_t bytes)
     bytes = bytes ? bytes : 1;             /* an empty slot (size 0) never fits */
     pthread_mutex_lock(&pool_lock);
     int pick = -1;
+    size_t pooled = 0;
+    for (int s = 0; s < POOL_SLOTS; s++) pooled += pool[s].size;
     for (int s = 0; s < POOL_SLOTS; s++)      /* the smallest free slot that fits, else any free */
         if (!pool[s].busy && (pick < 0 ||
             (pool[s].size >= bytes && (pool[pick].size < bytes || pool[s].size < pool[pick].size))))
@@ -1007,8 +1053,8 @@ static void *pool_get(size_t bytes)
     if (pick >= 0 && pool[pick].size >= bytes) {
         out = pool[pick].p;
         pool[pick].busy = 1;
-    } else if (pick >= 0 && bytes <= POOL_KEEP) {
-        free(pool[pick].p);
+    } else if (pick >= 0 && bytes <= POOL_KEEP && pooled - pool[pick].size + bytes <= POOL_TOTAL) {
+        big_free(pool[pick].p);
         pool[pick].p = out = big_alloc(bytes);
         pool[pick].size = out ? bytes : 0;
         pool[pick].busy = out != NULL;
@@ -1025,7 +1071,7 @@ static void pool_put(void *p)
     while (s < POOL_SLOTS && pool[s].p != p) s++;
     if (s < POOL_SLOTS) pool[s].busy = 0;
     pthread_mutex_unlock(&pool_lock);
-    if (s == POOL_SLOTS) free(p);
+    if (s == POOL_SLOTS) big_free(p);
 }
 
 /* Prepass of particle i (layout step 1): wm[i] = m_i * scale_i (0 when it misses the window or
@@ -1127,6 +1173,9 @@ static inline int prepass4(const plane *P, const double *x, const double *y, con
     return done;
 }
 #endif
+
+void *gaepsi_buffer_get(size_t bytes) { return pool_get(bytes); }
+void gaepsi_buffer_put(void *p) { pool_put(p); }
 
 /* The body of gaepsi_rasterize once the plane (and its table) is set up. */
 static int raster_plane(const plane *pl, int64_t n, const double *x, const double *y,

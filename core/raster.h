@@ -45,6 +45,12 @@ int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *
                      int64_t j0, int64_t j1, const gaepsi_raster_params *params, int threads,
                      double *mass, double **means, int64_t *contributions);
 
+/* A buffer of at least bytes bytes (page aligned; NULL when out of memory) for output maps, and
+ * its release: freed buffers are kept for reuse by the process, up to a few of at most 512 MiB
+ * and 2 GiB in all, so that its next maps need no fresh pages (pipeline/_core.py: empty). */
+void *gaepsi_buffer_get(size_t bytes);
+void gaepsi_buffer_put(void *p);
+
 /* The render's tile, rows x columns of the window (for tests that place particles across tile
  * edges; results never depend on it). */
 void gaepsi_raster_tile(int64_t *rows, int64_t *cols);

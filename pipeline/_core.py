@@ -18,6 +18,7 @@ import re
 from pathlib import Path
 
 import cffi
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 CORE_DIR = ROOT / "core"
@@ -67,6 +68,19 @@ def check(code: int, what: str) -> None:
 def ptr(array, ctype: str):
     """A cffi pointer to a C-contiguous numpy array's data (the array must outlive the call)."""
     return ffi.cast(ctype, ffi.from_buffer(array))
+
+
+def empty(shape) -> np.ndarray:
+    """An uninitialised float64 array of ``shape`` for the core to fill, on memory that the
+    process reuses once the array and its views are gone (gaepsi_buffer_get in core/raster.h):
+    the next frame's maps then cost no fresh pages, which the kernel would zero first."""
+    count = int(np.prod(shape, dtype=np.int64))
+    nbytes = max(count, 1) * 8
+    raw = lib().gaepsi_buffer_get(nbytes)
+    if raw == ffi.NULL:
+        raise MemoryError(f"cannot allocate {nbytes} bytes for a {tuple(shape)} map")
+    buf = ffi.gc(raw, lib().gaepsi_buffer_put, size=nbytes)
+    return np.frombuffer(ffi.buffer(buf, nbytes), dtype=np.float64, count=count).reshape(shape)
 
 
 def default_threads() -> int:

@@ -172,8 +172,8 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
 
     lib, ffi = _core.lib(), _core.ffi
     out_rows = j1 - j0
-    mass = np.empty((out_rows, nx), dtype=np.float64)
-    means = {name: np.empty((out_rows, nx), dtype=np.float64) for name in field_arrays}
+    mass = _core.empty((out_rows, nx))
+    means = {name: _core.empty((out_rows, nx)) for name in field_arrays}
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
