@@ -732,52 +732,24 @@ deposit_small(double *restrict q, int64_t nx, const double *restrict w, const in
     }
 }
 
-/* E at the pixel edges first + min(c_l, cmax) (lanes l < nl of c = c0 + {0, 1, 2, 3}; one axis,
- * RP = 4): Ev[l] (ranks in lanes). The arithmetic of sep_corners_k, so the same bits. */
-static inline __attribute__((always_inline)) void
-corners4(const double *restrict E, int N, int64_t first, int64_t c0, int64_t cmax, double p,
-         double ih, const int nl, __m256d *Ev)
-{
-    const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
-                  top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd();
-    __m256d c = _mm256_add_pd(_mm256_set1_pd((double)c0), _mm256_set_pd(3.0, 2.0, 1.0, 0.0));
-    __m256d e = _mm256_add_pd(_mm256_min_pd(c, _mm256_set1_pd((double)cmax)),
-                              _mm256_set1_pd((double)first));   /* integers: exact */
-    __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, _mm256_set1_pd(p)),
-                                                          _mm256_set1_pd(ih)), one), half);
-    a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
-    __m128i k = _mm256_cvttpd_epi32(a);
-    __m256d fr = _mm256_sub_pd(a, _mm256_cvtepi32_pd(k));
-    k = _mm_slli_epi32(k, 3);                                   /* 2 RP doubles per corner */
-#define CORNER(l, imm)                                                                      \
-    if (nl > l) {                                                                          \
-        const double *row = E + _mm_extract_epi32(k, l);                                   \
-        Ev[l] = _mm256_fmadd_pd(_mm256_permute4x64_pd(fr, imm), _mm256_loadu_pd(row + 4),   \
-                                _mm256_loadu_pd(row));                                     \
-    }
-    CORNER(0, 0x00) CORNER(1, 0x55) CORNER(2, 0xAA) CORNER(3, 0xFF)
-#undef CORNER
-}
-
-/* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4 and
- * ncol <= 4 NG: the same operations in the same order (so the same weights and the same S, to the
- * bit), with the edge values and column factors held in registers and the column loops fixed at
+/* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4, ncol
+ * <= 4 NG and nrow <= ROW_CHUNK: the same operations in the same order (so the same weights and the
+ * same S, to the bit), with the column factors held in registers and the column loops fixed at
  * compile time. Weights go to w (stride 4 NG); returns their sum S. */
 static inline __attribute__((always_inline)) double
 table_small_k(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
-              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w)
+              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w, double *restrict Ec)
 {
-    const double *E = T->E;
-    const int N = T->size;
-    __m256d Ec[4 * 4 + 4], A[4][4];                /* column edges; [group][r]: factor r */
-    for (int g = 0; g < NG; g++)                   /* edges past ncol: the edge ncol again */
-        corners4(E, N, ca, 4 * g, ncol, f->px, f->ihx, 4, Ec + 4 * g);
-    corners4(E, N, ca, 4 * NG, ncol, f->px, f->ihx, 1, Ec + 4 * NG);
+    __m256d A[4][4];                               /* [group][r]: 4 columns' factor r */
+    sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->px, f->ihx, Ec);
+    for (int64_t c = ncol + 1; c <= 4 * NG; c++)   /* padding columns: zero width */
+        _mm256_storeu_pd(Ec + c * 4, _mm256_loadu_pd(Ec + ncol * 4));
     for (int g = 0; g < NG; g++) {
-        __m256d d0 = _mm256_sub_pd(Ec[4 * g + 1], Ec[4 * g]);
-        __m256d d1 = _mm256_sub_pd(Ec[4 * g + 2], Ec[4 * g + 1]);
-        __m256d d2 = _mm256_sub_pd(Ec[4 * g + 3], Ec[4 * g + 2]);
-        __m256d d3 = _mm256_sub_pd(Ec[4 * g + 4], Ec[4 * g + 3]);
+        const double *e = Ec + 16 * g;
+        __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(e + 4), _mm256_loadu_pd(e));
+        __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(e + 8), _mm256_loadu_pd(e + 4));
+        __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(e + 12), _mm256_loadu_pd(e + 8));
+        __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(e + 16), _mm256_loadu_pd(e + 12));
         __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
         __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
         A[g][0] = _mm256_permute2f128_pd(t0, t2, 0x20);
@@ -785,27 +757,25 @@ table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
         A[g][2] = _mm256_permute2f128_pd(t0, t2, 0x31);
         A[g][3] = _mm256_permute2f128_pd(t1, t3, 0x31);
     }
+    sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->py, f->ihy, Ec);
     const __m256d lam = _mm256_loadu_pd(T->lam), zero = _mm256_setzero_pd();
-    __m256d s4 = zero, lo, Er[4];
-    corners4(E, N, ra, 0, nrow, f->py, f->ihy, 1, &lo);
-    for (int64_t jb = 0; jb < nrow; jb += 4) {
-        corners4(E, N, ra, jb + 1, nrow, f->py, f->ihy, 4, Er);
-        for (int l = 0; l < 4 && jb + l < nrow; l++, w += 4 * NG) {
-            __m256d b = _mm256_mul_pd(lam, _mm256_sub_pd(Er[l], lo)), bs[4], rs = zero;
-            lo = Er[l];
-            bs[0] = _mm256_permute4x64_pd(b, 0x00);
-            bs[1] = _mm256_permute4x64_pd(b, 0x55);
-            bs[2] = _mm256_permute4x64_pd(b, 0xAA);
-            bs[3] = _mm256_permute4x64_pd(b, 0xFF);
-            for (int g = 0; g < NG; g++) {
-                __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
-                for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
-                a0 = _mm256_max_pd(a0, zero);
-                _mm256_storeu_pd(w + 4 * g, a0);
-                rs = _mm256_add_pd(rs, a0);
-            }
-            s4 = _mm256_add_pd(s4, rs);
+    __m256d s4 = zero, lo = _mm256_loadu_pd(Ec);
+    for (int64_t j = 0; j < nrow; j++, w += 4 * NG) {
+        __m256d hi = _mm256_loadu_pd(Ec + (j + 1) * 4);
+        __m256d b = _mm256_mul_pd(lam, _mm256_sub_pd(hi, lo)), bs[4], rs = zero;
+        lo = hi;
+        bs[0] = _mm256_permute4x64_pd(b, 0x00);
+        bs[1] = _mm256_permute4x64_pd(b, 0x55);
+        bs[2] = _mm256_permute4x64_pd(b, 0xAA);
+        bs[3] = _mm256_permute4x64_pd(b, 0xFF);
+        for (int g = 0; g < NG; g++) {
+            __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
+            for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
+            a0 = _mm256_max_pd(a0, zero);
+            _mm256_storeu_pd(w + 4 * g, a0);
+            rs = _mm256_add_pd(rs, a0);
         }
+        s4 = _mm256_add_pd(s4, rs);
     }
     double S[4];
     _mm256_storeu_pd(S, s4);
@@ -819,7 +789,7 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
                  double *mass, double **acc, int64_t off, int64_t nx, int nfields,
                  const double *wa, const double *const *fields, int64_t i)
 {
-    double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w);
+    double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w, s->Ec);
     if (!mass) return S;
     if (norm) wm *= table_scale(fraction_inside(f), S);
     deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm);
