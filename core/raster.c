@@ -714,12 +714,21 @@ static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S 
 
 #if defined(__AVX2__)
 /* q[j nx + c] += s * w[j 4NG + c] (fused), c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit()
- * with the column loop fixed at compile time (same operations, same bits). */
+ * with the column loop fixed at compile time (same operations, same bits). With plain, the last
+ * block of 4 is not masked: the caller owns q's columns up to 4 NG, w is +0 past ncol and s is
+ * finite, so those pixels receive exactly +-0 and keep their bits. */
 static inline __attribute__((always_inline)) void
 deposit_small(double *restrict q, int64_t nx, const double *restrict w, const int NG,
-              int64_t nrow, int64_t ncol, double s)
+              int64_t nrow, int64_t ncol, double s, int plain)
 {
     const __m256d vs = _mm256_set1_pd(s);
+    if (plain) {
+        for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG)
+            for (int g = 0; g < NG; g++)
+                _mm256_storeu_pd(q + 4 * g, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * g),
+                                                            _mm256_loadu_pd(q + 4 * g)));
+        return;
+    }
     const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(ncol - 4 * (NG - 1)),
                                             _mm256_set_epi64x(3, 2, 1, 0));
     for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG) {
@@ -787,26 +796,30 @@ static inline __attribute__((always_inline)) double
 table_small_case(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
                  int64_t nrow, int64_t ca, int64_t ncol, scratch *s, int norm, double wm,
                  double *mass, double **acc, int64_t off, int64_t nx, int nfields,
-                 const double *wa, const double *const *fields, int64_t i)
+                 const double *wa, const double *const *fields, int64_t i, int64_t room)
 {
     double S = table_small_k(T, R, NG, f, ra, nrow, ca, ncol, s->w, s->Ec);
     if (!mass) return S;
     if (norm) wm *= table_scale(fraction_inside(f), S);
-    deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm);
-    for (int q = 0; q < nfields; q++)
-        deposit_small(acc[q] + off, nx, s->w, NG, nrow, ncol, norm ? wm * fields[q][i] : wa[q]);
+    const int plain = room >= 4 * NG;
+    deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm, plain && isfinite(wm));
+    for (int q = 0; q < nfields; q++) {
+        double sq = norm ? wm * fields[q][i] : wa[q];
+        deposit_small(acc[q] + off, nx, s->w, NG, nrow, ncol, sq, plain && isfinite(sq));
+    }
     return S;
 }
 
 /* Table weights on pixels [ca, cb] x [ra, rb] by table_small_k where the table's rank and the
  * width allow (*done = 0 otherwise): returns their sum S; with mass, deposits them at offset off of
  * the window, with wm and wa[k] or, when norm (the range is the particle's whole footprint, inside
- * one tile), with wm' = wm fe / S and wm' A_k = wm' fields[k][i]. */
+ * one tile), with wm' = wm fe / S and wm' A_k = wm' fields[k][i]. room: the columns from ca on
+ * that the caller owns (0 when unknown). */
 static inline __attribute__((always_inline)) double
 table_small(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
                           int64_t ca, int64_t cb, scratch *s, int norm, double wm, double *mass,
                           double **acc, int64_t off, int64_t nx, int nfields, const double *wa,
-                          const double *const *fields, int64_t i, int *done)
+                          const double *const *fields, int64_t i, int64_t room, int *done)
 {
     int64_t ncol = cb - ca + 1, nrow = rb - ra + 1;
     *done = ncol <= 16 && nrow <= ROW_CHUNK && T->rp == 4 && (T->rank == 4 || T->rank == 2);
@@ -815,7 +828,7 @@ table_small(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
 #define SMALL_CASE(r, g) \
     if (T->rank == r && ng == g) \
         return table_small_case(T, r, g, f, ra, nrow, ca, ncol, s, norm, wm, mass, acc, off, nx, \
-                                nfields, wa, fields, i);
+                                nfields, wa, fields, i, room);
     SMALL_CASE(4, 1) SMALL_CASE(4, 2) SMALL_CASE(4, 3) SMALL_CASE(4, 4)
     SMALL_CASE(2, 1) SMALL_CASE(2, 2) SMALL_CASE(2, 3) SMALL_CASE(2, 4)
 #undef SMALL_CASE
@@ -833,7 +846,7 @@ static double table_range(const sep_table *T, const footprint *f, int64_t ra, in
 #if defined(__AVX2__)
     int done;
     double S = table_small(T, f, ra, rb, ca, cb, s, 0, wm, mass, acc, (ra - j0) * nx + ca, nx,
-                           nfields, wa, NULL, 0, &done);
+                           nfields, wa, NULL, 0, 0, &done);
     if (done) return S;
 #endif
     switch (T->rank) {
@@ -1294,7 +1307,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
 #if defined(__AVX2__)
                     int done;
                     table_small(&P.T, &f, ra, rb, ca, cb, &s, 1, p->wm, mass, means,
-                                (ra - j0) * nx + ca, nx, nfields, NULL, fields, i, &done);
+                                (ra - j0) * nx + ca, nx, nfields, NULL, fields, i, ch - ca, &done);
                     if (done) continue;
 #endif
                     double S = table_footprint(&P.T, &f, &s, 1);
