@@ -14,6 +14,7 @@
 #define GAEPSI_OK        0
 #define GAEPSI_EINVAL   -1   /* bad argument (the Python side names it) */
 #define GAEPSI_ENOMEM   -2   /* allocation failed */
+#define GAEPSI_EINPUT   -3   /* an input array holds a value out of range (Python names it) */
 
 #if defined(__GNUC__)
 #define GAEPSI_RESTRICT __restrict__

@@ -13,6 +13,7 @@
  * in double (float32 inputs near 1e6 keep their sub-pixel offsets: Python converts to double).
  */
 #define _DEFAULT_SOURCE   /* mmap's MAP_ANONYMOUS, MAP_POPULATE */
+#include <float.h>
 #include <math.h>
 #include <omp.h>
 #include <pthread.h>
@@ -1059,15 +1060,20 @@ static void pool_put(void *p)
 
 /* Prepass of particle i (layout step 1): wm[i] = m_i * scale_i (0 when it misses the window or
  * has no mass), tile[i] = the one tile it touches (-1: none, -2: several), and its tiles' counts
- * in my. */
+ * in my. A particle whose x, y, h or m is not finite, h <= 0 or m < 0 sets *bad (when unset). */
 static inline void prepass_one(const plane *P, const double *x, const double *y, const double *h,
                                const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
-                               double *wm, int32_t *tile, int64_t *my, scratch *s)
+                               double *wm, int32_t *tile, int64_t *my, scratch *s, int64_t *bad)
 {
     footprint f;
     tile_span ts;
     wm[i] = 0.0;
     tile[i] = -1;
+    if (!(isfinite(x[i]) && isfinite(y[i]) && h[i] > 0.0 && isfinite(h[i]) && m[i] >= 0.0 &&
+          isfinite(m[i]))) {
+        if (*bad < 0) *bad = i;        /* the chunk's first: particles come in order */
+        return;
+    }
     if (m[i] > 0.0 && make_footprint(P, x[i], y[i], h[i], &f) && footprint_tiles(&f, j0, j1, &ts)) {
         if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
         else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(P, &f, s);
@@ -1093,8 +1099,9 @@ static inline void prepass_one(const plane *P, const double *x, const double *y,
 #if defined(__AVX2__)
 /* prepass_one for particles i..i+3 at once, for the common case only: a table particle with mass
  * whose footprint lies inside the plane (fraction 1, computed as fraction_inside does) and inside
- * one tile of the window. Returns the lanes done (bit l: particle i + l); the caller gives the
- * others to prepass_one. Needs !exact, nx and ny < 2^30 and at most INT32_MAX tiles. */
+ * one tile of the window (finite, h > 0, m > 0 follow). Returns the lanes done (bit l: particle
+ * i + l); the caller gives the others to prepass_one. Needs !exact, nx and ny < 2^30 and at most
+ * INT32_MAX tiles. */
 static inline int prepass4(const plane *P, const double *x, const double *y, const double *h,
                            const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
                            double *wm, int32_t *tile, int64_t *my)
@@ -1118,7 +1125,9 @@ static inline int prepass4(const plane *P, const double *x, const double *y, con
     ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(C, zero, _CMP_GT_OQ),
                                          _mm256_cmp_pd(D, _mm256_set1_pd((double)P->ny),
                                                        _CMP_LT_OQ)));
-    ok = _mm256_and_pd(ok, _mm256_cmp_pd(vm, zero, _CMP_GT_OQ));
+    ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(vm, zero, _CMP_GT_OQ),
+                                         _mm256_cmp_pd(vh, zero, _CMP_GT_OQ)));
+    ok = _mm256_and_pd(ok, _mm256_cmp_pd(vm, _mm256_set1_pd(DBL_MAX), _CMP_LE_OQ));   /* finite */
     ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_min_pd(hx, hy), _mm256_set1_pd(P->large),
                                          _CMP_LE_OQ));
     if (!_mm256_movemask_pd(ok)) return 0;
@@ -1198,6 +1207,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
      * each holds copies of the particles touching it, in particle order (so that the render reads
      * them sequentially whatever the input order), chunk t's at its offset within each tile. */
     int failed = 0;
+    int64_t first_bad = -1;
     entry *list = NULL;
     int nchunks = 1;
     const int fast4 = !P.exact && nx < (1 << 30) && P.ny < (1 << 30) && ntiles <= INT32_MAX;
@@ -1210,6 +1220,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
         footprint f;
         tile_span ts;
         scratch s;
+        int64_t bad = -1;
         if (!scratch_alloc(&s, nx, P.T.rp, P.gpts, 1)) {
             #pragma omp atomic write
             failed = 1;
@@ -1221,10 +1232,16 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                     int done = prepass4(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my);
                     for (int l = 0; l < 4; l++)
                         if (!(done >> l & 1))
-                            prepass_one(&P, x, y, h, m, i + l, j0, j1, ntc, wm, tile, my, &s);
+                            prepass_one(&P, x, y, h, m, i + l, j0, j1, ntc, wm, tile, my, &s,
+                                        &bad);
                 }
 #endif
-            for (; i < b; i++) prepass_one(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my, &s);
+            for (; i < b; i++)
+                prepass_one(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my, &s, &bad);
+        }
+        if (bad >= 0) {
+            #pragma omp critical
+            if (first_bad < 0 || bad < first_bad) first_bad = bad;
         }
         scratch_free(&s);
         #pragma omp barrier
@@ -1240,7 +1257,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 }
             }
             start[ntiles] = total;
-            if (!failed) list = pool_get(sizeof(entry) * (size_t)total);
+            if (!failed && first_bad < 0) list = pool_get(sizeof(entry) * (size_t)total);
             if (!list) failed = 1;
         }
         if (!failed)
@@ -1259,7 +1276,11 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     free(cnt);
     pool_put(wm);
     pool_put(tile);
-    if (failed) { pool_put(list); free(start); return GAEPSI_ENOMEM; }
+    if (failed) {
+        pool_put(list);
+        free(start);
+        return first_bad >= 0 ? GAEPSI_EINPUT : GAEPSI_ENOMEM;
+    }
 
     /* 3. render: each tile's pixels belong to one thread; particles in order within it */
     int64_t total = 0;

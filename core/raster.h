@@ -38,7 +38,9 @@ typedef struct {
  * field arrays fields[k][i]) onto rows [j0, j1) of the ny x nx plane with origin (xmin, ymin) and
  * pixel size (dx, dy). Writes mass[(j - j0) * nx + i] (zeroed first) and, for each field,
  * means[k][...] = mass-weighted mean (NaN where the mass is 0). *contributions (may be NULL)
- * receives the number of particle-pixel pairs visited. Returns 0 or GAEPSI_EINVAL/GAEPSI_ENOMEM. */
+ * receives the number of particle-pixel pairs visited. Returns 0, GAEPSI_EINVAL/GAEPSI_ENOMEM, or
+ * GAEPSI_EINPUT when some particle's x, y, h or m is not finite, h <= 0 or m < 0 (checked in the
+ * prepass, which reads them anyway; nothing is written then). Field values are not checked. */
 int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *h,
                      const double *m, int nfields, const double *const *fields,
                      int64_t nx, int64_t ny, double xmin, double ymin, double dx, double dy,

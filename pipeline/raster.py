@@ -112,6 +112,19 @@ def _first_bad(name: str, arr, bad, message: str):
         raise InputError(message, where=f"{name}[{k}]", value=float(arr[k]))
 
 
+GAEPSI_EINPUT = -3    # core/common.h
+
+
+def _check_particles(xs, ys, hs, ms):
+    """The first bad particle value, as an InputError naming its array and index (run when the
+    core reports one: its prepass reads every particle anyway, numpy passes would cost ~7 % of a
+    4096² frame)."""
+    for name, arr in (("x", xs), ("y", ys)):
+        _first_bad(name, arr, ~np.isfinite(arr), "position is not finite")
+    _first_bad("h", hs, ~(np.isfinite(hs) & (hs > 0)), "support radius h must be finite and > 0")
+    _first_bad("m", ms, ~(np.isfinite(ms) & (ms >= 0)), "mass must be finite and >= 0")
+
+
 def _check_plane(shape, extent, rows):
     try:
         ny, nx = (int(v) for v in shape)
@@ -155,10 +168,6 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
         raise InputError("at most 2**32 - 1 particles per call: rasterise in chunks and add the "
                          "mass maps", where="x", value=n)
     ys, hs, ms = (_as_float64(name, v, n) for name, v in (("y", y), ("h", h), ("m", m)))
-    for name, arr in (("x", xs), ("y", ys)):
-        _first_bad(name, arr, ~np.isfinite(arr), "position is not finite")
-    _first_bad("h", hs, ~(np.isfinite(hs) & (hs > 0)), "support radius h must be finite and > 0")
-    _first_bad("m", ms, ~(np.isfinite(ms) & (ms >= 0)), "mass must be finite and >= 0")
     field_arrays = {}
     if len(fields or {}) > 64:
         raise InputError("at most 64 fields per call", where="fields", value=len(fields))
@@ -188,6 +197,9 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
         _core.ptr(ms, "double *"), len(field_arrays), ffi.cast("const double *const *", field_ptrs),
         nx, ny, xmin, ymin, dx, dy, j0, j1, params, threads, _core.ptr(mass, "double *"),
         mean_ptrs, count)
+    if code == GAEPSI_EINPUT:             # the core's prepass found a bad particle: name it
+        _check_particles(xs, ys, hs, ms)
+        raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
     _core.check(code, "gaepsi_rasterize")
     if stats is not None:
         stats["contributions"] = int(count[0])

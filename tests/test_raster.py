@@ -345,6 +345,23 @@ def test_bad_values_name_index_and_value(key, index, value, match):
         rasterize(args["x"], args["y"], args["h"], args["m"], (4, 4), (0, 4, 0, 4))
 
 
+@pytest.mark.parametrize("accuracy", ["default", "exact"])
+def test_bad_value_among_many_is_found_by_the_core_prepass(accuracy):
+    """The core checks every particle in its parallel prepass (four at a time on the fast path)
+    and Python names the first bad one; nothing is rendered."""
+    rng = np.random.default_rng(3)
+    n = 10_000
+    x, y = rng.random(n) * 64, rng.random(n) * 64
+    h, m = np.full(n, 1.5), np.ones(n)
+    for key, index, value in (("h", 7777, -1.0), ("h", 4097, 0.0), ("m", 5001, -0.5),
+                              ("y", 9998, np.nan), ("m", 3, np.inf)):
+        args = {"x": x.copy(), "y": y.copy(), "h": h.copy(), "m": m.copy()}
+        args[key][index] = value
+        with pytest.raises(InputError, match=rf"{key}\[{index}\]"):
+            rasterize(args["x"], args["y"], args["h"], args["m"], (64, 64), (0, 64, 0, 64),
+                      accuracy=accuracy, threads=3)
+
+
 def test_bad_shapes_dtypes_extents():
     g = GOOD
     with pytest.raises(InputError, match=r"^h: length 3 differs"):
