@@ -646,6 +646,7 @@ static inline double fraction_inside(const footprint *f)
  * (RP rows), row factors B of ROW_CHUNK rows, edge values Ec, wrows rows of weights w (stride ncol
  * rounded up to 4), the Gauss points' offsets cu, cv. */
 #define ROW_CHUNK 64
+_Static_assert(ROW_CHUNK == 64, "entry.code keeps nrow - 1 in 6 bits");
 typedef struct { double *A, *B, *Ec, *w, *cu, *cv; } scratch;
 
 static int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t wrows)
@@ -926,7 +927,11 @@ static void render_particle(const plane *P, const footprint *f, double wm, const
 #define PREFETCH 16       /* list entries ahead */
 
 typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/columns */
-typedef struct { double px, py, h, wm; uint32_t i; } entry;   /* a particle in a tile's list */
+/* A particle in a tile's list. code: 0, or for a table particle of rank 2 or 4 that lies unclipped
+ * inside one tile, at most 16 columns and ROW_CHUNK rows (prepass4 finds them), its footprint
+ * relative to the tile: 1 | (i0 - column0) << 1 | (k0 - row0) << 10 | (ncol - 1) << 17 |
+ * (nrow - 1) << 21, so that the render needs neither footprint_at nor clipping. */
+typedef struct { double px, py, h, wm; uint32_t i, code; } entry;
 
 /* The tiles of the window [j0, j1) that footprint f touches (0 when none). */
 static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span *t)
@@ -1063,12 +1068,14 @@ static void pool_put(void *p)
  * in my. A particle whose x, y, h or m is not finite, h <= 0 or m < 0 sets *bad (when unset). */
 static inline void prepass_one(const plane *P, const double *x, const double *y, const double *h,
                                const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
-                               double *wm, int32_t *tile, int64_t *my, scratch *s, int64_t *bad)
+                               double *wm, int32_t *tile, uint32_t *code, int64_t *my, scratch *s,
+                               int64_t *bad)
 {
     footprint f;
     tile_span ts;
     wm[i] = 0.0;
     tile[i] = -1;
+    code[i] = 0;
     if (!(isfinite(x[i]) && isfinite(y[i]) && h[i] > 0.0 && isfinite(h[i]) && m[i] >= 0.0 &&
           isfinite(m[i]))) {
         if (*bad < 0) *bad = i;        /* the chunk's first: particles come in order */
@@ -1104,7 +1111,7 @@ static inline void prepass_one(const plane *P, const double *x, const double *y,
  * INT32_MAX tiles. */
 static inline int prepass4(const plane *P, const double *x, const double *y, const double *h,
                            const double *m, int64_t i, int64_t j0, int64_t j1, int64_t ntc,
-                           double *wm, int32_t *tile, int64_t *my)
+                           double *wm, int32_t *tile, uint32_t *code, int64_t *my)
 {
     const __m256d vh = _mm256_loadu_pd(h + i), vm = _mm256_loadu_pd(m + i);
     const __m256d vidx = _mm256_set1_pd(P->idx), vidy = _mm256_set1_pd(P->idy);
@@ -1152,14 +1159,24 @@ static inline int prepass4(const plane *P, const double *x, const double *y, con
     iok = _mm_and_si128(iok, _mm_and_si128(_mm_cmpeq_epi32(r0, r1), _mm_cmpeq_epi32(c0, c1)));
     ok = _mm256_and_pd(ok, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(iok)));
     int done = _mm256_movemask_pd(ok);
-    int rr[4], cc[4];
+    int rr[4], cc[4], a0[4], a1[4], b0[4], b1[4];
     _mm_storeu_si128((__m128i *)rr, r0);
     _mm_storeu_si128((__m128i *)cc, c0);
+    _mm_storeu_si128((__m128i *)a0, i0);
+    _mm_storeu_si128((__m128i *)a1, i1);
+    _mm_storeu_si128((__m128i *)b0, k0);
+    _mm_storeu_si128((__m128i *)b1, k1);
+    const int small = P->T.rp == 4 && (P->T.rank == 2 || P->T.rank == 4);
     for (int l = 0; l < 4; l++)
         if (done >> l & 1) {
             int64_t k = (int64_t)rr[l] * ntc + cc[l];
+            int ncol = a1[l] - a0[l] + 1, nrow = b1[l] - b0[l] + 1;
             wm[i + l] = m[i + l];
             tile[i + l] = (int32_t)k;
+            code[i + l] = small && ncol <= 16 && nrow <= ROW_CHUNK ?
+                1u | (uint32_t)(a0[l] & (TILE_COLS - 1)) << 1 |
+                (uint32_t)((b0[l] - (int)j0) & (TILE_ROWS - 1)) << 10 |
+                (uint32_t)(ncol - 1) << 17 | (uint32_t)(nrow - 1) << 21 : 0u;
             my[k]++;
         }
     return done;
@@ -1194,10 +1211,11 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     const int64_t ntiles = ntr * ntc;
     double *wm = pool_get(sizeof(double) * (size_t)n);
     int32_t *tile = pool_get(sizeof(int32_t) * (size_t)n);
+    uint32_t *code = pool_get(sizeof(uint32_t) * (size_t)n);   /* entry.code, from prepass4 */
     int64_t *cnt = calloc((size_t)threads * (size_t)ntiles + 1, sizeof(int64_t));
     int64_t *start = calloc((size_t)ntiles + 1, sizeof(int64_t));
-    if (!wm || !tile || !cnt || !start) {
-        pool_put(wm); pool_put(tile); free(cnt); free(start);
+    if (!wm || !tile || !code || !cnt || !start) {
+        pool_put(wm); pool_put(tile); pool_put(code); free(cnt); free(start);
         return GAEPSI_ENOMEM;
     }
 
@@ -1229,15 +1247,15 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
 #if defined(__AVX2__)
             if (fast4)                 /* four at a time; the others one by one, below */
                 for (; i + 4 <= b; i += 4) {
-                    int done = prepass4(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my);
+                    int done = prepass4(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, code, my);
                     for (int l = 0; l < 4; l++)
                         if (!(done >> l & 1))
-                            prepass_one(&P, x, y, h, m, i + l, j0, j1, ntc, wm, tile, my, &s,
-                                        &bad);
+                            prepass_one(&P, x, y, h, m, i + l, j0, j1, ntc, wm, tile, code, my,
+                                        &s, &bad);
                 }
 #endif
             for (; i < b; i++)
-                prepass_one(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, my, &s, &bad);
+                prepass_one(&P, x, y, h, m, i, j0, j1, ntc, wm, tile, code, my, &s, &bad);
         }
         if (bad >= 0) {
             #pragma omp critical
@@ -1264,10 +1282,10 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
             for (int64_t i = a; i < b; i++) {
                 if (tile[i] >= 0) {        /* one tile: its position as make_footprint has it */
                     entry q = {(x[i] - P.xmin) * P.idx, (y[i] - P.ymin) * P.idy, h[i], wm[i],
-                               (uint32_t)i};
+                               (uint32_t)i, fast4 ? code[i] : 0u};
                     list[my[tile[i]]++] = q;
                 } else if (tile[i] == -2 && particle_tiles(&P, x, y, h, wm, i, j0, j1, &f, &ts)) {
-                    entry q = {f.px, f.py, h[i], wm[i], (uint32_t)i};
+                    entry q = {f.px, f.py, h[i], wm[i], (uint32_t)i, 0u};
                     for (int64_t r = ts.r0; r <= ts.r1; r++)
                         for (int64_t c = ts.c0; c <= ts.c1; c++) list[my[r * ntc + c]++] = q;
                 }
@@ -1276,6 +1294,7 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
     free(cnt);
     pool_put(wm);
     pool_put(tile);
+    pool_put(code);
     if (failed) {
         pool_put(list);
         free(start);
@@ -1311,6 +1330,31 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 const entry *p = list + e;
                 int64_t i = p->i;
                 footprint f;
+#if defined(__AVX2__)
+                if (p->code) {             /* unclipped, in this tile, table_small's size */
+                    const uint32_t c = p->code;
+                    const double ih = 1.0 / p->h;
+                    f.px = p->px;
+                    f.py = p->py;
+                    f.ihx = ih * P.dx;
+                    f.ihy = ih * P.dy;
+                    f.i0 = cl + (c >> 1 & (TILE_COLS - 1));
+                    f.k0 = lo + (c >> 10 & (TILE_ROWS - 1));
+                    f.i1 = f.i0 + (c >> 17 & 15);
+                    f.k1 = f.k0 + (c >> 21 & (ROW_CHUNK - 1));
+                    int64_t off = (f.k0 - j0) * nx + f.i0;
+                    total += (f.i1 - f.i0 + 1) * (f.k1 - f.k0 + 1);
+                    if (f.i0 == f.i1 && f.k0 == f.k1) {      /* in one pixel: all of it there */
+                        mass[off] += p->wm;
+                        for (int q = 0; q < nfields; q++) means[q][off] += p->wm * fields[q][i];
+                        continue;
+                    }
+                    int done;
+                    table_small(&P.T, &f, f.k0, f.k1, f.i0, f.i1, &s, 1, p->wm, mass, means, off,
+                                nx, nfields, NULL, fields, i, ch - f.i0, &done);
+                    continue;
+                }
+#endif
                 if (!footprint_at(&P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;   /* never */
                 int64_t ra = f.k0 > lo ? f.k0 : lo, rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
                 int64_t ca = f.i0 > cl ? f.i0 : cl, cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
