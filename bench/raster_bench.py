@@ -28,6 +28,7 @@ from pipeline.raster import PRESETS, rasterize  # noqa: E402
 
 TARGET_L1 = {"fast": 1e-2, "default": 1e-3, "fine": 1e-3}   # fine: no target of its own
 TABLE_PRESETS = ("fast", "default", "fine")
+ROUNDS = 6            # speed: rounds over all presets (best of each)
 
 
 def error_curve(sizes):
@@ -97,15 +98,26 @@ def speed(n, side):
                                         threads=t))[1] for t in (1, 2)}
     out["empty_image_cpu_s"] = empty
     print(f"  empty {side}^2 image: {empty[1]:.3f} s CPU (1 thread), {empty[2]:.3f} s (2 threads)")
+    # rounds over every (preset, threads), best of each: a slow phase of the shared machine then
+    # hits all presets alike instead of whichever was running
+    best = {}
+    for rnd in range(ROUNDS):
+        for preset in TABLE_PRESETS + ("exact",):
+            if preset == "exact" and rnd:
+                continue
+            sub = slice(None) if preset != "exact" else slice(0, max(n // 50, 1000))
+            for threads in (1, 2):
+                stats = {}
+                wall, cpu, _ = timed(lambda: rasterize(x[sub], y[sub], h[sub], m[sub], (side, side),
+                                                       (0, side, 0, side), accuracy=preset,
+                                                       threads=threads, stats=stats), repeat=1)
+                key = f"{preset}/{threads}"
+                old = best.get(key)
+                best[key] = (min(wall, old[0]) if old else wall, min(cpu, old[1]) if old else cpu,
+                             stats["contributions"])
     for preset in TABLE_PRESETS + ("exact",):
-        sub = slice(None) if preset != "exact" else slice(0, max(n // 50, 1000))
         for threads in (1, 2):
-            stats = {}
-            wall, cpu, _ = timed(lambda: rasterize(x[sub], y[sub], h[sub], m[sub], (side, side),
-                                                   (0, side, 0, side), accuracy=preset,
-                                                   threads=threads, stats=stats),
-                                 repeat=1 if preset == "exact" else 3)
-            c = stats["contributions"]
+            wall, cpu, c = best[f"{preset}/{threads}"]
             rec = {"contributions": c, "wall_s": wall, "cpu_s": cpu,
                    "per_core_wall": c / wall / threads, "per_core_cpu": c / cpu,
                    "per_core_cpu_net": c / max(cpu - empty[threads], 1e-9)}
@@ -114,6 +126,7 @@ def speed(n, side):
                   f"({cpu:.3f} s CPU): {rec['per_core_wall']:.3g}/s/core wall, "
                   f"{rec['per_core_cpu']:.3g}/s per CPU second "
                   f"({rec['per_core_cpu_net']:.3g} net of the empty image)")
+    out["first_call"] = first_call(n, side)
     stats = {}
     x, y, h, m, fields = realistic_scene(n, side, nfields=2)
     wall, cpu, _ = timed(lambda: rasterize(x, y, h, m, (side, side), (0, side, 0, side),
@@ -137,6 +150,40 @@ def speed(n, side):
               f"particle, {c / cpu:.3g}/s per CPU second ({c / max(cpu - empty[1], 1e-9):.3g} "
               f"net), {cpu / n * 1e9:.0f} ns per particle")
     out["default_by_median_support"] = sweep
+    return out
+
+
+FIRST_CALL = """
+import json, sys, time
+sys.path[:0] = {paths!r}
+from raster_common import realistic_scene
+from pipeline.raster import rasterize
+x, y, h, m, _ = realistic_scene({n}, {side})
+out = []
+for k in range(2):
+    st, w, c = {{}}, time.perf_counter(), time.process_time()
+    rasterize(x, y, h, m, ({side}, {side}), (0, {side}, 0, {side}), threads=1, stats=st)
+    out.append({{"cpu_s": time.process_time() - c, "wall_s": time.perf_counter() - w,
+                "contributions": st["contributions"]}})
+print(json.dumps(out))
+"""
+
+
+def first_call(n, side):
+    """`default`, 1 thread, in a fresh process, as a workflow job renders one frame: the first call
+    builds the factored table (~0.07 s) and maps fresh pages for its output and scratch; the
+    second call reuses them (what every repeat in speed() measures)."""
+    here = Path(__file__).resolve().parent
+    code = FIRST_CALL.format(paths=[str(here.parent), str(here)], n=n, side=side)
+    runs = [json.loads(subprocess.run([sys.executable, "-c", code], check=True, text=True,
+                                      capture_output=True).stdout) for _ in range(3)]
+    best = [min((r[k] for r in runs), key=lambda v: v["cpu_s"]) for k in (0, 1)]
+    out = {}
+    for name, rec in zip(("first", "second"), best):
+        rec["per_core_cpu"] = rec["contributions"] / rec["cpu_s"]
+        out[name] = rec
+        print(f"  default, 1 thread, {name} call in a fresh process (best of 3 processes): "
+              f"{rec['cpu_s']:.3f} s CPU, {rec['per_core_cpu']:.3g}/s per CPU second")
     return out
 
 
@@ -308,9 +355,10 @@ def summary(res) -> str:
     if sp:
         empty = {str(k): v for k, v in sp.get("empty_image_cpu_s", {}).items()}
         lines += [f"Realistic scene: {sp['particles']} particles on {sp['image'][0]}² "
-                  f"({sp['supports']}); contributions / CPU s per core, best of 3; net = less the "
-                  f"CPU time of the same call without particles (allocating and zeroing the image: "
-                  f"{empty.get('1', float('nan')):.3f} s CPU).", "",
+                  f"({sp['supports']}); contributions / CPU s per core, best of {ROUNDS} rounds "
+                  f"over all presets; net = less the CPU time of the same call without particles "
+                  f"(zeroing the image, its pages reused: {empty.get('1', float('nan')):.3f} s "
+                  f"CPU).", "",
                   "| preset | worst L1 (target) | 1 thread | 1 thread, net | 2 threads | "
                   "2 threads, net |", "|---|---|---|---|---|---|"]
         for preset in TABLE_PRESETS + ("exact",):
@@ -323,6 +371,13 @@ def summary(res) -> str:
                           f"{r.get('per_core_cpu_net', float('nan')):.3g}"]
             lines.append(f"| `{preset}` | {l1} | " + " | ".join(cells) + " |")
         lines.append("")
+        fc = sp.get("first_call")
+        if fc:
+            lines += [f"`default`, 1 thread, in a fresh process (a workflow job's one frame): "
+                      f"first call {fc['first']['cpu_s']:.3f} s CPU "
+                      f"({fc['first']['per_core_cpu']:.3g}/s, with the table's construction and "
+                      f"fresh pages), second call {fc['second']['cpu_s']:.3f} s "
+                      f"({fc['second']['per_core_cpu']:.3g}/s).", ""]
         sweep = sp.get("default_by_median_support")
         if sweep:
             lines += ["`default`, 1 thread, the same particles scaled to other median supports: " +
