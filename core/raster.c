@@ -256,15 +256,18 @@ static void orthonormalise(int n, int p, double *Z)
         }
 }
 
-/* Z = M Q for the n x n M and the n x p row-major Q. */
+/* Z = M Q for the n x n M and the n x p row-major Q (each Z[i][j] summed over k in order; the
+ * inner loop runs over j, contiguous, so it vectorises without changing a sum). */
 static void times(int n, int p, const double *M, const double *Q, double *Z)
 {
-    for (int i = 0; i < n; i++)
-        for (int j = 0; j < p; j++) {
-            double acc = 0.0;
-            for (int k = 0; k < n; k++) acc += M[(size_t)i * n + k] * Q[k * p + j];
-            Z[i * p + j] = acc;
+    for (int i = 0; i < n; i++) {
+        double *restrict z = Z + (size_t)i * p;
+        for (int j = 0; j < p; j++) z[j] = 0.0;
+        for (int k = 0; k < n; k++) {
+            const double a = M[(size_t)i * n + k], *restrict q = Q + (size_t)k * p;
+            for (int j = 0; j < p; j++) z[j] += a * q[j];
         }
+    }
 }
 
 /* The R eigenpairs of largest |lambda| of the symmetric n x n matrix M: subspace iteration on
