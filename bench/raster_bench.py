@@ -98,15 +98,16 @@ def speed(n, side):
                                         threads=t))[1] for t in (1, 2)}
     out["empty_image_cpu_s"] = empty
     print(f"  empty {side}^2 image: {empty[1]:.3f} s CPU (1 thread), {empty[2]:.3f} s (2 threads)")
-    # rounds over every (preset, threads), best of each: a slow phase of the shared machine then
-    # hits all presets alike instead of whichever was running
+    # rounds over every preset, best of each: a slow phase of the shared machine then hits all
+    # presets alike instead of whichever was running; one thread count at a time (a call with
+    # one thread right after one with two shares the CPU with the pool's spinning thread)
     best = {}
-    for rnd in range(ROUNDS):
-        for preset in TABLE_PRESETS + ("exact",):
-            if preset == "exact" and rnd:
-                continue
-            sub = slice(None) if preset != "exact" else slice(0, max(n // 50, 1000))
-            for threads in (1, 2):
+    for threads in (1, 2):
+        for rnd in range(ROUNDS):
+            for preset in TABLE_PRESETS + ("exact",):
+                if preset == "exact" and rnd:
+                    continue
+                sub = slice(None) if preset != "exact" else slice(0, max(n // 50, 1000))
                 stats = {}
                 wall, cpu, _ = timed(lambda: rasterize(x[sub], y[sub], h[sub], m[sub], (side, side),
                                                        (0, side, 0, side), accuracy=preset,
