@@ -28,7 +28,7 @@ from pipeline.raster import PRESETS, rasterize  # noqa: E402
 
 TARGET_L1 = {"fast": 1e-2, "default": 1e-3, "fine": 1e-3}   # fine: no target of its own
 TABLE_PRESETS = ("fast", "default", "fine")
-ROUNDS = 6            # speed: rounds over all presets (best of each)
+ROUNDS = 12           # speed: rounds over all presets (best of each)
 
 
 def error_curve(sizes):
@@ -98,12 +98,11 @@ def speed(n, side):
                                         threads=t))[1] for t in (1, 2)}
     out["empty_image_cpu_s"] = empty
     print(f"  empty {side}^2 image: {empty[1]:.3f} s CPU (1 thread), {empty[2]:.3f} s (2 threads)")
-    # rounds over every preset, best of each: a slow phase of the shared machine then hits all
-    # presets alike instead of whichever was running; one thread count at a time (a call with
-    # one thread right after one with two shares the CPU with the pool's spinning thread)
+    # rounds over every preset and both thread counts, best of each: a slow phase of the shared
+    # machine then hits all of them alike instead of whichever was running
     best = {}
-    for threads in (1, 2):
-        for rnd in range(ROUNDS):
+    for rnd in range(ROUNDS):
+        for threads in (1, 2):
             for preset in TABLE_PRESETS + ("exact",):
                 if preset == "exact" and rnd:
                     continue
