@@ -33,10 +33,15 @@ test: venv core sanitize test-setup
 	$(MAKE) test-asan
 test-fast: venv core
 	$(VENV)/bin/pytest -q -ra -m "not slow and not slurm and not browser"
-# The core's tests again against the ASan/UBSan build.
+# The core's tests again against the ASan/UBSan builds: portable (scalar paths), then AVX2
+# (the raster's vector paths; skipped where the CPU lacks AVX2).
 test-asan: venv sanitize
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
 	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_colormap.py tests/test_composite.py tests/test_remap.py -p no:cacheprovider
+	if grep -qw avx2 /proc/cpuinfo; then \
+	  GAEPSI_CORE=asan-v3 ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
+	  $(VENV)/bin/pytest -q -ra tests/test_raster.py -p no:cacheprovider; \
+	else echo "test-asan: no AVX2 on this CPU, the asan-v3 build is not run"; fi
 
 bench: venv core
 	$(PY) bench/run_all.py

@@ -1,7 +1,9 @@
 # The C core: every core/*.c goes into one shared library, loaded by pipeline/_core.py through cffi.
 #   make -C core            -> core/build/libgaepsi.so        (-O3, OpenMP)
-#   make -C core sanitize   -> core/build/asan/libgaepsi.so   (ASan + UBSan, -O1 -g)
-# Select the sanitizer build at run time with GAEPSI_CORE=asan (see pipeline/_core.py).
+#   make -C core sanitize   -> core/build/asan/libgaepsi.so   (ASan + UBSan, -O1 -g, portable:
+#                              the scalar paths) and core/build/asan-v3/libgaepsi.so (the same
+#                              with -march=x86-64-v3: the AVX2 paths)
+# Select a sanitizer build at run time with GAEPSI_CORE=asan or asan-v3 (see pipeline/_core.py).
 # -march=x86-64-v3 (AVX2, Haswell 2013 / Zen 1 on) vectorises the raster table scheme; for an
 # older CPU build with `CFLAGS="-O3 -march=x86-64-v2 -fno-math-errno" make -C core` (scalar
 # path, bit-identical results, ~1.5x slower raster; the sanitizer build is always portable).
@@ -14,10 +16,11 @@ SRC     := $(wildcard *.c)
 HDR     := $(wildcard *.h)
 OBJ     := $(SRC:%.c=build/%.o)
 AOBJ    := $(SRC:%.c=build/asan/%.o)
+VOBJ    := $(SRC:%.c=build/asan-v3/%.o)
 SAN     := -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=undefined
 
 all: build/libgaepsi.so
-sanitize: build/asan/libgaepsi.so
+sanitize: build/asan/libgaepsi.so build/asan-v3/libgaepsi.so
 
 build/%.o: %.c $(HDR) | build
 	$(CC) $(CFLAGS) -c $< -o $@
@@ -29,7 +32,13 @@ build/asan/%.o: %.c $(HDR) | build/asan
 build/asan/libgaepsi.so: $(AOBJ)
 	$(CC) -shared $(SAN) -o $@.tmp $^ $(LDLIBS) && mv $@.tmp $@
 
-build build/asan:
+build/asan-v3/%.o: %.c $(HDR) | build/asan-v3
+	$(CC) -std=c11 -fPIC -fopenmp $(WARN) -D_POSIX_C_SOURCE=200809L -march=x86-64-v3 \
+	  -fno-math-errno $(SAN) -c $< -o $@
+build/asan-v3/libgaepsi.so: $(VOBJ)
+	$(CC) -shared $(SAN) -o $@.tmp $^ $(LDLIBS) && mv $@.tmp $@
+
+build build/asan build/asan-v3:
 	mkdir -p $@
 clean:
 	rm -rf build

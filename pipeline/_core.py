@@ -31,7 +31,8 @@ _lib = None
 def _library_path() -> Path:
     if os.environ.get("GAEPSI_CORE_LIB"):
         return Path(os.environ["GAEPSI_CORE_LIB"])
-    sub = "asan/" if os.environ.get("GAEPSI_CORE") == "asan" else ""
+    build = os.environ.get("GAEPSI_CORE", "")
+    sub = f"{build}/" if build in ("asan", "asan-v3") else ""
     return CORE_DIR / "build" / sub / "libgaepsi.so"
 
 
