@@ -1,11 +1,13 @@
 /* SPH rasterisation (see raster.h for the schemes and the determinism contract).
  *
  * Layout of the work:
- *   1. prepass and tile counts (parallel over contiguous chunks of particles): each particle's
+ *   1. prepass and tile counts (parallel over contiguous chunks of particles; four at a time
+ *      where they are unclipped inside one tile): each particle's checks (GAEPSI_EINPUT), its
  *      footprint in the whole plane, scheme and normalisation -> wm[i] = m_i * scale_i (0 when
  *      it misses the window; m_i for a table particle wholly inside one tile, normalised in the
- *      render), and the number of particles per tile;
- *   2. binning (same chunks, order-preserving): copies of the particles into tiles of the window;
+ *      render), its tile and footprint code, and the number of particles per tile;
+ *   2. binning (same chunks, order-preserving): copies of the particles into tiles of the window
+ *      (entry: position, h, wm, index, code);
  *   3. render (parallel over tiles, each thread owns its tiles' pixels, zeroes them and renders
  *      them): every pixel receives its contributions in particle order; no per-thread image copy;
  *   4. means = accumulated m*A*w / mass (NaN where mass = 0).
