@@ -6,7 +6,8 @@
 # Select a sanitizer build at run time with GAEPSI_CORE=asan or asan-v3 (see pipeline/_core.py).
 # -march=x86-64-v3 (AVX2, Haswell 2013 / Zen 1 on) vectorises the raster table scheme; for an
 # older CPU build with `CFLAGS="-O3 -march=x86-64-v2 -fno-math-errno" make -C core` (scalar
-# path, bit-identical results, ~1.5x slower raster; the sanitizer build is always portable).
+# path, bit-identical results; ~6x slower raster, its fma() being software without FMA units;
+# the portable sanitizer build takes that path, the asan-v3 one the AVX2 paths).
 CC      ?= cc
 WARN    := -Wall -Wextra -Wshadow -Wno-unused-parameter
 CFLAGS  ?= -O3 -march=x86-64-v3 -fno-math-errno

@@ -430,6 +430,25 @@ sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int6
 #endif
 }
 
+#if defined(__AVX2__)
+/* Four columns' factors from the edge values of their five edges (e: edge 0, factor r; stride:
+ * doubles from one edge to the next), transposed: out[q] = factor r + q of the four columns. */
+static inline __attribute__((always_inline)) void
+column_block(const double *e, const int stride, __m256d out[4])
+{
+#define EC(q) _mm256_loadu_pd(e + (q) * stride)
+    __m256d d0 = _mm256_sub_pd(EC(1), EC(0)), d1 = _mm256_sub_pd(EC(2), EC(1));
+    __m256d d2 = _mm256_sub_pd(EC(3), EC(2)), d3 = _mm256_sub_pd(EC(4), EC(3));
+#undef EC
+    __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
+    __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
+    out[0] = _mm256_permute2f128_pd(t0, t2, 0x20);
+    out[1] = _mm256_permute2f128_pd(t1, t3, 0x20);
+    out[2] = _mm256_permute2f128_pd(t0, t2, 0x31);
+    out[3] = _mm256_permute2f128_pd(t1, t3, 0x31);
+}
+#endif
+
 /* Column factors of pixel columns col0 .. col0+ncol-1, transposed for the weights:
  * At[r lda + c] = E_r(right edge of c) - E_r(left edge of c), r < RP; columns ncol..lda-1 (lda =
  * ncol rounded up to 4) are 0. Ec: scratch of (lda + 1) RP. */
@@ -442,17 +461,10 @@ sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double
         memcpy(Ec + c * RP, Ec + ncol * RP, sizeof(double) * RP);
 #if defined(__AVX2__)
     for (int64_t c = 0; c < lda; c += 4)
-        for (int r = 0; r < RP; r += 4) {           /* 4 columns x 4 factors, transposed */
-#define EC(q) _mm256_loadu_pd(Ec + (c + (q)) * RP + r)
-            __m256d d0 = _mm256_sub_pd(EC(1), EC(0)), d1 = _mm256_sub_pd(EC(2), EC(1));
-            __m256d d2 = _mm256_sub_pd(EC(3), EC(2)), d3 = _mm256_sub_pd(EC(4), EC(3));
-#undef EC
-            __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
-            __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
-            _mm256_storeu_pd(At + (r + 0) * lda + c, _mm256_permute2f128_pd(t0, t2, 0x20));
-            _mm256_storeu_pd(At + (r + 1) * lda + c, _mm256_permute2f128_pd(t1, t3, 0x20));
-            _mm256_storeu_pd(At + (r + 2) * lda + c, _mm256_permute2f128_pd(t0, t2, 0x31));
-            _mm256_storeu_pd(At + (r + 3) * lda + c, _mm256_permute2f128_pd(t1, t3, 0x31));
+        for (int r = 0; r < RP; r += 4) {           /* 4 columns x 4 factors */
+            __m256d blk[4];
+            column_block(Ec + c * RP + r, RP, blk);
+            for (int q = 0; q < 4; q++) _mm256_storeu_pd(At + (r + q) * lda + c, blk[q]);
         }
 #else
     for (int64_t c = 0; c < lda; c++)
@@ -532,29 +544,44 @@ static inline double sep_total(const double *S) { return (S[0] + S[1]) + (S[2] +
 
 
 /* q[j ldq + c] += s * w[j ldw + c] (one fused multiply-add) for rows j < nrow and c < n (w
- * readable up to n rounded up to 4). */
-static inline void deposit(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw,
-                           int64_t nrow, int64_t n, double s)
+ * readable up to n rounded up to 4), in blocks of 4 columns, the last one masked. NG: the blocks
+ * per row when known at compile time (the loops then unroll), else 0. With plain, the last block
+ * is not masked either: the caller owns q's columns up to the blocks' end, w is +0 past n and s is
+ * finite, so those pixels receive exactly +-0 and keep their bits. */
+static inline __attribute__((always_inline)) void
+deposit_k(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw, int64_t nrow,
+          int64_t n, double s, const int NG, int plain)
 {
 #if defined(__AVX2__)
     const __m256d vs = _mm256_set1_pd(s);
-    const int64_t full = n & ~(int64_t)3;
-    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - full),
+    const int64_t blocks = NG ? NG : (n + 3) >> 2;
+    if (plain) {
+        for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw)
+            for (int64_t g = 0; g < blocks; g++)
+                _mm256_storeu_pd(q + 4 * g, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * g),
+                                                            _mm256_loadu_pd(q + 4 * g)));
+        return;
+    }
+    const int64_t last = 4 * (blocks - 1);
+    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - last),
                                             _mm256_set_epi64x(3, 2, 1, 0));
     for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw) {
-        for (int64_t c = 0; c < full; c += 4)
+        for (int64_t c = 0; c < last; c += 4)
             _mm256_storeu_pd(q + c, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + c),
                                                     _mm256_loadu_pd(q + c)));
-        if (full < n) {
-            __m256d old = _mm256_maskload_pd(q + full, mask);
-            _mm256_maskstore_pd(q + full, mask,
-                                _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + full), old));
-        }
+        __m256d old = _mm256_maskload_pd(q + last, mask);
+        _mm256_maskstore_pd(q + last, mask, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + last), old));
     }
 #else
     for (int64_t j = 0; j < nrow; j++, q += ldq, w += ldw)
         for (int64_t c = 0; c < n; c++) q[c] = fma(s, w[c], q[c]);
 #endif
+}
+
+static inline void deposit(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw,
+                           int64_t nrow, int64_t n, double s)
+{
+    if (n > 0) deposit_k(q, ldq, w, ldw, nrow, n, s, 0, 0);
 }
 
 /* ---------------------------------------------------------------- one particle */
@@ -720,34 +747,6 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
 static inline double table_scale(double fe, double S) { return S > 0.0 ? fe / S : 0.0; }
 
 #if defined(__AVX2__)
-/* q[j nx + c] += s * w[j 4NG + c] (fused), c < ncol (ncol > 4 (NG - 1)), j < nrow: deposit()
- * with the column loop fixed at compile time (same operations, same bits). With plain, the last
- * block of 4 is not masked: the caller owns q's columns up to 4 NG, w is +0 past ncol and s is
- * finite, so those pixels receive exactly +-0 and keep their bits. */
-static inline __attribute__((always_inline)) void
-deposit_small(double *restrict q, int64_t nx, const double *restrict w, const int NG,
-              int64_t nrow, int64_t ncol, double s, int plain)
-{
-    const __m256d vs = _mm256_set1_pd(s);
-    if (plain) {
-        for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG)
-            for (int g = 0; g < NG; g++)
-                _mm256_storeu_pd(q + 4 * g, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * g),
-                                                            _mm256_loadu_pd(q + 4 * g)));
-        return;
-    }
-    const __m256i mask = _mm256_cmpgt_epi64(_mm256_set1_epi64x(ncol - 4 * (NG - 1)),
-                                            _mm256_set_epi64x(3, 2, 1, 0));
-    for (int64_t j = 0; j < nrow; j++, q += nx, w += 4 * NG) {
-        for (int g = 0; g < NG - 1; g++)
-            _mm256_storeu_pd(q + 4 * g, _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * g),
-                                                        _mm256_loadu_pd(q + 4 * g)));
-        __m256d old = _mm256_maskload_pd(q + 4 * (NG - 1), mask);
-        _mm256_maskstore_pd(q + 4 * (NG - 1), mask,
-                            _mm256_fmadd_pd(vs, _mm256_loadu_pd(w + 4 * (NG - 1)), old));
-    }
-}
-
 /* table_range_k on pixels [ca, ca + ncol) x [ra, ra + nrow) of a particle, for rank R <= 4, ncol
  * <= 4 NG and nrow <= ROW_CHUNK: the same operations in the same order (so the same weights and the
  * same S, to the bit), with the column factors held in registers and the column loops fixed at
@@ -760,19 +759,7 @@ table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
     sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->px, f->ihx, Ec);
     for (int64_t c = ncol + 1; c <= 4 * NG; c++)   /* padding columns: zero width */
         _mm256_storeu_pd(Ec + c * 4, _mm256_loadu_pd(Ec + ncol * 4));
-    for (int g = 0; g < NG; g++) {
-        const double *e = Ec + 16 * g;
-        __m256d d0 = _mm256_sub_pd(_mm256_loadu_pd(e + 4), _mm256_loadu_pd(e));
-        __m256d d1 = _mm256_sub_pd(_mm256_loadu_pd(e + 8), _mm256_loadu_pd(e + 4));
-        __m256d d2 = _mm256_sub_pd(_mm256_loadu_pd(e + 12), _mm256_loadu_pd(e + 8));
-        __m256d d3 = _mm256_sub_pd(_mm256_loadu_pd(e + 16), _mm256_loadu_pd(e + 12));
-        __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
-        __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
-        A[g][0] = _mm256_permute2f128_pd(t0, t2, 0x20);
-        A[g][1] = _mm256_permute2f128_pd(t1, t3, 0x20);
-        A[g][2] = _mm256_permute2f128_pd(t0, t2, 0x31);
-        A[g][3] = _mm256_permute2f128_pd(t1, t3, 0x31);
-    }
+    for (int g = 0; g < NG; g++) column_block(Ec + 16 * g, 4, A[g]);
     sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->py, f->ihy, Ec);
     const __m256d lam = _mm256_loadu_pd(T->lam), zero = _mm256_setzero_pd();
     __m256d s4 = zero, lo = _mm256_loadu_pd(Ec);
@@ -809,27 +796,33 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
     if (!mass) return S;
     if (norm) wm *= table_scale(fraction_inside(f), S);
     const int plain = room >= 4 * NG;
-    deposit_small(mass + off, nx, s->w, NG, nrow, ncol, wm, plain && isfinite(wm));
+    deposit_k(mass + off, nx, s->w, 4 * NG, nrow, ncol, wm, NG, plain && isfinite(wm));
     for (int q = 0; q < nfields; q++) {
         double sq = norm ? wm * fields[q][i] : wa[q];
-        deposit_small(acc[q] + off, nx, s->w, NG, nrow, ncol, sq, plain && isfinite(sq));
+        deposit_k(acc[q] + off, nx, s->w, 4 * NG, nrow, ncol, sq, NG, plain && isfinite(sq));
     }
     return S;
 }
 
-/* Table weights on pixels [ca, cb] x [ra, rb] by table_small_k where the table's rank and the
- * width allow (*done = 0 otherwise): returns their sum S; with mass, deposits them at offset off of
+/* Whether table_small takes ncol x nrow pixels of table T (prepass4 codes only such particles). */
+static inline int small_fits(const sep_table *T, int64_t ncol, int64_t nrow)
+{
+    return ncol <= 16 && nrow <= ROW_CHUNK && T->rp == 4 && (T->rank == 4 || T->rank == 2);
+}
+
+/* Table weights on pixels [ca, cb] x [ra, rb] by table_small_k where small_fits (*done = 0
+ * otherwise): returns their sum S; with mass, deposits them at offset off of
  * the window, with wm and wa[k] or, when norm (the range is the particle's whole footprint, inside
  * one tile), with wm' = wm fe / S and wm' A_k = wm' fields[k][i]. room: the columns from ca on
  * that the caller owns (0 when unknown). */
 static inline __attribute__((always_inline)) double
-table_small(const sep_table *T, const footprint *f, int64_t ra, int64_t rb,
-                          int64_t ca, int64_t cb, scratch *s, int norm, double wm, double *mass,
-                          double **acc, int64_t off, int64_t nx, int nfields, const double *wa,
-                          const double *const *fields, int64_t i, int64_t room, int *done)
+table_small(const sep_table *T, const footprint *f, int64_t ra, int64_t rb, int64_t ca, int64_t cb,
+            scratch *s, int norm, double wm, double *mass, double **acc, int64_t off, int64_t nx,
+            int nfields, const double *wa, const double *const *fields, int64_t i, int64_t room,
+            int *done)
 {
     int64_t ncol = cb - ca + 1, nrow = rb - ra + 1;
-    *done = ncol <= 16 && nrow <= ROW_CHUNK && T->rp == 4 && (T->rank == 4 || T->rank == 2);
+    *done = small_fits(T, ncol, nrow);
     if (!*done) return 0.0;
     int ng = (int)((ncol + 3) >> 2);
 #define SMALL_CASE(r, g) \
@@ -1171,14 +1164,13 @@ static inline int prepass4(const plane *P, const double *x, const double *y, con
     _mm_storeu_si128((__m128i *)a1, i1);
     _mm_storeu_si128((__m128i *)b0, k0);
     _mm_storeu_si128((__m128i *)b1, k1);
-    const int small = P->T.rp == 4 && (P->T.rank == 2 || P->T.rank == 4);
     for (int l = 0; l < 4; l++)
         if (done >> l & 1) {
             int64_t k = (int64_t)rr[l] * ntc + cc[l];
             int ncol = a1[l] - a0[l] + 1, nrow = b1[l] - b0[l] + 1;
             wm[i + l] = m[i + l];
             tile[i + l] = (int32_t)k;
-            code[i + l] = small && ncol <= 16 && nrow <= ROW_CHUNK ?
+            code[i + l] = small_fits(&P->T, ncol, nrow) ?
                 1u | (uint32_t)(a0[l] & (TILE_COLS - 1)) << 1 |
                 (uint32_t)((b0[l] - (int)j0) & (TILE_ROWS - 1)) << 10 |
                 (uint32_t)(ncol - 1) << 17 | (uint32_t)(nrow - 1) << 21 : 0u;
@@ -1335,34 +1327,26 @@ static int raster_plane(const plane *pl, int64_t n, const double *x, const doubl
                 const entry *p = list + e;
                 int64_t i = p->i;
                 footprint f;
-#if defined(__AVX2__)
-                if (p->code) {             /* unclipped, in this tile, table_small's size */
+                int64_t ra, rb, ca, cb;
+                if (p->code) {             /* unclipped, in this tile, of small_fits' size */
                     const uint32_t c = p->code;
                     const double ih = 1.0 / p->h;
                     f.px = p->px;
                     f.py = p->py;
                     f.ihx = ih * P.dx;
                     f.ihy = ih * P.dy;
-                    f.i0 = cl + (c >> 1 & (TILE_COLS - 1));
-                    f.k0 = lo + (c >> 10 & (TILE_ROWS - 1));
-                    f.i1 = f.i0 + (c >> 17 & 15);
-                    f.k1 = f.k0 + (c >> 21 & (ROW_CHUNK - 1));
-                    int64_t off = (f.k0 - j0) * nx + f.i0;
-                    total += (f.i1 - f.i0 + 1) * (f.k1 - f.k0 + 1);
-                    if (f.i0 == f.i1 && f.k0 == f.k1) {      /* in one pixel: all of it there */
-                        mass[off] += p->wm;
-                        for (int q = 0; q < nfields; q++) means[q][off] += p->wm * fields[q][i];
-                        continue;
-                    }
-                    int done;
-                    table_small(&P.T, &f, f.k0, f.k1, f.i0, f.i1, &s, 1, p->wm, mass, means, off,
-                                nx, nfields, NULL, fields, i, ch - f.i0, &done);
-                    continue;
+                    f.i0 = ca = cl + (c >> 1 & (TILE_COLS - 1));
+                    f.k0 = ra = lo + (c >> 10 & (TILE_ROWS - 1));
+                    f.i1 = cb = f.i0 + (c >> 17 & 15);
+                    f.k1 = rb = f.k0 + (c >> 21 & (ROW_CHUNK - 1));
+                    f.scheme = SCHEME_TABLE;
+                } else {
+                    if (!footprint_at(&P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;
+                    ra = f.k0 > lo ? f.k0 : lo;    /* footprint_at never fails here */
+                    rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
+                    ca = f.i0 > cl ? f.i0 : cl;
+                    cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
                 }
-#endif
-                if (!footprint_at(&P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;   /* never */
-                int64_t ra = f.k0 > lo ? f.k0 : lo, rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
-                int64_t ca = f.i0 > cl ? f.i0 : cl, cb = f.i1 < ch - 1 ? f.i1 : ch - 1;
                 total += (rb - ra + 1) * (cb - ca + 1);
                 if (f.scheme == SCHEME_TABLE && f.k0 >= lo && f.k1 < hi && f.i0 >= cl &&
                     f.i1 < ch) {

@@ -56,6 +56,9 @@ def lib():
     return _lib
 
 
+EINPUT = -3   # GAEPSI_EINPUT (core/common.h): a value in the input arrays is out of range
+
+
 def check(code: int, what: str) -> None:
     """Turn a negative core return code into an exception (argument errors are caught earlier)."""
     if code == 0:

@@ -15,7 +15,7 @@ Accuracy presets (docs/accuracy.md has their measured errors and costs):
   value × area beyond (worst L1 ~2e-3);
 * ``"default"`` — 512² summed-area table in rank-4 factored form up to 64 px supports, 2×2 Gauss
   points per pixel beyond (worst L1 ~6e-4);
-* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond (worst L1 ~7e-5, ~15 % slower);
+* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond (worst L1 ~7e-5, ~30 % slower);
 * ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
@@ -112,9 +112,6 @@ def _first_bad(name: str, arr, bad, message: str):
         raise InputError(message, where=f"{name}[{k}]", value=float(arr[k]))
 
 
-GAEPSI_EINPUT = -3    # core/common.h
-
-
 def _check_particles(xs, ys, hs, ms):
     """The first bad particle value, as an InputError naming its array and index (run when the
     core reports one: its prepass reads every particle anyway, numpy passes would cost ~7 % of a
@@ -197,7 +194,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
         _core.ptr(ms, "double *"), len(field_arrays), ffi.cast("const double *const *", field_ptrs),
         nx, ny, xmin, ymin, dx, dy, j0, j1, params, threads, _core.ptr(mass, "double *"),
         mean_ptrs, count)
-    if code == GAEPSI_EINPUT:             # the core's prepass found a bad particle: name it
+    if code == _core.EINPUT:              # the core's prepass found a bad particle: name it
         _check_particles(xs, ys, hs, ms)
         raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
     _core.check(code, "gaepsi_rasterize")
