@@ -23,14 +23,13 @@ from pathlib import Path
 
 import yaml
 
+from .constants import SPECIES, SPECIES_NAME  # noqa: F401  (scene.SPECIES is public)
 from .errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA = ROOT / "config" / "schema" / "scene.schema.yaml"
 SCENES = ROOT / "config" / "scenes"
 
-SPECIES = {"gas": 0, "dm": 1, "stars": 4, "bh": 5}
-SPECIES_NAME = {v: k for k, v in SPECIES.items()}
 DENSITY = "density"  # the volume-weighted mean density of an sph layer (from the mass map)
 
 

@@ -75,13 +75,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import BOLTZMANN_ERG_K, GAMMA, KPC_CM, MSUN_G, PROTON_MASS_G, SPECIES, X_H
+from .constants import SPECIES_NAME as SPECIES_NAMES
 from .errors import InputError
 from .snapshot.derived import N_NGB
 
 # --- what can be asked for -------------------------------------------------------------------
 
-SPECIES = {"gas": 0, "dm": 1, "stars": 4, "bh": 5}
-SPECIES_NAMES = {v: k for k, v in SPECIES.items()}
 FIELDS = {
     0: ("Coordinates", "Velocities", "ParticleIDs", "Masses", "InternalEnergy", "Density",
         "SmoothingLength", "ElectronAbundance", "NeutralHydrogenAbundance", "StarFormationRate",
@@ -101,15 +101,13 @@ READER_DERIVES = ("SmoothingLength", "Density")
 FORMATS = ("gadget2", "gadget1", "hdf5")
 
 # --- physical constants (cgs) and GADGET units -----------------------------------------------
-K_BOLTZMANN = 1.380649e-16          # erg/K
-M_PROTON = 1.67262192e-24           # g
-MSUN = 1.98841e33                   # g
-KPC = 3.0856775814913673e21         # cm
+K_BOLTZMANN = BOLTZMANN_ERG_K
+M_PROTON = PROTON_MASS_G
+MSUN = MSUN_G
+KPC = KPC_CM
 G_GADGET = 43007.1                  # G in (kpc/h) (km/s)^2 / (1e10 Msun/h)
 H0_GADGET = 0.1                     # H0 in km/s / (kpc/h)
-X_H = 0.76                          # hydrogen mass fraction
 Y_HE = (1.0 - X_H) / (4.0 * X_H)    # helium-to-hydrogen number ratio
-GAMMA = 5.0 / 3.0
 Z_SUN = 0.0134                      # Asplund et al. 2009
 
 

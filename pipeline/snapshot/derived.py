@@ -24,11 +24,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 
-GAMMA = 5.0 / 3.0
-X_H = 0.76
-PROTON_MASS_G = 1.67262192e-24
-BOLTZMANN_ERG_K = 1.380649e-16
-UNIT_VELOCITY_CM_S = 1e5          # GADGET's default UnitVelocity_in_cm_per_s (1 km/s)
+from ..constants import BOLTZMANN_ERG_K, GAMMA, PROTON_MASS_G, UNIT_VELOCITY_CM_S, X_H  # noqa: F401
 N_NGB = 33                        # DesNumNgb of GADGET-2.0.7 lcdm_gas.param (the run of the lcdm_gas ICs)
 _CHUNK = 4096                     # particles per vectorised chunk (memory ~ CHUNK × k × 8 B × few)
 
