@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 CORES  ?= $(shell nproc)
 
-.PHONY: all venv core sanitize demo test test-fast test-asan test-setup bench gallery lint clean
+.PHONY: all venv core sanitize demo test test-fast test-asan test-setup fuzz bench gallery lint clean
 
 all: venv core
 
@@ -42,6 +42,10 @@ test-asan: venv sanitize
 	  GAEPSI_CORE=asan-v3 ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
 	  $(VENV)/bin/pytest -q -ra tests/test_raster.py -p no:cacheprovider; \
 	else echo "test-asan: no AVX2 on this CPU, the asan-v3 build is not run"; fi
+
+# The seeded fuzz suite at 20x its CI size (docs/reliability.md); the C core under ASan/UBSan too.
+fuzz: venv core sanitize
+	GAEPSI_FUZZ_SCALE=20 $(VENV)/bin/pytest -q -ra -m fuzz
 
 bench: venv core
 	$(PY) bench/run_all.py

@@ -26,6 +26,12 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def fuzz_tries(n: int) -> int:
+    """How many tries a fuzz test makes: n in CI, n × GAEPSI_FUZZ_SCALE under `make fuzz`."""
+    return max(1, int(n * float(os.environ.get("GAEPSI_FUZZ_SCALE", "1"))))
+
+
 def pytest_report_header(config):
     return [f"core library: {os.environ.get('GAEPSI_CORE', 'release')}",
-            f"chromium: {shutil.which('chromium')}", f"slurmctld: {shutil.which('slurmctld')}"]
+            f"chromium: {shutil.which('chromium')}", f"slurmctld: {shutil.which('slurmctld')}",
+            f"fuzz scale: {os.environ.get('GAEPSI_FUZZ_SCALE', '1')}"]
