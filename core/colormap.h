@@ -9,6 +9,10 @@
  * v <= 0 or not finite (intensity: also M <= 0 or not finite) gives (0, 0, 0, 0).
  * rgba is (ny, nx, 4) float32, row-major; rows are shaded in parallel (threads <= 0: OpenMP's
  * default), each pixel independently, so the result does not depend on threads or stripes.
+ * gaepsi_colormap_u16 writes the same colours as uint16 (round(c * 65535)), the form the
+ * colormap stage stores its layers in (docs/stages.md).
+ * log10 is evaluated by a polynomial (relative error below 1e-12, colormap.c) so that rows
+ * vectorise; value == mass (a density layer) takes one logarithm per pixel.
  * Requires 0 < vmin < vmax, ntable >= 2, and in intensity mode 0 < mmin < mmax, a < b, gamma >= 0.
  */
 #ifndef GAEPSI_COLORMAP_H
@@ -21,5 +25,10 @@ int gaepsi_colormap(const double *value, double value_scale, const double *mass,
                     double vmin, double vmax, int intensity, double mmin, double mmax,
                     double a, double b, double gamma, double opacity,
                     float *rgba, int threads);
+int gaepsi_colormap_u16(const double *value, double value_scale, const double *mass,
+                        int64_t ny, int64_t nx, const float *table, int ntable,
+                        double vmin, double vmax, int intensity, double mmin, double mmax,
+                        double a, double b, double gamma, double opacity,
+                        uint16_t *rgba, int threads);
 /* CDEF END */
 #endif

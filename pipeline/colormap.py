@@ -19,7 +19,6 @@ command writes them for reference snapshots; the ``colormap`` command is the sta
 """
 from __future__ import annotations
 
-import functools
 import json
 import sys
 from pathlib import Path
@@ -27,53 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
+from .colortable import TABLE_SIZE, table  # noqa: F401  (colormap.table stays public)
 from .errors import InputError
+from .scene import DENSITY
 
-TABLE_SIZE = 1024
 PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot")  # maps -> layers file
-
-# The paper's fiducial gas map: black -> dark red -> yellow -> blue (positions, RGB).
-GAEPSI_GAS = ((0.00, (0.00, 0.00, 0.00)),
-              (0.35, (0.50, 0.02, 0.00)),
-              (0.55, (0.85, 0.30, 0.02)),
-              (0.75, (1.00, 0.95, 0.30)),
-              (1.00, (0.35, 0.55, 1.00)))
-
-
-def _interp_stops(stops, n: int) -> np.ndarray:
-    pos = np.array([p for p, _ in stops])
-    rgba = np.array([tuple(c) + (1.0,) * (4 - len(c)) for _, c in stops], dtype=np.float64)
-    t = np.linspace(0.0, 1.0, n)
-    return np.stack([np.interp(t, pos, rgba[:, k]) for k in range(4)], axis=1)
-
-
-@functools.lru_cache(maxsize=64)
-def _table_cached(spec, n: int) -> np.ndarray:
-    if spec == "gaepsi_gas":
-        return _interp_stops(GAEPSI_GAS, n)
-    if isinstance(spec, str):
-        import matplotlib
-        return np.asarray(matplotlib.colormaps[spec](np.linspace(0.0, 1.0, n)), dtype=np.float64)
-    import matplotlib.colors as mcolors
-    colors = [mcolors.to_rgba(c) for c in spec]
-    if len(colors) == 1:
-        colors = colors * 2
-    return _interp_stops(list(zip(np.linspace(0.0, 1.0, len(colors)), colors)), n)
-
-
-def table(spec, n: int = TABLE_SIZE, where: str = "colormap") -> np.ndarray:
-    """(n, 4) float32 RGBA table of a colour map: ``gaepsi_gas``, a matplotlib name, or a tuple
-    of colours (names, '#rrggbb[aa]' or (r, g, b[, a]) in 0..1) as equally spaced stops."""
-    import matplotlib
-    if isinstance(spec, str) and spec != "gaepsi_gas" and spec not in matplotlib.colormaps:
-        raise InputError(f"unknown colour map {spec!r}; choose a matplotlib name (viridis, "
-                         "inferno, magma, ...) or gaepsi_gas", where=where)
-    if isinstance(spec, list):
-        spec = tuple(tuple(c) if isinstance(c, list) else c for c in spec)
-    try:
-        return _table_cached(spec, n).astype(np.float32)
-    except ValueError as err:
-        raise InputError(f"bad colour in the colour map list: {err}", where=where) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -83,7 +40,6 @@ def table(spec, n: int = TABLE_SIZE, where: str = "colormap") -> np.ndarray:
 def layer_value(layer, mass, means):
     """The map a layer's value comes from: the mass map for ``density`` (scaled by
     ``value_scale``), else the mass-weighted mean map of its field."""
-    from .scene import DENSITY
     if layer.field == DENSITY:
         return mass
     if layer.field not in means:
@@ -94,7 +50,6 @@ def layer_value(layer, mass, means):
 
 def value_scale(layer, pixel_area: float, depth: float) -> float:
     """value = map × this: density = M / (pixel area × depth L3); a mean field is itself."""
-    from .scene import DENSITY
     return 1.0 / (pixel_area * depth) if layer.field == DENSITY else 1.0
 
 
@@ -103,41 +58,89 @@ def _positive(a) -> np.ndarray:
     return a[np.isfinite(a) & (a > 0)]
 
 
-def _range(values, limits) -> tuple[float | None, float | None]:
-    """(lo, hi) of the positive finite values by the rule; widened if degenerate; None if none."""
-    v = _positive(values)
-    if v.size == 0:
-        return None, None
-    if limits.method == "percentile":
-        lo, hi = (float(x) for x in np.percentile(v, limits.percentiles))
-    else:
-        lo, hi = float(v.min()), float(v.max())
-    if not hi > lo:  # a uniform map: centre it in one decade
-        lo, hi = lo / np.sqrt(10.0), hi * np.sqrt(10.0)
-    return lo, hi
+class _Range:
+    """The positive finite values of a map, seen stripe by stripe, reduced by a ``limits`` rule:
+    extremes keep two numbers; percentile keeps the values (8 B per positive pixel) and takes
+    ``np.percentile`` of them all at the end, so any stripe split gives the same limits."""
+
+    def __init__(self, limits):
+        self.limits = limits
+        self.parts: list[np.ndarray] = []
+        self.lo, self.hi = np.inf, -np.inf
+
+    def add(self, values) -> None:
+        v = _positive(values)
+        if not v.size:
+            return
+        if self.limits.method == "percentile":
+            self.parts.append(v)
+        else:
+            self.lo, self.hi = min(self.lo, float(v.min())), max(self.hi, float(v.max()))
+
+    def result(self) -> tuple[float | None, float | None]:
+        """(lo, hi) by the rule; widened if degenerate; None if no positive value was seen."""
+        if self.limits.method == "percentile":
+            if not self.parts:
+                return None, None
+            v = self.parts[0] if len(self.parts) == 1 else np.concatenate(self.parts)
+            self.parts = []
+            lo, hi = (float(x) for x in np.percentile(v, self.limits.percentiles,
+                                                      overwrite_input=True))
+        elif self.hi < self.lo:
+            return None, None
+        else:
+            lo, hi = self.lo, self.hi
+        if not hi > lo:  # a uniform map: centre it in one decade
+            lo, hi = lo / np.sqrt(10.0), hi * np.sqrt(10.0)
+        return lo, hi
+
+
+class LayerLimits:
+    """One sph layer's limits accumulated over stripes of its maps (``add``), then ``result()``:
+    what ``compute_limits`` gives on the whole frame, in memory bounded by the stripes
+    (percentile layers: by the positive pixels)."""
+
+    def __init__(self, layer, pixel_area: float = 1.0, depth: float = 1.0):
+        self.layer, self.scale = layer, value_scale(layer, pixel_area, depth)
+        ins = layer.intensity
+        self.value = None if layer.limits.method == "fixed" else _Range(layer.limits)
+        self.mass = None if ins.mmin is not None and ins.mmax is not None else _Range(layer.limits)
+
+    def add(self, mass, means) -> None:
+        if self.value is not None:
+            self.value.add(np.asarray(layer_value(self.layer, mass, means), np.float64)
+                           * self.scale)
+        if self.mass is not None:
+            self.mass.add(mass)
+
+    def result(self) -> dict:
+        layer = self.layer
+        if self.value is None:
+            vmin, vmax = float(layer.limits.vmin), float(layer.limits.vmax)
+        else:
+            vmin, vmax = self.value.result()
+        if self.mass is None:
+            mmin, mmax = float(layer.intensity.mmin), float(layer.intensity.mmax)
+        else:
+            mmin, mmax = self.mass.result()
+        return {"vmin": vmin, "vmax": vmax, "mmin": mmin, "mmax": mmax}
 
 
 def compute_limits(layer, mass, means, pixel_area: float = 1.0, depth: float = 1.0) -> dict:
     """The limits ``{"vmin", "vmax", "mmin", "mmax"}`` of one sph layer on these maps, by the
     layer's ``limits`` rule (``fixed`` values, or ``extremes``/``percentile`` of the positive
     finite pixels). ``intensity.mmin``/``mmax``, where given, fix the mass limits. Values are
-    None where the maps have no positive pixel (the layer is then drawn transparent)."""
-    if layer.limits.method == "fixed":
-        vmin, vmax = float(layer.limits.vmin), float(layer.limits.vmax)
-    else:
-        vmin, vmax = _range(np.asarray(layer_value(layer, mass, means))
-                            * value_scale(layer, pixel_area, depth), layer.limits)
-    ins = layer.intensity
-    if ins.mmin is not None and ins.mmax is not None:
-        mmin, mmax = float(ins.mmin), float(ins.mmax)
-    else:
-        mmin, mmax = _range(mass, layer.limits)
-    return {"vmin": vmin, "vmax": vmax, "mmin": mmin, "mmax": mmax}
+    None where the maps have no positive pixel (the layer is then drawn transparent).
+    (``LayerLimits`` is the same over stripes.)"""
+    acc = LayerLimits(layer, pixel_area, depth)
+    acc.add(mass, means)
+    return acc.result()
 
 
 def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
-          threads: int | None = None) -> np.ndarray:
-    """Straight-alpha RGBA ``(rows, nx, 4) float32`` of one sph layer on any stripe of rows.
+          threads: int | None = None, dtype=np.float32) -> np.ndarray:
+    """Straight-alpha RGBA ``(rows, nx, 4) float32`` of one sph layer on any stripe of rows
+    (``dtype=np.uint16``: the same colours as round(c · 65535), the stage's stored form).
 
     ``mass``: the mass map M (snapshot mass units per pixel); ``means``: field name -> mass-
     weighted mean map; ``limits`` from ``compute_limits`` (or a limits file); ``pixel_area`` =
@@ -145,7 +148,7 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     """
     mass = np.ascontiguousarray(mass, dtype=np.float64)
     ny, nx = mass.shape
-    rgba = np.zeros((ny, nx, 4), dtype=np.float32)
+    rgba = np.zeros((ny, nx, 4), dtype=dtype)
     intensity = layer.mode == "intensity"
     if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
         return rgba  # nothing positive to show: transparent
@@ -157,11 +160,13 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     tab = table(layer.colormap)
     ins = layer.intensity
     lib = _core.lib()
-    code = lib.gaepsi_colormap(
+    u16 = np.dtype(dtype) == np.uint16
+    code = (lib.gaepsi_colormap_u16 if u16 else lib.gaepsi_colormap)(
         _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
         _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
         limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-        layer.opacity, _core.ptr(rgba, "float *"), threads or _core.default_threads())
+        layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
+        threads or _core.default_threads())
     if code == -1:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
@@ -191,46 +196,120 @@ def _attr(attrs: dict, key: str, path):
                              value=value) from None
 
 
+def _map_names(scene) -> list[str]:
+    names = []
+    for ptype, fields in scene.raster_quantities().items():
+        names += [f"PartType{ptype}.mass"] + [f"PartType{ptype}.{f}" for f in fields]
+    return names
+
+
+def _split_maps(scene, maps: dict):
+    """{channel: map} -> (mass by ptype, means by ptype)."""
+    quantities = scene.raster_quantities()
+    mass = {p: maps[f"PartType{p}.mass"] for p in quantities}
+    means = {p: {f: maps[f"PartType{p}.{f}"] for f in fields} for p, fields in quantities.items()}
+    return mass, means
+
+
+def _geometry(attrs: dict, shape, path) -> dict:
+    ny, nx = shape
+    extent = [float(e) for e in _attr(attrs, "extent", path)]
+    sides = [float(s) for s in _attr(attrs, "sides", path)]
+    return {"extent": extent, "sides": sides, "shape": (ny, nx), "attributes": attrs,
+            "pixel_area": (extent[1] - extent[0]) / nx * (extent[3] - extent[2]) / ny,
+            "depth": sides[2]}
+
+
 def read_raster_maps(path, scene, rows=None):
     """Read a raster stage's maps for a scene -> (mass_by_ptype, means_by_ptype, geometry).
 
     geometry: ``{"extent", "sides", "shape", "pixel_area", "depth", "attributes"}``."""
     from .images import image_size, read_maps
-    names = []
-    quantities = scene.raster_quantities()
-    for ptype, fields in quantities.items():
-        names += [f"PartType{ptype}.mass"] + [f"PartType{ptype}.{f}" for f in fields]
-    maps, attrs = read_maps(path, names, rows=rows)
+    maps, attrs = read_maps(path, _map_names(scene), rows=rows)
     ny, nx, _ = image_size(path)
-    extent = [float(e) for e in _attr(attrs, "extent", path)]
-    sides = [float(s) for s in _attr(attrs, "sides", path)]
-    mass = {p: maps[f"PartType{p}.mass"] for p in quantities}
-    means = {p: {f: maps[f"PartType{p}.{f}"] for f in fields} for p, fields in quantities.items()}
-    geometry = {"extent": extent, "sides": sides, "shape": (ny, nx), "attributes": attrs,
-                "pixel_area": (extent[1] - extent[0]) / nx * (extent[3] - extent[2]) / ny,
-                "depth": sides[2]}
-    return mass, means, geometry
+    mass, means = _split_maps(scene, maps)
+    return mass, means, _geometry(attrs, (ny, nx), path)
+
+
+class RasterMaps:
+    """A raster stage's maps file, read stripe by stripe (pipeline.images.MapReader):
+    ``.geometry`` as ``read_raster_maps`` gives it, ``.stripes(channels_per_row)`` yields
+    (j0, j1, mass_by_ptype, means_by_ptype) for consecutive stripes of about 64 MB."""
+
+    def __init__(self, path, scene):
+        from .images import MapReader
+        self.path, self.scene = str(path), scene
+        self.reader = MapReader(path)
+        self.names = _map_names(scene)
+        self.geometry = _geometry(self.reader.attributes, (self.reader.height, self.reader.width),
+                                  path)
+
+    def stripes(self, layers=None):
+        """Stripes of the channels the given sph layers use (default: all of the scene's)."""
+        names = self.names
+        if layers is not None:
+            want = set()
+            for layer in layers:
+                want.add(f"PartType{layer.species}.mass")
+                if layer.field != DENSITY:
+                    want.add(f"PartType{layer.species}.{layer.field}")
+            names = [n for n in names if n in want]
+        rows = self.reader.stripe_rows(self.reader.width * (4 + 8) * max(1, len(names)))
+        quantities = self.scene.raster_quantities()
+        for j0, j1, maps in self.reader.stripes(names, rows):
+            mass = {p: maps.get(f"PartType{p}.mass") for p in quantities}
+            means = {p: {f: maps[f"PartType{p}.{f}"] for f in fields
+                         if f"PartType{p}.{f}" in maps} for p, fields in quantities.items()}
+            yield j0, j1, mass, means
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+def _note_no_reference(layer) -> None:
+    print(f"note: layer {layer.name!r} takes its limits from the {layer.limits.reference!r} "
+          "snapshot but no --limits file was given; using this frame's own limits",
+          file=sys.stderr)
+
+
+def _reference_or_own(scene, reference, where):
+    """(limits taken from ``reference``, the layers whose limits this frame computes)."""
+    fixed, own = {}, []
+    for layer in scene.sph_layers:
+        if layer.limits.reference and reference is not None:
+            if layer.name not in reference:
+                raise InputError(f"no limits for layer {layer.name!r} (have {sorted(reference)})",
+                                 where=where)
+            fixed[layer.name] = reference[layer.name]
+            continue
+        if layer.limits.reference:
+            _note_no_reference(layer)
+        own.append(layer)
+    return fixed, own
 
 
 def frame_limits(scene, mass, means, geometry, reference: dict | None = None,
                  where: str = "limits") -> dict:
     """Layer name -> limits for one frame: from ``reference`` (a limits file's dict) for layers
     whose ``limits.reference`` is set, else by the layer's own rule on this frame's maps."""
-    out = {}
-    for layer in scene.sph_layers:
-        if layer.limits.reference and reference is not None:
-            if layer.name not in reference:
-                raise InputError(f"no limits for layer {layer.name!r} (have {sorted(reference)})",
-                                 where=where)
-            out[layer.name] = reference[layer.name]
-            continue
-        if layer.limits.reference:
-            print(f"note: layer {layer.name!r} takes its limits from the {layer.limits.reference!r} "
-                  "snapshot but no --limits file was given; using this frame's own limits",
-                  file=sys.stderr)
+    out, own = _reference_or_own(scene, reference, where)
+    for layer in own:
         out[layer.name] = compute_limits(layer, mass[layer.species], means[layer.species],
                                          geometry["pixel_area"], geometry["depth"])
-    return out
+    return {layer.name: out[layer.name] for layer in scene.sph_layers}
+
+
+def stream_limits(maps: RasterMaps, layers) -> dict:
+    """Layer name -> limits of these layers by their own rules, over a maps file's stripes
+    (one pass; the same numbers as ``compute_limits`` on the whole maps)."""
+    geometry = maps.geometry
+    accs = {layer.name: LayerLimits(layer, geometry["pixel_area"], geometry["depth"])
+            for layer in layers}
+    if any(acc.value is not None or acc.mass is not None for acc in accs.values()):
+        for _, _, mass, means in maps.stripes(layers):
+            for layer in layers:
+                accs[layer.name].add(mass[layer.species], means[layer.species])
+    return {name: acc.result() for name, acc in accs.items()}
 
 
 def read_limits(path) -> dict:
@@ -270,7 +349,7 @@ def add_arguments_limits(parser) -> None:
 
 def run_limits(args) -> int:
     """Each sph layer's limits, by its own rule, on the reference maps (several maps: the
-    envelope, min of minima and max of maxima)."""
+    envelope, min of minima and max of maxima), read stripe by stripe."""
     from .atomic import write_text
     from .scene import load
     scene = load(args.scene)
@@ -278,13 +357,83 @@ def run_limits(args) -> int:
         raise InputError("the scene has no sph layer to take limits of", where=str(args.scene))
     per_file = []
     for path in args.maps:
-        mass, means, geometry = read_raster_maps(path, scene)
-        per_file.append({layer.name: compute_limits(layer, mass[layer.species],
-                                                    means[layer.species],
-                                                    geometry["pixel_area"], geometry["depth"])
-                         for layer in scene.sph_layers})
+        maps = RasterMaps(path, scene)
+        try:
+            per_file.append(stream_limits(maps, scene.sph_layers))
+        finally:
+            maps.close()
     write_text(args.out, json.dumps(_envelope(per_file), indent=2) + "\n")
     return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# The layers a colormap stage writes: a folder {snap}.layers/ of uint16 RGBA planes
+
+
+LAYER_DTYPE = np.uint16   # colour and alpha as round(c · 65535): never float RGBA on disk
+
+
+class LayerWriter:
+    """``{snap}.layers/``: ``meta.json`` (shape, layer names and files, limits, the maps'
+    attributes) and one ``<k>.npy`` per sph layer, (ny, nx, 4) uint16 straight-alpha RGBA,
+    uncompressed so that composite reads any stripe directly (memory-mapped). Filled stripe by
+    stripe (``write``), published whole at ``close()`` (pipeline.atomic.atomic_dir)."""
+
+    def __init__(self, path, names, shape, attributes: dict, limits: dict):
+        from .atomic import atomic_dir
+        self.path, self.names, self.shape = Path(path), list(names), tuple(shape)
+        self._ctx = atomic_dir(self.path)
+        tmp = Path(self._ctx.__enter__())
+        self.meta = {"shape": list(self.shape), "layers": self.names,
+                     "files": {n: f"{k}.npy" for k, n in enumerate(self.names)},
+                     "dtype": np.dtype(LAYER_DTYPE).name, "limits": limits,
+                     "attributes": attributes}
+        self._tmp = tmp
+        self.planes = {n: np.lib.format.open_memmap(tmp / self.meta["files"][n], mode="w+",
+                                                    dtype=LAYER_DTYPE, shape=self.shape + (4,))
+                       for n in self.names}
+
+    def write(self, name: str, j0: int, rgba) -> None:
+        self.planes[name][j0:j0 + len(rgba)] = rgba
+
+    def close(self) -> None:
+        for plane in self.planes.values():
+            plane.flush()
+        self.planes = {}
+        (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        self.planes = {}
+        self._ctx.__exit__(OSError, OSError("aborted"), None)
+
+
+def read_layers(path) -> tuple[dict, dict]:
+    """A ``{snap}.layers/`` folder -> (layer name -> memory-mapped (ny, nx, 4) uint16, meta)."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except FileNotFoundError:
+        raise InputError("no meta.json: not a colormap output", where=str(path)) from None
+    except json.JSONDecodeError as err:
+        raise InputError(f"meta.json is not valid JSON: {err}", where=str(path)) from None
+    planes = {}
+    for name in meta.get("layers", []):
+        file = path / meta["files"][name]
+        try:
+            plane = np.load(file, mmap_mode="r")
+        except (FileNotFoundError, ValueError) as err:
+            raise InputError(f"cannot read layer {name!r}: {err}", where=str(file)) from None
+        if plane.shape != tuple(meta["shape"]) + (4,) or plane.dtype != LAYER_DTYPE:
+            raise InputError(f"layer {name!r} is {plane.dtype} {plane.shape}, meta.json says "
+                             f"{LAYER_DTYPE.__name__} {tuple(meta['shape']) + (4,)}",
+                             where=str(file))
+        planes[name] = plane
+    return planes, meta
+
+
+# ---------------------------------------------------------------------------------------------
+# The colormap command
 
 
 def add_arguments_colormap(parser) -> None:
@@ -292,25 +441,38 @@ def add_arguments_colormap(parser) -> None:
     parser.add_argument("--scene", required=True, help="scene file or name")
     parser.add_argument("--limits", help="limits file (pipeline limits) for reference layers")
     parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--out", required=True, help="RGBA layers to write ({snap}.layers.exr)")
+    parser.add_argument("--out", required=True, help="RGBA layers to write ({snap}.layers)")
 
 
 def run_colormap(args) -> int:
-    from .images import write_maps
+    """Limits (a first pass over the maps, only for layers that compute their own), then each
+    stripe of the maps shaded into the uint16 layers: memory is a few stripes, whatever the
+    frame's size."""
     from .scene import load
     scene = load(args.scene)
-    reference = read_limits(args.limits) if args.limits else None
-    mass, means, geometry = read_raster_maps(args.maps, scene)
-    limits = frame_limits(scene, mass, means, geometry, reference, where=str(args.limits))
-    channels = {}
-    for layer in scene.sph_layers:
-        rgba = shade(layer, mass[layer.species], means[layer.species], limits[layer.name],
-                     geometry["pixel_area"], geometry["depth"], threads=args.threads)
-        for k, c in enumerate("RGBA"):
-            channels[f"{layer.name}.{c}"] = rgba[:, :, k]
-    if not channels:
+    if not scene.sph_layers:
         raise InputError("the scene has no sph layer to colour-map", where=str(args.scene))
-    attrs = {k: v for k, v in geometry["attributes"].items() if k in PASSED_ATTRIBUTES}
-    attrs["limits"] = json.dumps(limits)
-    write_maps(args.out, channels, attributes=attrs)
+    reference = read_limits(args.limits) if args.limits else None
+    maps = RasterMaps(args.maps, scene)
+    try:
+        geometry = maps.geometry
+        limits, own = _reference_or_own(scene, reference, where=str(args.limits))
+        limits.update(stream_limits(maps, own))
+        limits = {layer.name: limits[layer.name] for layer in scene.sph_layers}
+        attrs = {k: v for k, v in geometry["attributes"].items() if k in PASSED_ATTRIBUTES}
+        writer = LayerWriter(args.out, [layer.name for layer in scene.sph_layers],
+                             geometry["shape"], attrs, limits)
+        try:
+            for j0, _, mass, means in maps.stripes():
+                for layer in scene.sph_layers:
+                    writer.write(layer.name, j0, shade(
+                        layer, mass[layer.species], means[layer.species], limits[layer.name],
+                        geometry["pixel_area"], geometry["depth"], threads=args.threads,
+                        dtype=LAYER_DTYPE))
+        except BaseException:
+            writer.abort()
+            raise
+        writer.close()
+    finally:
+        maps.close()
     return 0

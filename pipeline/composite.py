@@ -20,15 +20,19 @@ from .errors import InputError
 
 def over(rgb: np.ndarray, rgba: np.ndarray, threads: int | None = None) -> np.ndarray:
     """Composite a straight-alpha RGBA layer over an RGB frame in place (C-contiguous float32
-    arrays of the same rows × columns); returns ``rgb``."""
+    frame; the layer float32, or uint16 as the colormap stage stores it (value / 65535), of the
+    same rows × columns); returns ``rgb``."""
     if rgb.dtype != np.float32 or not rgb.flags.c_contiguous or rgb.shape[-1] != 3:
         raise InputError("frame must be a C-contiguous float32 (..., 3) array",
                          where="over", value=(rgb.dtype, rgb.shape))
-    rgba = np.ascontiguousarray(rgba, dtype=np.float32)
+    u16 = np.asarray(rgba).dtype == np.uint16
+    rgba = np.ascontiguousarray(rgba, dtype=np.uint16 if u16 else np.float32)
     if rgba.shape[:-1] != rgb.shape[:-1] or rgba.shape[-1] != 4:
         raise InputError(f"layer shape {rgba.shape} does not fit frame {rgb.shape}", where="over")
-    code = _core.lib().gaepsi_over(_core.ptr(rgb, "float *"), _core.ptr(rgba, "float *"),
-                                   rgb.size // 3, threads or _core.default_threads())
+    lib = _core.lib()
+    fn, kind = (lib.gaepsi_over_u16, "uint16_t *") if u16 else (lib.gaepsi_over, "float *")
+    code = fn(_core.ptr(rgb, "float *"), _core.ptr(rgba, kind), rgb.size // 3,
+              threads or _core.default_threads())
     _core.check(code, "gaepsi_over")
     return rgb
 
@@ -140,7 +144,7 @@ def read_particles(directory, scene) -> tuple[dict, dict]:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("layers", help="RGBA layers of one snapshot ({snap}.layers.exr)")
+    parser.add_argument("layers", help="RGBA layers of one snapshot ({snap}.layers)")
     parser.add_argument("--particles", help="remapped particles ({snap}.particles), for point layers")
     parser.add_argument("--scene", required=True, help="scene file or name")
     parser.add_argument("--bits", type=int, choices=(8, 16), default=8)
@@ -148,25 +152,41 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="frame to write (.png or .tif)")
 
 
+STRIPE_BYTES = 64 << 20   # a stripe's float frame plus its layers' rows (bounded memory)
+
+
 def run(args) -> int:
-    from .colormap import _attr
-    from .images import image_size, read_maps, write_image
+    """Stripe by stripe: the layers' rows (memory-mapped) over black, the point layers drawn
+    into the same rows, quantised (8 bits: dithered) and appended to the frame file."""
+    from .colormap import _attr, read_layers
+    from .images import FrameWriter
     from .scene import load
     scene = load(args.scene)
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer; a frame takes its size from one",
                          where=str(args.scene))
-    names = [f"{layer.name}.{c}" for layer in scene.sph_layers for c in "RGBA"]
     point_layers = [layer for layer in scene.layers if layer.kind != "sph"]
     if point_layers and not args.particles:
         raise InputError(f"layers {[layer.name for layer in point_layers]} draw particles: "
                          "give --particles {snap}.particles", where=str(args.scene))
-    particles, meta = read_particles(args.particles, scene) if point_layers else ({}, {})
-    maps, attrs = read_maps(args.layers, names)
-    ny, nx, _ = image_size(args.layers)
-    extent = [float(e) for e in _attr(attrs, "extent", args.layers)]
-    sph = {layer.name: np.stack([maps[f"{layer.name}.{c}"] for c in "RGBA"], axis=-1)
-           for layer in scene.sph_layers}
-    rgb = frame(scene, sph, particles, extent, (ny, nx), threads=args.threads)
-    write_image(args.out, rgb, bits=args.bits)
+    particles, _ = read_particles(args.particles, scene) if point_layers else ({}, {})
+    planes, meta = read_layers(args.layers)
+    for layer in scene.sph_layers:
+        if layer.name not in planes:
+            raise InputError(f"no layer {layer.name!r} (have {sorted(planes)})",
+                             where=str(args.layers))
+    ny, nx = meta["shape"]
+    extent = [float(e) for e in _attr(meta["attributes"], "extent", args.layers)]
+    rows = max(1, STRIPE_BYTES // (nx * (12 + 8 * len(scene.sph_layers) + 4)))
+    out = FrameWriter(args.out, ny, nx, 3, bits=args.bits, threads=args.threads)
+    try:
+        for j0 in range(0, ny, rows):
+            j1 = min(ny, j0 + rows)
+            sph = {layer.name: planes[layer.name][j0:j1] for layer in scene.sph_layers}
+            out.write_rows(frame(scene, sph, particles, extent, (ny, nx), rows=(j0, j1),
+                                 threads=args.threads))
+    except BaseException:
+        out.abort()
+        raise
+    out.close()
     return 0

@@ -88,7 +88,8 @@ def read_maps(path, names=None, rows: tuple[int, int] | None = None):
 
 
 def write_image(path, pixels, bits: int = 8) -> None:
-    """Write an (ny, nx, 3|4) frame as PNG or TIFF (format from the suffix), 8 or 16 bits."""
+    """Write an (ny, nx, 3|4) frame as PNG or TIFF (format from the suffix), 8 or 16 bits; float
+    pixels are quantised by ``quantize`` (8 bits: dithered)."""
     oiio = _oiio()
     pixels = np.asarray(pixels)
     if pixels.ndim != 3 or pixels.shape[2] not in (1, 3, 4):
@@ -110,15 +111,146 @@ def write_image(path, pixels, bits: int = 8) -> None:
         encode(tmp, spec, pixels, name=path)
 
 
-def quantize(pixels, bits: int = 8):
-    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0, rounded)."""
-    dtype = np.uint8 if bits == 8 else np.uint16
+def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
+    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0).
+
+    8 bits: dithered (core/composite.h, gaepsi_quantize8): triangular noise of ±1 step from a hash
+    of each pixel's global coordinates (row ``row0 + j`` of the frame), added before rounding,
+    so smooth dark gradients show no contour bands and the bytes do not depend on the stripe
+    split or thread count. 16 bits: rounded, undithered."""
+    if bits == 8:
+        from . import _core
+        src = np.ascontiguousarray(pixels, dtype=np.float32)
+        out = np.empty(src.shape, np.uint8)
+        nc = src.shape[2] if src.ndim == 3 else 1
+        code = _core.lib().gaepsi_quantize8(_core.ptr(src, "float *"), src.shape[0],
+                                            src.shape[1] if src.ndim > 1 else 1, nc, int(row0),
+                                            1, _core.ptr(out, "uint8_t *"),
+                                            threads or _core.default_threads())
+        _core.check(code, "gaepsi_quantize8")
+        return out
+    dtype = np.uint16
     top = np.iinfo(dtype).max
     out = np.nan_to_num(pixels, nan=0.0)          # a copy; the same steps, in place
     out *= top
     out += 0.5
     np.clip(out, 0, top, out=out)
     return out.astype(dtype)
+
+
+class FrameWriter:
+    """Write a frame (PNG or TIFF, 8 or 16 bits) stripe by stripe, top to bottom, from float
+    (rows, nx, c) arrays in [0, 1]: 8 bits dithered by ``quantize`` with the stripe's global row,
+    so the file equals ``write_image`` of the whole frame. Only one stripe is in memory; the file
+    appears (atomically) at ``close()``. PNG: zlib level 1, no row filter (bench/scene_bench.py)."""
+
+    def __init__(self, path, height: int, width: int, channels: int = 3, bits: int = 8,
+                 threads: int | None = None):
+        oiio = _oiio()
+        if bits not in (8, 16):
+            raise InputError("bits must be 8 or 16", where=str(path), value=bits)
+        self.path, self.height, self.width, self.bits = Path(path), height, width, bits
+        self.threads, self.rows = threads, 0
+        spec = oiio.ImageSpec(width, height, channels, oiio.UINT8 if bits == 8 else oiio.UINT16)
+        spec.attribute("oiio:UnassociatedAlpha", 1)
+        if self.path.suffix.lower() in (".tif", ".tiff"):
+            spec.attribute("compression", "zip")
+        else:
+            spec.attribute("png:compressionLevel", 1)
+            spec.attribute("png:filter", 0x08)           # PNG_FILTER_NONE
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        self._out = oiio.ImageOutput.create(str(self._tmp))
+        if self._out is None or not self._out.open(str(self._tmp), spec):
+            self._ctx.__exit__(OSError, OSError(), None)
+            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+
+    def write_rows(self, pixels) -> None:
+        pixels = np.asarray(pixels)
+        n = pixels.shape[0]
+        if self.rows + n > self.height or pixels.shape[1] != self.width:
+            raise InputError(f"stripe {pixels.shape} beyond the {self.height}x{self.width} frame",
+                             where=f"{self.path}: row {self.rows}")
+        if pixels.dtype.kind == "f":
+            pixels = quantize(pixels, self.bits, row0=self.rows, threads=self.threads)
+        if not self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels)):
+            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        self.rows += n
+
+    def close(self) -> None:
+        if self.rows != self.height:
+            self.abort()
+            raise InputError(f"only {self.rows} of {self.height} rows were written",
+                             where=str(self.path))
+        ok = self._out.close()
+        if not ok:
+            self.abort()
+            raise OSError(f"{self.path}: write failed")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._ctx.__exit__(OSError, OSError(), None)
+
+
+class MapReader:
+    """Float maps read stripe by stripe from one open file (``write_maps``' tiled EXR/TIFF, or
+    a scanline file): ``.stripes(names, height)`` yields (j0, j1, {name: (rows, nx) float32}).
+    Stripes are multiples of the tile height, so every tile is decoded once."""
+
+    def __init__(self, path):
+        oiio = _oiio()
+        self.path = str(path)
+        self._in = oiio.ImageInput.open(self.path)
+        if self._in is None:
+            raise InputError(f"cannot open: {oiio.geterror()}", where=self.path)
+        spec = self._in.spec()
+        self.spec, self.height, self.width = spec, spec.height, spec.width
+        self.channels = list(spec.channelnames)
+        self.attributes = {p.name: p.value for p in spec.extra_attribs}
+        self.tile = spec.tile_height or 0
+
+    def stripe_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
+        rows = max(1, int(budget // max(1.0, bytes_per_row)))
+        if self.tile:
+            rows = max(self.tile, rows // self.tile * self.tile)
+        return rows
+
+    def read(self, j0: int, j1: int, names) -> dict:
+        oiio = _oiio()
+        for name in names:
+            if name not in self.channels:
+                raise InputError(f"no channel {name!r}; channels are {self.channels}",
+                                 where=self.path)
+        idx = [self.channels.index(n) for n in names]
+        c0, c1 = min(idx), max(idx) + 1
+        s = self.spec
+        if self.tile:
+            px = self._in.read_tiles(0, 0, s.x, s.x + s.width, s.y + j0, s.y + j1, s.z,
+                                     s.z + max(1, s.depth), c0, c1, oiio.FLOAT)
+        else:
+            px = self._in.read_scanlines(0, 0, s.y + j0, s.y + j1, 0, c0, c1, oiio.FLOAT)
+        if px is None:
+            raise InputError(f"read failed at rows [{j0}, {j1}): {self._in.geterror()}",
+                             where=self.path)
+        px = np.asarray(px).reshape(j1 - j0, self.width, c1 - c0)
+        return {n: np.ascontiguousarray(px[:, :, i - c0]) for n, i in zip(names, idx)}
+
+    def stripes(self, names, rows: int):
+        for j0 in range(0, self.height, rows):
+            j1 = min(self.height, j0 + rows)
+            yield j0, j1, self.read(j0, j1, names)
+
+    def close(self) -> None:
+        self._in.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def read_image(path, rows: tuple[int, int] | None = None):

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import yaml
 
+from .colortable import table  # validates a layer's colour map (name or list of colours)
 from .constants import SPECIES, SPECIES_NAME  # noqa: F401  (scene.SPECIES is public)
 from .errors import InputError
 
@@ -302,7 +303,6 @@ def _layer(spec: dict, at: str):
 
 
 def _sph_layer(spec: dict, at: str, common: dict) -> SphLayer:
-    from .colormap import table  # validates the colour map (name or list of colours)
     cmap = spec.get("colormap", "gaepsi_gas")
     if isinstance(cmap, list):
         cmap = tuple(tuple(c) if isinstance(c, list) else c for c in cmap)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import cli, images, scene
+from pipeline import cli, colormap, images, scene
 from test_scene import write_snapshot
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,15 +48,15 @@ def test_stage_commands(tmp_path):
                     "--out", tmp_path / "limits.json") == 0
     limits = json.loads((tmp_path / "limits.json").read_text())
     assert set(limits) == {"gas", "sfr"} and limits["gas"]["vmin"] < limits["gas"]["vmax"]
-    # colormap: RGBA channels per sph layer
+    # colormap: uint16 RGBA planes per sph layer (never float RGBA)
     assert pipeline("colormap", maps, "--scene", "massiveblack", "--limits", tmp_path / "limits.json",
-                    "--out", tmp_path / "snap_000.layers.exr") == 0
-    layers, attrs = images.read_maps(tmp_path / "snap_000.layers.exr")
-    assert sorted(layers) == sorted(f"{n}.{c}" for n in ("gas", "sfr") for c in "RGBA")
-    assert all(np.isfinite(a).all() for a in layers.values())
-    assert np.all(layers["gas.A"][:3] == 0)                        # no mass: transparent
-    assert np.all(layers["sfr.A"][np.nan_to_num(sfr) == 0] == 0)    # no SFR: transparent
-    assert "extent" in attrs and "limits" in attrs
+                    "--out", tmp_path / "snap_000.layers") == 0
+    layers, meta = colormap.read_layers(tmp_path / "snap_000.layers")
+    assert sorted(layers) == ["gas", "sfr"]
+    assert all(a.dtype == np.uint16 and a.shape == (48, 64, 4) for a in layers.values())
+    assert np.all(layers["gas"][:3, :, 3] == 0)                         # no mass: transparent
+    assert np.all(layers["sfr"][np.nan_to_num(sfr) == 0][:, 3] == 0)    # no SFR: transparent
+    assert "extent" in meta["attributes"] and set(meta["limits"]) == {"gas", "sfr"}
     # composite: needs the particles for the point layers
     parts = tmp_path / "snap_000.particles"
     (parts / "PartType4").mkdir(parents=True)
@@ -67,7 +67,7 @@ def test_stage_commands(tmp_path):
     (parts / "meta.json").write_text(json.dumps({"extent": [0, 1000, 0, 750],
                                                  "counts": {"0": 0, "4": 1, "5": 1}}))
     for out, bits in (("f.png", 8), ("f16.png", 16), ("f.tif", 16)):
-        assert pipeline("composite", tmp_path / "snap_000.layers.exr", "--particles", parts,
+        assert pipeline("composite", tmp_path / "snap_000.layers", "--particles", parts,
                         "--scene", "massiveblack", "--bits", bits, "--out", tmp_path / out) == 0
         info = " ".join(oiio_info(tmp_path / out).split())
         assert "64 x 48, 3 channel" in info and ("uint16" if bits == 16 else "uint8") in info
@@ -77,7 +77,7 @@ def test_stage_commands(tmp_path):
     assert green.max() > 0.5                                        # the green black-hole ring
     assert np.all(frame[:3].sum(axis=2) <= np.max(frame[3:].sum(axis=2)))
     # composite refuses point layers without particles
-    assert pipeline("composite", tmp_path / "snap_000.layers.exr", "--scene", "massiveblack",
+    assert pipeline("composite", tmp_path / "snap_000.layers", "--scene", "massiveblack",
                     "--out", tmp_path / "x.png") == 2
     assert not (tmp_path / "x.png").exists()
 
@@ -97,7 +97,7 @@ def test_render_end_to_end(tmp_path, capsys):
                     "--quiet", "--out", tmp_path / "render.tif") == 0
     img16 = images.read_image(tmp_path / "render.tif")
     assert img16.dtype == np.uint16
-    assert np.abs(img16.astype(float) / 65535 - img.astype(float) / 255).max() <= 1 / 255 + 1e-6
+    assert np.abs(img16.astype(float) / 65535 - img.astype(float) / 255).max() <= 1.5 / 255 + 1e-6  # 8 bits: dithered, within 1.5 steps
 
 
 def test_render_refuses_bad_input_before_work(tmp_path, capsys):
