@@ -67,7 +67,7 @@ def test_measured_power_of_generated_field_follows_input():
     k, p, modes = syn.measure_power(delta_k, n, box)
     # the same shells of the input spectrum, from a field with exactly |δ_k|² = P n⁶/V on the
     # modes the generator fills (it leaves the Nyquist planes empty)
-    ix, iy, iz, kf = syn._wavenumbers(n, box)
+    ix, iy, iz, kf = syn.wavenumbers(n, box)
     kmag = np.sqrt(ix * ix + iy * iy + iz * iz) * kf * 1e3
     filled = np.abs(syn.mode_amplitudes(n, seed=11)) > 0
     exact = np.sqrt(cosmo.power(kmag) * n**6 / (box / 1e3) ** 3) * filled
@@ -117,8 +117,8 @@ def test_modes_are_hermitian_and_independent_of_the_grid_size():
 def test_displacement_divergence_is_minus_delta():
     n, box = 16, 25000.0
     delta_k = syn.gaussian_field(n, box, seed=2, cosmology=syn.Cosmology())
-    psi = syn._displacement(delta_k, n, box).T.reshape(3, n, n, n)
-    ix, iy, iz, kf = syn._wavenumbers(n, box)
+    psi = syn.displacement(delta_k, n, box).T.reshape(3, n, n, n)
+    ix, iy, iz, kf = syn.wavenumbers(n, box)
     div = sum(1j * c * kf * np.fft.rfftn(psi[i]) for i, c in enumerate((ix, iy, iz)))
     inner = (np.abs(ix) < n // 2) & (np.abs(iy) < n // 2) & (np.abs(iz) < n // 2)
     inner = np.broadcast_to(inner, div.shape)
@@ -342,3 +342,20 @@ def test_before_reionisation_the_gas_is_cold_and_neutral(uni):
     assert np.median(t) < 100 and np.all(g["NeutralHydrogenAbundance"] > 0.99)
     after, _ = uni.snapshot(1 / (1 + 5.0), {0: ["NeutralHydrogenAbundance"]})
     assert np.median(after[0]["NeutralHydrogenAbundance"]) < 1e-3
+
+
+def test_every_field_has_one_quantity_in_the_explicit_table():
+    """Each field that can be asked for (and each block a derived name is written as) is made by
+    an entry of the explicit table, and a snapshot asked for all of them evaluates exactly the
+    table's entries that they reach (no lookup by attribute name at run time)."""
+    from pipeline.synthetic.model import PIECES
+    from pipeline.synthetic.quantities import QUANTITIES
+    for ptype, names in syn.FIELDS.items():
+        for name in names:
+            for block in syn.DERIVED.get(name, (name,)):
+                assert (ptype, block) in QUANTITIES, (ptype, block)
+    assert {p for p, _ in QUANTITIES} == set(syn.FIELDS)
+    uni = syn.Universe(n=8, seed=2)
+    uni.snapshot(1.0, ALL)
+    assert uni.computed == set(QUANTITIES)   # every entry is reachable from some field
+    assert set(uni._lazy) == set(PIECES)
