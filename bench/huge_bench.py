@@ -58,7 +58,7 @@ def exchange_worker(n_per_rank: int, repeats: int, out: str) -> None:
     """Under mpiexec: exchange n records per rank, each to 1-2 random stripes, in global order."""
     import numpy as np
     from mpi4py import MPI
-    from pipeline.huge_mpi import destinations, exchange
+    from pipeline.huge.decompose import destinations, exchange
     comm = MPI.COMM_WORLD
     rng = np.random.default_rng(comm.rank)
     dtype = np.dtype([("index", np.int64), ("x", np.float64), ("y", np.float64),
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
 
     sys.path.insert(0, str(ROOT))
     from pipeline import scene as scene_mod, synthetic
-    from pipeline.render import parse_shape
+    from pipeline.frame import parse_shape
     ny, nx = parse_shape(args.shape)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)

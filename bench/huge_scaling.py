@@ -52,7 +52,7 @@ def raster_probe(work: Path, n: int = 64, files: int = 8, windows: int = 3, rows
     from pipeline import scene as scene_mod, snapshot, synthetic
     from pipeline.raster import rasterize
     from pipeline.remap import Remap, parse_matrix
-    from pipeline.render import read_particles
+    from pipeline.frame import read_particles
     work.mkdir(parents=True, exist_ok=True)
     (work / "bench.yaml").write_text(SCENE)
     scene = scene_mod.load(work / "bench.yaml")

@@ -212,25 +212,37 @@ def read_raster_maps(path, scene, rows=None):
     return mass, means, geometry
 
 
-def frame_limits(scene, mass, means, geometry, reference: dict | None = None,
-                 where: str = "limits") -> dict:
-    """Layer name -> limits for one frame: from ``reference`` (a limits file's dict) for layers
-    whose ``limits.reference`` is set, else by the layer's own rule on this frame's maps."""
-    out = {}
+def split_limits(scene, reference: dict | None = None, where: str = "limits",
+                 note: bool = True) -> tuple[dict, list]:
+    """(fixed, computed): layer name -> limits taken from ``reference`` (a limits file's dict)
+    for the sph layers whose ``limits.reference`` is set, and the sph layers whose limits come
+    from this frame's maps by their own rule (``compute_limits``). ``note``: say so on stderr
+    where a layer wants a reference but none was given."""
+    fixed, computed = {}, []
     for layer in scene.sph_layers:
         if layer.limits.reference and reference is not None:
             if layer.name not in reference:
                 raise InputError(f"no limits for layer {layer.name!r} (have {sorted(reference)})",
                                  where=where)
-            out[layer.name] = reference[layer.name]
+            fixed[layer.name] = reference[layer.name]
             continue
-        if layer.limits.reference:
+        if layer.limits.reference and note:
             print(f"note: layer {layer.name!r} takes its limits from the {layer.limits.reference!r} "
                   "snapshot but no --limits file was given; using this frame's own limits",
                   file=sys.stderr)
-        out[layer.name] = compute_limits(layer, mass[layer.species], means[layer.species],
-                                         geometry["pixel_area"], geometry["depth"])
-    return out
+        computed.append(layer)
+    return fixed, computed
+
+
+def frame_limits(scene, mass, means, geometry, reference: dict | None = None,
+                 where: str = "limits") -> dict:
+    """Layer name -> limits for one frame (``split_limits``): from ``reference`` for layers
+    whose ``limits.reference`` is set, else by the layer's own rule on this frame's maps."""
+    fixed, _ = split_limits(scene, reference, where)
+    return {layer.name: fixed[layer.name] if layer.name in fixed else
+            compute_limits(layer, mass[layer.species], means[layer.species],
+                           geometry["pixel_area"], geometry["depth"])
+            for layer in scene.sph_layers}
 
 
 def read_limits(path) -> dict:

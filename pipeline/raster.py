@@ -31,6 +31,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .frame import parse_shape
 
 
 @dataclass(frozen=True)
@@ -204,17 +205,6 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
 
 
 # ------------------------------------------------------------------------------------ stage CLI
-def parse_shape(text: str) -> tuple[int, int]:
-    """'NYxNX' -> (ny, nx)."""
-    try:
-        ny, nx = (int(v) for v in str(text).lower().split("x"))
-    except ValueError:
-        raise InputError("shape must be NYxNX, e.g. 1080x1920", where="--shape", value=text) from None
-    if ny <= 0 or nx <= 0:
-        raise InputError("shape must be positive", where="--shape", value=text)
-    return ny, nx
-
-
 def parse_fields(text: str) -> dict[int, list[str]]:
     """'PartType0:Temperature,PartType0:Metallicity,PartType4' -> {0: [...], 4: []}."""
     out: dict[int, list[str]] = {}

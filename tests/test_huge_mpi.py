@@ -1,5 +1,5 @@
-"""Huge mode's MPI plumbing (pipeline.huge_mpi): partitions, destinations, the particle exchange
-and the collective error check, the last two under a real ``mpiexec -n 4``.
+"""Huge mode's MPI plumbing: partitions, destinations, the particle exchange (pipeline.huge.decompose)
+and the collective error check (pipeline.huge.driver), the last two under a real ``mpiexec -n 4``.
 
 Run as a script under mpiexec (``python tests/test_huge_mpi.py exchange``) this file is also the
 MPI worker of the tests below, so what runs on the ranks sits beside what checks it.
@@ -36,7 +36,7 @@ def run_mpi(n, *args, timeout=120):
 # ---------------------------------------------------------------- serial pieces
 
 def test_partition_is_optimal_and_contiguous():
-    from pipeline.huge_mpi import partition
+    from pipeline.huge.decompose import partition
     rng = np.random.default_rng(3)
     for _ in range(50):
         costs = rng.integers(0, 100, size=rng.integers(1, 14))
@@ -66,7 +66,7 @@ def _brute_bottleneck(costs, parts):
 
 
 def test_destinations_follow_the_open_interval_rule():
-    from pipeline.huge_mpi import destinations
+    from pipeline.huge.decompose import destinations
     stripes = [0, 10, 20, 20, 30]            # rank 2's stripe is empty
     ranges = list(zip(stripes, stripes[1:]))
     lo = np.array([-5.0, 0.5, 9.9, 10.0, 25.0, -3.0, 40.0, 19.5, 30.0])
@@ -83,7 +83,7 @@ def test_destinations_follow_the_open_interval_rule():
 
 
 def test_destinations_of_overlapping_ranges_and_counts():
-    from pipeline.huge_mpi import coverage_counts, destinations
+    from pipeline.huge.decompose import coverage_counts, destinations
     ranges = [(0, 12), (8, 22), (18, 30)]      # stripes of 10 rows with 2-row halos
     lo = np.array([0.0, 9.0, 11.5, 21.9, 25.0, 40.0])
     hi = lo + 0.5
@@ -95,7 +95,7 @@ def test_destinations_of_overlapping_ranges_and_counts():
 
 
 def test_block_histogram_counts_each_touched_block():
-    from pipeline.huge_mpi import coverage_counts, touched_blocks
+    from pipeline.huge.decompose import coverage_counts, touched_blocks
     lo = np.array([-1.0, 3.0, 9.99, 20.0, 35.0])
     hi = np.array([0.5, 12.0, 10.0, 20.5, 50.0])
     b0, b1 = touched_blocks(lo, hi, 10, 3)
@@ -104,7 +104,7 @@ def test_block_histogram_counts_each_touched_block():
 
 
 def test_imbalance():
-    from pipeline.huge_mpi import imbalance
+    from pipeline.huge.decompose import imbalance
     assert imbalance([10, 10, 10]) == 1.0
     assert imbalance([30, 10, 20]) == pytest.approx(1.5)
     assert imbalance([0, 0]) == 1.0
@@ -143,7 +143,7 @@ def test_a_rank_that_dies_does_not_leave_the_others_waiting():
 
 def _worker_exchange(out):
     from mpi4py import MPI
-    from pipeline.huge_mpi import destinations, exchange, row_span
+    from pipeline.huge.decompose import destinations, exchange, row_span
     comm = MPI.COMM_WORLD
     rng = np.random.default_rng(11)
     total = 5000
@@ -172,7 +172,7 @@ def _worker_exchange(out):
 def _worker_fail():
     from mpi4py import MPI
     from pipeline.errors import InputError
-    from pipeline.huge_mpi import RankFailed, Stages
+    from pipeline.huge.driver import RankFailed, Stages
     comm = MPI.COMM_WORLD
     stages = Stages(comm)
     try:

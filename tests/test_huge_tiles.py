@@ -1,13 +1,13 @@
-"""Striped pyramids (pipeline.huge_tiles): the tiles that stripes write separately, plus rank 0's
-coarse levels, are byte for byte the tiles of one DeepZoomWriter over the whole image."""
+"""Striped pyramids (pipeline.huge.stripe, pipeline.huge.coarse): the tiles that stripes write
+separately, plus rank 0's coarse levels, are byte for byte the tiles of one DeepZoomWriter over the whole image."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.huge_mpi import equal_partition, partition
-from pipeline.huge_tiles import (CoarsePyramid, StripePyramid, alignment, auto_local_levels,
-                                 publish)
+from pipeline.huge.decompose import equal_partition, partition
+from pipeline.huge.coarse import CoarsePyramid, publish
+from pipeline.huge.stripe import StripePyramid, alignment, auto_local_levels
 from pipeline.pyramid import DeepZoomWriter, files_dir
 
 

@@ -1,4 +1,8 @@
-"""The Deep Zoom pyramid of a striped MPI render: each rank writes its stripe's tiles directly.
+"""One rank's stripe of a huge still: its rows rendered chunk by chunk (``pipeline.frame``, as
+``pipeline render`` renders a whole frame) straight into the stripe's Deep Zoom tiles.
+
+``Stripe`` holds the particles that touch the rank's rows and renders any chunk of them (the
+limits pass rasterises with it too). ``StripePyramid`` is the stripe's part of the pyramid:
 
 The full image (W × H) is cut into horizontal stripes, one per rank, at rows that are multiples of
 ``T·2^K`` (T the tile size, K the number of *local levels*). Then for the K finest levels
@@ -13,23 +17,17 @@ boundary, so rank r writes exactly the tiles whose rows lie in its stripe, from 
   so the bytes are those of the single-process pyramid.
 * Level K (the first non-local one, 1/4^K of the pixels) is kept for the rank's stripe only and
   sent to rank 0, which feeds the rows of all ranks in order into an ordinary
-  ``DeepZoomWriter`` of the level-K image: its levels are exactly the coarse levels of the full
-  pyramid (level sizes are ceil(W/2^(N−k)) either way), which rank 0 moves into place.
-
-All ranks write into one temporary tile folder (on a file system every rank sees); rank 0 renames
-it to ``NAME_files`` and writes the ``.dzi`` descriptor last, as ``pipeline pyramid`` does.
+  ``DeepZoomWriter`` of the level-K image (``pipeline.huge.coarse``).
 """
 from __future__ import annotations
 
-import os
-import shutil
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .pyramid import (DeepZoomWriter, LevelStream, TileQueue, descriptor, files_dir, level_size,
-                      max_level)
-from .atomic import write_text
+from ..pyramid import LevelStream, TileQueue, level_size, max_level
 
 
 def auto_local_levels(height: int, tile_size: int, ranks: int, max_levels: int = 6,
@@ -52,6 +50,25 @@ def alignment(tile_size: int, local_levels: int) -> int:
 def halo(overlap: int, local_levels: int) -> int:
     """Rows rendered beyond each side of a stripe so every local tile has its overlap."""
     return overlap << local_levels if local_levels > 0 else 0
+
+
+@dataclass(frozen=True)
+class TileLayout:
+    """The pyramid's tiles (``--tile-size``, ``--overlap``, ``--format``, ``--quality``) and
+    ``local_levels`` K, the levels every rank writes itself."""
+    tile_size: int
+    overlap: int
+    format: str
+    quality: int
+    local_levels: int
+
+    @property
+    def align(self) -> int:
+        return alignment(self.tile_size, self.local_levels)
+
+    @property
+    def halo(self) -> int:
+        return halo(self.overlap, self.local_levels)
 
 
 class _Collector:
@@ -140,45 +157,92 @@ class StripePyramid:
         return self.collector.rows
 
 
-class CoarsePyramid:
-    """Rank 0's part: the levels 0 … N−K of the full pyramid from the level-K rows of all ranks.
-
-    ``write_rows`` takes level-K rows top to bottom (rank 0's, then rank 1's, ...); ``close``
-    moves the finished levels into the shared tile folder.
-    """
-
-    def __init__(self, tiles_dir, width: int, height: int, local_levels: int, tile_size: int,
-                 overlap: int, format: str, quality: int, threads: int | None = None):
-        self.tiles_dir = Path(tiles_dir)
-        n = max_level(width, height)
-        self.top = n - local_levels
-        w, h = level_size(width, height, self.top)
-        self.writer = DeepZoomWriter(self.tiles_dir / "coarse.dzi", w, h, tile_size, overlap,
-                                     format, quality, threads)
-        if self.writer.max_level != self.top:  # level sizes of the level-K image = full pyramid's
-            raise AssertionError(f"coarse pyramid has {self.writer.max_level} levels, want {self.top}")
-
-    def write_rows(self, rows) -> None:
-        self.writer.write_rows(rows)
-
-    def close(self) -> int:
-        self.writer.close()
-        coarse = files_dir(self.tiles_dir / "coarse.dzi")
-        for level in range(self.top + 1):
-            os.replace(coarse / str(level), self.tiles_dir / str(level))
-        shutil.rmtree(coarse)
-        (self.tiles_dir / "coarse.dzi").unlink()
-        return self.writer.tiles_written
-
-    def abort(self) -> None:
-        self.writer.abort()
 
 
-def publish(tiles_tmp, dzi_path, width: int, height: int, tile_size: int, overlap: int,
-            format: str) -> None:
-    """Rename the finished tile folder into place, then write the descriptor (last)."""
-    target = files_dir(dzi_path)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(tiles_tmp, target)
-    write_text(dzi_path, descriptor(width, height, tile_size, overlap, format))
+class Stripe:
+    """Rows [a, b) of a frame (``pipeline.frame.Frame``) and the particle records that touch
+    them or their halo (``decompose.exchange_records``: ``index, x, y, fields...``, global
+    order); ``reach``: ``decompose.reach(scene)``."""
+
+    def __init__(self, scene, frame, rows, particles: dict, reach: dict, accuracy="default",
+                 threads: int = 1, chunk_mb: float = 2048.0):
+        self.scene, self.frame, self.particles, self.reach = scene, frame, particles, reach
+        self.a, self.b = rows
+        self.accuracy, self.threads, self.chunk_mb = accuracy, threads, chunk_mb
+
+    def chunks(self, j0: int, j1: int) -> list:
+        """Rows [j0, j1) in chunks of about ``chunk_mb``."""
+        nx = self.frame.shape[1]
+        per_row = nx * (8 * 4 + 4 * 4 * max(1, len(self.scene.sph_layers)) + 4 * 3 + 3)
+        step = max(1, int(self.chunk_mb * 2**20 // per_row))
+        return [(c, min(j1, c + step)) for c in range(j0, j1, step)]
+
+    def subset(self, rows) -> dict:
+        """ptype -> {field: array} of the particles that can touch rows [c0, c1), global order."""
+        from .decompose import spans
+        c0, c1 = rows
+        out = {}
+        for ptype, rec in self.particles.items():
+            lo, hi, _ = spans(rec, self.reach[ptype], self.frame)
+            sel = rec[(lo < c1) & (hi > c0)]
+            fields = {"Coordinates": np.column_stack([sel["x"], sel["y"]])}
+            for name in rec.dtype.names[3:]:
+                fields[name] = np.ascontiguousarray(sel[name])
+            out[ptype] = fields
+        return out
+
+    def raster(self, rows, stages) -> dict:
+        """``frame.raster_maps`` of rows [c0, c1) (timed as the ``raster`` stage)."""
+        from ..frame import raster_maps
+        t = time.perf_counter()
+        maps = raster_maps(self.scene, self.subset(rows), self.frame.shape, self.frame.extent,
+                           self.accuracy, self.threads, rows=rows)
+        stages.add("raster", time.perf_counter() - t)
+        return maps
+
+    def render(self, stages, limits: dict, cache: dict, tiles_dir, layout: TileLayout,
+               keep_rows: bool = False):
+        """Render the stripe and its halo into its tiles: (``StripePyramid`` or None for an
+        empty stripe, the stripe's own uint8 rows if ``keep_rows`` else None). ``cache``: maps
+        by chunk from the limits pass, used (and dropped) instead of rasterising again."""
+        from ..frame import colour_rows
+        from ..images import quantize
+        a, b = self.a, self.b
+        ny, nx = self.frame.shape
+        own_rows = [] if keep_rows else None
+        if b <= a:
+            return None, own_rows
+        pyr = StripePyramid(tiles_dir, nx, ny, a, b, layout.local_levels, layout.tile_size,
+                            layout.overlap, layout.format, layout.quality, channels=3,
+                            threads=self.threads)
+        s, e = pyr.start, pyr.end
+        clock = [0.0]
+
+        def lap(stage, _message=None):
+            now = time.perf_counter()
+            stages.add(stage, now - clock[0])
+            clock[0] = now
+
+        try:
+            for rows in self.chunks(s, a) + self.chunks(a, b) + self.chunks(b, e):
+                maps = cache.pop(rows, None) or self.raster(rows, stages)
+                clock[0] = time.perf_counter()
+                rgb = colour_rows(self.scene, maps, limits, self.frame.geometry,
+                                  self.subset(rows), self.frame.extent, self.frame.shape,
+                                  rows=rows, threads=self.threads, step=lap)
+                del maps
+                pixels = quantize(rgb, 8)
+                del rgb
+                pyr.write_rows(pixels)
+                if own_rows is not None:
+                    lo, hi = max(rows[0], a), min(rows[1], b)
+                    if lo < hi:
+                        own_rows.append(pixels[lo - rows[0]:hi - rows[0]])
+                lap("tiles")
+            clock[0] = time.perf_counter()
+            pyr.finish()
+            lap("tiles")
+        except BaseException:
+            pyr.abort()
+            raise
+        return pyr, own_rows

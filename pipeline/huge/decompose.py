@@ -1,15 +1,15 @@
-"""MPI plumbing of huge mode: collective error checks, stripe decomposition, particle exchange.
+"""Huge mode's decomposition: stripes of rows, one per rank, and the particle exchange.
 
-Nothing here knows about scenes or images; ``pipeline.huge`` builds the striped render on it.
+Nothing here knows about colours or tiles; ``pipeline.huge.stripe`` renders on what it gives.
 
-* ``Stages`` times each stage per rank and ends every stage with a *collective check*: all ranks
-  allgather ``(ok, message)``, and if any rank failed, every rank raises that rank's error. A stage
-  therefore holds only rank-local work; collectives run between stages, when every rank is known
-  to be healthy, so a failing rank can never leave the others waiting in a collective.
+* ``reach`` / ``spans``: how far from its position a particle can touch pixels (its kernel's
+  support h, or a drawn point's size), as a span of pixel rows.
 * ``partition`` splits image rows into contiguous stripes, one per rank, either of equal height
   or balanced by the number of particles whose kernels touch each block of rows.
 * ``exchange`` sends every particle record to each rank whose stripe its kernel touches
   (``MPI_Alltoallv``, counts first) and restores the global particle order on arrival.
+* ``decompose`` / ``exchange_records``: the two collective steps of ``pipeline huge``, giving a
+  ``Decomposition`` and the records this rank renders.
 
 Rows are in pixel units of the full image plane (docs/conventions.md): a particle at image-plane
 ``y`` with support radius ``h`` covers the pixel-row interval ``(r - hr, r + hr)`` with
@@ -18,61 +18,9 @@ Rows are in pixel units of the full image plane (docs/conventions.md): a particl
 """
 from __future__ import annotations
 
-import time
-import traceback
-from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
-
-from .errors import InputError
-
-
-class RankFailed(InputError):
-    """Raised on every rank when some rank failed a stage; carries that rank's message."""
-
-    def __init__(self, stage: str, rank: int, message: str, origin: bool):
-        self.stage, self.rank, self.origin = stage, rank, origin
-        super().__init__(message, where=f"rank {rank}, stage {stage}")
-
-
-class Stages:
-    """Per-rank stage timer with a collective error check at the end of each stage.
-
-    ``with stages("read"): ...`` runs rank-local work; on leaving, all ranks exchange whether it
-    succeeded. Any rank's exception (an ``InputError`` or any other) becomes a ``RankFailed`` on
-    every rank, naming the first failing rank and its message, so all ranks stop together.
-    Seconds accumulate per stage name (a stage may be entered many times, e.g. per chunk).
-    """
-
-    def __init__(self, comm):
-        self.comm = comm
-        self.seconds: dict[str, float] = {}
-
-    @contextmanager
-    def __call__(self, name: str, check: bool = True):
-        t0 = time.perf_counter()
-        message = None
-        try:
-            yield
-        except Exception as err:  # noqa: BLE001 -- every failure must reach the other ranks
-            message = str(err) if isinstance(err, InputError) else \
-                f"{type(err).__name__}: {err}\n{traceback.format_exc()}"
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-        if check:
-            self.check(name, message)
-        elif message is not None:
-            raise RuntimeError(message)
-
-    def check(self, name: str, message: str | None) -> None:
-        """Collective: raise ``RankFailed`` on every rank if any rank's ``message`` is not None."""
-        messages = self.comm.allgather(message)
-        for rank, msg in enumerate(messages):
-            if msg is not None:
-                raise RankFailed(name, rank, msg, origin=rank == self.comm.rank)
-
-    def add(self, name: str, seconds: float) -> None:
-        self.seconds[name] = self.seconds.get(name, 0.0) + seconds
 
 
 def row_span(y, h, ymin: float, dy: float):
@@ -217,3 +165,116 @@ def imbalance(counts) -> float:
     counts = np.asarray(counts, dtype=np.float64)
     mean = counts.mean() if len(counts) else 0.0
     return float(counts.max() / mean) if mean > 0 else 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# pipeline huge: which rows each particle touches, the stripes, the exchange
+
+
+def point_reach(layer) -> float:
+    """How far (pixels) from its position a points/circles layer can draw a particle."""
+    if layer.kind == "points":
+        return layer.size / 2.0
+    radius = layer.rmax if layer.radius_by == "log_mass" else layer.scale
+    return radius + layer.width / 2.0
+
+
+def reach(scene) -> dict:
+    """ptype -> (uses h, extra pixels): a particle of the type can touch pixels up to
+    h + extra pixels from its position (extra = 1 pixel of safety, plus point sizes)."""
+    out = {}
+    for layer in scene.layers:
+        uses_h, extra = out.get(layer.species, (False, 1.0))
+        if layer.kind == "sph":
+            uses_h = True
+        else:
+            extra = max(extra, point_reach(layer) + 1.0)
+        out[layer.species] = (uses_h, extra)
+    return out
+
+
+def spans(rec: np.ndarray, type_reach, frame):
+    """(lo, hi) row spans of the records (``index, x, y, fields...`` in the cuboid frame, a
+    ``pipeline.frame.Frame``), and the mask of those inside the image's columns."""
+    uses_h, extra = type_reach
+    h = np.asarray(rec["SmoothingLength"], np.float64) if uses_h else 0.0
+    x0, _, y0, _ = frame.extent
+    reach_y = h / frame.dy + extra
+    r = (rec["y"] - y0) / frame.dy
+    c = (rec["x"] - x0) / frame.dx
+    reach_x = h / frame.dx + extra
+    inside = (c + reach_x > 0) & (c - reach_x < frame.shape[1])
+    return r - reach_y, r + reach_y, inside
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """The stripes: rank r owns rows [stripes[r], stripes[r+1]) and renders them plus ``halo``
+    rows each side (the tiles' overlaps); ``spans``: ptype -> (lo, hi) of this rank's records
+    before the exchange (inf/-inf for those outside the image); ``eta_equal``: η had the
+    stripes been of equal height (the paper's comparison)."""
+    stripes: list
+    halo: int
+    spans: dict
+    eta_equal: float
+
+    def rows(self, rank: int) -> tuple[int, int]:
+        return self.stripes[rank], self.stripes[rank + 1]
+
+    def ranges(self, stripes=None) -> list:
+        """Each rank's render range: its stripe plus the halo rows."""
+        stripes = self.stripes if stripes is None else stripes
+        ny = stripes[-1]
+        return _halo_ranges(stripes, self.halo, ny)
+
+
+def _halo_ranges(stripes, halo: int, ny: int) -> list:
+    return [(max(0, a - halo), min(ny, b + halo)) if b > a else (a, a)
+            for a, b in zip(stripes, stripes[1:])]
+
+
+def _eta_of(comm, record_spans: dict, ranges) -> float:
+    """η of the particles each rank would receive with these render ranges (collective)."""
+    from mpi4py import MPI
+    counts = np.zeros(comm.size, np.int64)
+    for lo, hi in record_spans.values():
+        counts += coverage_counts(*destinations(lo, hi, ranges), comm.size)
+    total = np.empty_like(counts)
+    comm.Allreduce(counts, total, op=MPI.SUM)
+    return imbalance(total)
+
+
+def decompose(comm, stages, records: dict, type_reach: dict, frame, align: int, halo: int,
+              balance: str) -> Decomposition:
+    """Collective: the stripes, at multiples of ``align`` rows, balanced by ``balance``
+    ("particles": particles touching each block of rows, summed over ranks; "equal")."""
+    from mpi4py import MPI
+    ny = frame.shape[0]
+    nblocks = -(-ny // align)
+    record_spans = {}
+    with stages("exchange"):
+        hist = np.zeros(nblocks, np.int64)
+        for ptype, rec in records.items():
+            lo, hi, inside = spans(rec, type_reach[ptype], frame)
+            lo, hi = np.where(inside, lo, np.inf), np.where(inside, hi, -np.inf)
+            record_spans[ptype] = (lo, hi)
+            hist += coverage_counts(*touched_blocks(lo, hi, align, nblocks), nblocks)
+    total = np.empty_like(hist)
+    comm.Allreduce(hist, total, op=MPI.SUM)
+    blocks = (partition(total, comm.size) if balance == "particles"
+              else equal_partition(nblocks, comm.size))
+    stripes = [min(ny, b * align) for b in blocks]
+    equal = [min(ny, b * align) for b in equal_partition(nblocks, comm.size)]
+    eta_equal = _eta_of(comm, record_spans, _halo_ranges(equal, halo, ny))
+    return Decomposition(stripes, halo, record_spans, eta_equal)
+
+
+def exchange_records(comm, records: dict, dec: Decomposition) -> dict:
+    """Collective: ptype -> the records whose particles touch this rank's render range, in
+    global order."""
+    out = {}
+    for ptype, rec in records.items():
+        lo, hi = dec.spans[ptype]
+        first, last = destinations(lo, hi, dec.ranges())
+        out[ptype] = exchange(comm, rec, first, last)
+    return out

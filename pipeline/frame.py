@@ -1,0 +1,166 @@
+"""One frame in memory: what ``pipeline render`` and ``pipeline huge`` (and the benches) share.
+
+A frame is one snapshot seen through one remap with one scene, on a grid of ``shape = (ny, nx)``
+pixels over the cuboid's image plane ``extent = (0, L1, 0, L2)`` (pixel (i, j) spans
+[x0+i·dx, x0+(i+1)·dx) × [y0+j·dy, y0+(j+1)·dy), docs/conventions.md). The steps, each usable on
+the whole frame or on a stripe of rows ``rows = (j0, j1)``:
+
+* ``open_frame``: open the snapshot, check the scene against it, the cuboid and its geometry;
+* ``read_particles``: exactly the scene's fields, positions remapped (x → columns, y → rows);
+* ``raster_maps``: the mass and mean maps of every species an sph layer shows (``pipeline.raster``);
+* ``colour_rows``: shade every sph layer (``colormap.shade``) and composite the stack
+  (``composite.frame``) into RGB.
+
+Nothing here writes files; the commands do (atomically, through their own outputs).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+
+def parse_shape(text: str, where: str = "--shape") -> tuple[int, int]:
+    """``"NYxNX"`` -> (ny, nx), both >= 1."""
+    parts = str(text).lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise InputError("shape must be NYxNX, e.g. 1080x1920", where=where, value=text)
+    ny, nx = (int(p) for p in parts)
+    if ny < 1 or nx < 1:
+        raise InputError("shape must be at least 1x1", where=where, value=text)
+    return ny, nx
+
+
+def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
+    """What a frame is made of: snapshot, scene, shape, remap and accuracy (render and huge)."""
+    parser.add_argument("snapshot", help="snapshot file, or the prefix of a multi-file snapshot")
+    parser.add_argument("--scene", required=True, help="scene file or name (config/scenes/)")
+    parser.add_argument("--shape", required=True, help=f"image size NYxNX, e.g. {example_shape}")
+    parser.add_argument("--matrix", default=None,
+                        help='remap matrix "a,b,c;d,e,f;g,h,i" (default: identity, the whole box)')
+    parser.add_argument("--box", type=float, default=None,
+                        help="periodic box side (default: the header's BoxSize)")
+    parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
+    the snapshot has none of (nothing is read for them); ``sides``: the cuboid (L1, L2, L3)."""
+    snap: object
+    remap: object
+    empty: frozenset
+    shape: tuple
+    sides: tuple
+
+    @property
+    def extent(self) -> tuple:
+        return (0.0, self.sides[0], 0.0, self.sides[1])
+
+    @property
+    def dx(self) -> float:
+        return self.sides[0] / self.shape[1]
+
+    @property
+    def dy(self) -> float:
+        return self.sides[1] / self.shape[0]
+
+    @property
+    def geometry(self) -> dict:
+        """What a density needs: ``{"pixel_area": dx·dy, "depth": L3}``."""
+        return {"pixel_area": self.dx * self.dy, "depth": self.sides[2]}
+
+
+def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False) -> Frame:
+    """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
+    check the scene against it (``quiet``: without its warnings) and set up the remap
+    (``matrix``: text or 3×3; default identity, the whole box projected along z)."""
+    from . import snapshot as snapshot_mod
+    from .remap import Remap, check_matrix, parse_matrix
+
+    matrix = np.eye(3, dtype=int) if matrix is None else (
+        parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix))
+    snap = snapshot_mod.open(snapshot_path, box=box)
+    hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
+    with hush:
+        empty = frozenset(scene.check(snap, where=str(snapshot_path)))
+    side = float(snap.header["BoxSize"])
+    if not side > 0:
+        raise InputError("the header's BoxSize is 0 and the particles do not fill a periodic box; "
+                         "give the box side (--box)", where=f"{snapshot_path}: BoxSize")
+    remap = Remap(matrix, side)
+    return Frame(snap, remap, empty, tuple(shape), tuple(float(s) for s in remap.sides))
+
+
+def read_particles(snap, scene, remap, empty=(), threads=None, progress=None) -> dict:
+    """ptype -> {field: array} of exactly ``scene.needs()``, positions remapped into the cuboid
+    (x → columns, y → rows, z → line of sight). Types in ``empty`` get {} (nothing read)."""
+    out = {}
+    for ptype, names in scene.needs().items():
+        if ptype in empty:
+            out[ptype] = {}
+            continue
+        fields = {"Coordinates": remap.apply(snap.read(ptype, "Coordinates"), threads=threads)}
+        for name in names:
+            if name != "Coordinates":
+                fields[name] = np.asarray(snap.read(ptype, name))
+        out[ptype] = fields
+        if progress:
+            progress(f"read and remapped {len(fields['Coordinates'])} particles of type {ptype} "
+                     f"({', '.join(names)})")
+    return out
+
+
+def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
+                progress=None):
+    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows."""
+    from .raster import rasterize
+    ny, nx = shape
+    j0, j1 = rows or (0, ny)
+    out = {}
+    for ptype, names in scene.raster_quantities().items():
+        fields = particles.get(ptype) or {}
+        if not fields or len(fields["Coordinates"]) == 0:
+            out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
+            continue
+        pos = fields["Coordinates"]
+        mass, means = rasterize(pos[:, 0], pos[:, 1], fields["SmoothingLength"], fields["Masses"],
+                                shape, extent, fields={n: fields[n] for n in names} or None,
+                                accuracy=accuracy, threads=threads, rows=rows)
+        out[ptype] = (mass, dict(means or {}))
+        if progress:
+            progress(f"rasterised {len(pos)} particles of type {ptype} onto {nx}x{j1 - j0} pixels"
+                     + (f" with means of {', '.join(names)}" if names else ""))
+    return out
+
+
+def split_maps(maps: dict) -> tuple[dict, dict]:
+    """``raster_maps``' ptype -> (mass, means) as (ptype -> mass, ptype -> means)."""
+    return {p: m for p, (m, _) in maps.items()}, {p: mm for p, (_, mm) in maps.items()}
+
+
+def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict, extent, shape,
+                rows=None, threads=None, step=None) -> np.ndarray:
+    """RGB ``(rows, nx, 3) float32`` in [0, 1] of rows [j0, j1) (default: the whole frame).
+
+    Every sph layer is shaded from ``maps`` (``raster_maps`` of the same rows) with its
+    ``limits``, then the scene's stack is composited with the points layers drawn from
+    ``particles``. ``step(stage, message)``, if given, is called after the colour step
+    (message None when there is no sph layer) and after the composite ("points")."""
+    from .colormap import shade
+    from .composite import frame
+    mass, means = split_maps(maps)
+    sph = {layer.name: shade(layer, mass[layer.species], means[layer.species], limits[layer.name],
+                             geometry["pixel_area"], geometry["depth"], threads=threads)
+           for layer in scene.sph_layers}
+    del mass, means
+    if step:
+        step("colour", f"colour-mapped {len(sph)} layer(s): {', '.join(sph)}" if sph else None)
+    rgb = frame(scene, sph, particles, extent, shape, rows=rows, threads=threads)
+    if step:
+        step("points", f"composited {len(scene.layers)} layer(s)")
+    return rgb
