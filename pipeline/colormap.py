@@ -266,15 +266,13 @@ class RasterMaps:
         self.reader.close()
 
 
-def _note_no_reference(layer) -> None:
-    print(f"note: layer {layer.name!r} takes its limits from the {layer.limits.reference!r} "
-          "snapshot but no --limits file was given; using this frame's own limits",
-          file=sys.stderr)
-
-
-def _reference_or_own(scene, reference, where):
-    """(limits taken from ``reference``, the layers whose limits this frame computes)."""
-    fixed, own = {}, []
+def split_limits(scene, reference: dict | None = None, where: str = "limits",
+                 note: bool = True) -> tuple[dict, list]:
+    """(fixed, computed): layer name -> limits taken from ``reference`` (a limits file's dict)
+    for the sph layers whose ``limits.reference`` is set, and the sph layers whose limits come
+    from this frame's maps by their own rule (``compute_limits``). ``note``: say so on stderr
+    where a layer wants a reference but none was given."""
+    fixed, computed = {}, []
     for layer in scene.sph_layers:
         if layer.limits.reference and reference is not None:
             if layer.name not in reference:
@@ -282,21 +280,23 @@ def _reference_or_own(scene, reference, where):
                                  where=where)
             fixed[layer.name] = reference[layer.name]
             continue
-        if layer.limits.reference:
-            _note_no_reference(layer)
-        own.append(layer)
-    return fixed, own
+        if layer.limits.reference and note:
+            print(f"note: layer {layer.name!r} takes its limits from the {layer.limits.reference!r} "
+                  "snapshot but no --limits file was given; using this frame's own limits",
+                  file=sys.stderr)
+        computed.append(layer)
+    return fixed, computed
 
 
 def frame_limits(scene, mass, means, geometry, reference: dict | None = None,
                  where: str = "limits") -> dict:
-    """Layer name -> limits for one frame: from ``reference`` (a limits file's dict) for layers
+    """Layer name -> limits for one frame (``split_limits``): from ``reference`` for layers
     whose ``limits.reference`` is set, else by the layer's own rule on this frame's maps."""
-    out, own = _reference_or_own(scene, reference, where)
-    for layer in own:
-        out[layer.name] = compute_limits(layer, mass[layer.species], means[layer.species],
-                                         geometry["pixel_area"], geometry["depth"])
-    return {layer.name: out[layer.name] for layer in scene.sph_layers}
+    fixed, _ = split_limits(scene, reference, where)
+    return {layer.name: fixed[layer.name] if layer.name in fixed else
+            compute_limits(layer, mass[layer.species], means[layer.species],
+                           geometry["pixel_area"], geometry["depth"])
+            for layer in scene.sph_layers}
 
 
 def stream_limits(maps: RasterMaps, layers) -> dict:
@@ -456,7 +456,7 @@ def run_colormap(args) -> int:
     maps = RasterMaps(args.maps, scene)
     try:
         geometry = maps.geometry
-        limits, own = _reference_or_own(scene, reference, where=str(args.limits))
+        limits, own = split_limits(scene, reference, where=str(args.limits))
         limits.update(stream_limits(maps, own))
         limits = {layer.name: limits[layer.name] for layer in scene.sph_layers}
         attrs = {k: v for k, v in geometry["attributes"].items() if k in PASSED_ATTRIBUTES}
