@@ -1,10 +1,17 @@
-"""Throughput of the scene stages' C core: colour mapping (simple, intensity), Porter–Duff over,
-antialiased points and circles, at 1 and 2 threads, and the numpy transcription of the colour
-map for comparison (ratios within one run; the machine may be shared, so figures are noisy).
+"""Throughput of the per-pixel stages: first the C core's steps (colour mapping simple and
+intensity, Porter–Duff over, points, circles, dithered quantisation) at 1 and 2 threads and the
+numpy transcription of the colour map, then the stage commands themselves on one frame, each in
+its own process as the workflow runs them: limits, colormap, composite, pyramid — pixels per CPU
+second (user + system of the process) and peak RSS, against the targets of docs/stages.md
+(>= 3e7 px per CPU second; peak RSS <= 16 B per frame pixel + 1 GiB).
 
     .venv/bin/python bench/scene_bench.py [--size 2048] [--stars 1000000] [--repeat 3]
+        [--frame 1536x2744] [--threads 2]      # --frame 16384x9175: the 150 Mpx frame of E5 tests
 
-Prints a table and writes bench/results/scene_bench.json.
+The frame's maps are a smooth log-normal density field written as the raster stage writes them
+(pipeline.images.write_maps), so the raster itself is not timed. Ratios within one run; the
+machine may be shared, so figures are noisy. Prints tables; writes bench/results/scene_bench.json
+(the stage figures under "stages", keyed by the frame shape).
 """
 from __future__ import annotations
 
@@ -50,6 +57,10 @@ def main(argv=None) -> int:
     parser.add_argument("--stars", type=int, default=1_000_000)
     parser.add_argument("--circles", type=int, default=10_000)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--frame", default="1536x2744", help="NYxNX of the stage-command run "
+                        "(16384x9175: the 150 Mpx frame); 0 skips it")
+    parser.add_argument("--threads", type=int, default=2, help="threads of the stage commands")
+    parser.add_argument("--keep", default=None, help="folder to keep the stage files in")
     args = parser.parse_args(argv)
     n = args.size
     rng = np.random.default_rng(0)
@@ -100,11 +111,119 @@ def main(argv=None) -> int:
     for k in one:
         print(f"{k:18s} {one[k]:10.4f} {two[k]:10.4f} s")
     print(f"numpy colour map   {t_np:10.4f} s  ({results['derived']['numpy_over_core_shade_1t']:.1f}x the core at 1 thread)")
+    from pipeline.images import quantize
+    frame = np.clip(rgb + rng.random((n, n, 3), dtype=np.float32) * 0.1, 0, 1)
+    t_q = {th: best(lambda: quantize(frame, 8, threads=th), args.repeat) for th in (1, 2)}
+    results["timings_s"]["quantize8_dithered"] = t_q
+    print(f"quantize8 dithered {t_q[1]:10.4f} {t_q[2]:10.4f} s")
     out = ROOT / "bench" / "results" / "scene_bench.json"
     out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists():
+        results["stages"] = json.loads(out.read_text()).get("stages", {})
+    if args.frame != "0":
+        results.setdefault("stages", {})[args.frame] = stages(args)
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {out}")
     return 0
+
+
+def smooth_field(ny: int, nx: int, seed: int = 0) -> np.ndarray:
+    """A smooth log-normal 'density' (float32): log-space noise on a coarse grid, interpolated
+    bilinearly, stripe by stripe (a few bytes per pixel), plus empty (zero) voids."""
+    rng = np.random.default_rng(seed)
+    cy, cx = max(2, ny // 64), max(2, nx // 64)
+    coarse = rng.normal(0.0, 1.5, (cy + 1, cx + 1))
+    out = np.empty((ny, nx), np.float32)
+    xs = np.linspace(0, cx, nx, endpoint=False)
+    i0 = xs.astype(int)
+    fx = (xs - i0)[None, :]
+    for j0 in range(0, ny, 1024):
+        ys = np.linspace(0, cy, ny, endpoint=False)[j0:j0 + 1024]
+        k0 = ys.astype(int)
+        fy = (ys - k0)[:, None]
+        a, b = coarse[k0][:, i0], coarse[k0][:, i0 + 1]
+        c, d = coarse[k0 + 1][:, i0], coarse[k0 + 1][:, i0 + 1]
+        g = (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+        v = np.exp(g - 6.0)
+        v[g < -2.5] = 0.0
+        out[j0:j0 + 1024] = v
+    return out
+
+
+# A small launcher process runs each command and reports its rusage: a child's peak RSS counts
+# the pages of the process it was forked from, so the bench (hundreds of MB) must not fork it.
+_LAUNCH = """import json, os, subprocess, sys, time
+t0 = time.perf_counter()
+p = subprocess.Popen(sys.argv[1:], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+text = p.stdout.read().decode()
+_, status, u = os.wait4(p.pid, 0)
+print(json.dumps({"rc": os.waitstatus_to_exitcode(status), "text": text[-4000:],
+                  "wall_s": time.perf_counter() - t0, "cpu_s": u.ru_utime + u.ru_stime,
+                  "peak_rss_mib": u.ru_maxrss / 1024.0}))
+"""
+
+
+def _child(cmd) -> dict:
+    """Run one stage command in its own process: its wall and CPU seconds and peak RSS."""
+    import subprocess
+    done = subprocess.run([sys.executable, "-c", _LAUNCH, *cmd], capture_output=True, text=True,
+                          check=True)
+    r = json.loads(done.stdout)
+    if r.pop("rc"):
+        raise SystemExit(f"{' '.join(map(str, cmd))} failed:\n{r['text']}")
+    r.pop("text")
+    return r
+
+
+def stages(args) -> dict:
+    """The stage commands on one frame of the e5 scene (reference limits, as the workflow runs
+    it): limits (on this frame), colormap, composite, pyramid."""
+    import shutil
+    import tempfile
+    from pipeline.images import write_maps
+    ny, nx = (int(v) for v in args.frame.lower().split("x"))
+    px = ny * nx
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="scene-bench-"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        maps = work / "f.maps.exr"
+        t0 = time.perf_counter()
+        write_maps(maps, {"PartType0.mass": smooth_field(ny, nx)},
+                   attributes={"extent": json.dumps([0.0, float(nx), 0.0, float(ny)]),
+                               "sides": json.dumps([float(nx), float(ny), 100.0])})
+        print(f"\n{nx}x{ny} frame ({px / 1e6:.0f} Mpx), maps written in "
+              f"{time.perf_counter() - t0:.1f} s; stage commands, {args.threads} threads each")
+        py = [sys.executable, "-m", "pipeline"]
+        th = ["--threads", str(args.threads)]
+        runs = {
+            "limits": py + ["limits", maps, "--scene", "e5", "--out", work / "limits.json"],
+            "colormap": py + ["colormap", maps, "--scene", "e5", "--limits", work / "limits.json",
+                              *th, "--out", work / "f.layers"],
+            "composite": py + ["composite", work / "f.layers", "--scene", "e5", *th,
+                               "--out", work / "f.png"],
+            "pyramid": py + ["pyramid", work / "f.png", "--out", work / "f.dzi", *th],
+        }
+        out = {"shape": [ny, nx], "threads": args.threads, "pixels": px,
+               "rss_target_mib": (16 * px + (1 << 30)) / 2**20, "rate_target": 3e7}
+        print(f"{'stage':10s} {'wall s':>8s} {'CPU s':>8s} {'px/CPU s':>10s} {'peak RSS':>9s}"
+              f" {'B/px':>6s}")
+        for name, cmd in runs.items():
+            r = _child([str(c) for c in cmd])
+            r["px_per_cpu_s"] = px / r["cpu_s"]
+            r["rss_bytes_per_px"] = r["peak_rss_mib"] * 2**20 / px
+            out[name] = r
+            print(f"{name:10s} {r['wall_s']:8.2f} {r['cpu_s']:8.2f} {r['px_per_cpu_s']:10.3g} "
+                  f"{r['peak_rss_mib']:7.0f} M {r['rss_bytes_per_px']:6.2f}")
+        sizes = {"maps": maps.stat().st_size,
+                 "layers": sum(f.stat().st_size for f in (work / "f.layers").iterdir()),
+                 "frame": (work / "f.png").stat().st_size}
+        out["bytes_per_px"] = {k: v / px for k, v in sizes.items()}
+        print("files, bytes per frame pixel: " + ", ".join(f"{k} {v / px:.2f}"
+                                                            for k, v in sizes.items()))
+        return out
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

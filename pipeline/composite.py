@@ -5,7 +5,7 @@ layers (stars as antialiased points, black holes as antialiased circles) drawn b
 * ``draw_points(rgb, layer, x, y, values, extent, shape, rows)``: a points or circles layer into a
   stripe of rows of the (ny, nx) plane (core/points.c; positions in the plane's length units);
 * ``frame(scene, sph_rgba, particles, extent, shape, rows)``: the whole stack for one stripe;
-* the ``composite`` stage command: ``{snap}.layers.exr`` + ``{snap}.particles`` -> a PNG/TIFF frame.
+* the ``composite`` stage command: ``{snap}.layers`` + ``{snap}.particles`` -> a PNG/TIFF frame.
 """
 from __future__ import annotations
 

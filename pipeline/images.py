@@ -45,10 +45,78 @@ def encode(path, spec, pixels, name=None) -> None:
         raise OSError(f"{name or path}: write failed: {oiio.geterror()}")
 
 
+MAPS_COMPRESSION = "none"   # decoding ZIP cost more than shading (bench/results/scene_bench.json)
+
+
+class MapWriter:
+    """Named float planes of one (ny, nx) image written band by band, top to bottom, as one
+    tiled float32 EXR/TIFF (``write_maps``' format): ``write_rows(j0, {name: (rows, nx)})`` with
+    j0 and the rows multiples of the tile size (the last band may end at the image's bottom).
+    Only the band is in memory; the file appears (atomically) at ``close()``."""
+
+    def __init__(self, path, names, shape, attributes: dict | None = None, tile: int = 64,
+                 compression: str | None = None):
+        oiio = _oiio()
+        self.path, self.names, self.tile = Path(path), list(names), tile
+        self.height, self.width = shape
+        self.rows = 0
+        if not self.names:
+            raise InputError("no channels to write", where=str(path))
+        spec = oiio.ImageSpec(self.width, self.height, len(self.names), oiio.FLOAT)
+        spec.channelnames = tuple(self.names)
+        spec.tile_width = spec.tile_height = tile
+        spec.attribute("compression", compression or MAPS_COMPRESSION)
+        for key, value in (attributes or {}).items():
+            spec.attribute(str(key), str(value))
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        self._out = oiio.ImageOutput.create(str(self._tmp))
+        if self._out is None or not self._out.open(str(self._tmp), spec):
+            self._ctx.__exit__(OSError, OSError(), None)
+            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+
+    def band_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
+        """Rows per band: a multiple of the tile size near ``budget`` bytes."""
+        return max(self.tile, int(budget // max(1.0, bytes_per_row)) // self.tile * self.tile)
+
+    def write_rows(self, j0: int, channels: dict) -> None:
+
+        n = len(channels[self.names[0]])
+        if j0 != self.rows or (j0 + n != self.height and n % self.tile):
+            raise InputError(f"band [{j0}, {j0 + n}) out of order or not whole tile rows",
+                             where=str(self.path))
+        data = np.empty((n, self.width, len(self.names)), dtype=np.float32)
+        for k, name in enumerate(self.names):
+            plane = channels[name]
+            if np.shape(plane) != (n, self.width):
+                raise InputError(f"channel shape {np.shape(plane)} differs from {(n, self.width)}",
+                                 where=f"{self.path}: channel {name}")
+            data[:, :, k] = plane
+        if not self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data):
+            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        self.rows += n
+
+    def close(self) -> None:
+        if self.rows != self.height:
+            self.abort()
+            raise InputError(f"only {self.rows} of {self.height} rows were written",
+                             where=str(self.path))
+        if not self._out.close():
+            self.abort()
+            raise OSError(f"{self.path}: write failed")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._ctx.__exit__(OSError, OSError(), None)
+
+
 def write_maps(path, channels: dict, attributes: dict | None = None, tile: int = 64,
-               compression: str = "zip") -> None:
-    """Write named float planes (all the same shape) as one tiled, compressed float32 image."""
-    oiio = _oiio()
+               compression: str | None = None) -> None:
+    """Write named float planes (all the same shape) as one tiled float32 image (``MapWriter``;
+    uncompressed EXR by default, ``compression`` e.g. ``zip``)."""
     names = list(channels)
     if not names:
         raise InputError("no channels to write", where=str(path))
@@ -57,18 +125,15 @@ def write_maps(path, channels: dict, attributes: dict | None = None, tile: int =
         if np.shape(channels[name]) != shape or len(shape) != 2:
             raise InputError(f"channel shape {np.shape(channels[name])} differs from {shape}",
                              where=f"{path}: channel {name}")
-    ny, nx = shape
-    data = np.empty((ny, nx, len(names)), dtype=np.float32)
-    for k, name in enumerate(names):
-        data[:, :, k] = channels[name]
-    spec = oiio.ImageSpec(nx, ny, len(names), oiio.FLOAT)
-    spec.channelnames = tuple(names)
-    spec.tile_width = spec.tile_height = tile
-    spec.attribute("compression", compression)
-    for key, value in (attributes or {}).items():
-        spec.attribute(str(key), str(value))
-    with atomic_path(path) as tmp:
-        encode(tmp, spec, data, name=path)
+    out = MapWriter(path, names, shape, attributes, tile, compression)
+    try:
+        rows = out.band_rows(shape[1] * 4 * len(names))
+        for j0 in range(0, shape[0], rows):
+            out.write_rows(j0, {n: np.asarray(channels[n])[j0:j0 + rows] for n in names})
+    except BaseException:
+        out.abort()
+        raise
+    out.close()
 
 
 def read_maps(path, names=None, rows: tuple[int, int] | None = None):

@@ -226,9 +226,9 @@ def _load(directory: Path, ptype: int, name: str):
 
 
 def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None):
+                         threads=None, rows=None):
     """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md)."""
+    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -242,6 +242,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     for ptype, names in sorted(quantities.items()):
         if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
             ny, nx = shape
+            ny = ny if rows is None else rows[1] - rows[0]
             channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
             for name in names:
                 channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
@@ -254,7 +255,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads)
+                                accuracy=accuracy, threads=threads, rows=rows)
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]
@@ -277,8 +278,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
+BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each particle's set-up)
+
+
 def run(args) -> int:
-    from .images import write_maps
+    """The maps band by band (``rasterize(rows=...)``, bit-identical to a whole-frame render)
+    into one streamed file (pipeline.images.MapWriter): memory is one band, whatever the frame."""
+    from .images import MapWriter
     if (args.scene is None) == (args.fields is None):
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:
@@ -286,9 +292,24 @@ def run(args) -> int:
         quantities = scene_mod.load(args.scene).raster_quantities()
     else:
         quantities = parse_fields(args.fields)
-    channels, attributes = raster_particles_dir(args.particles, quantities, parse_shape(args.shape),
-                                                args.accuracy, args.threads)
-    if not channels:
+    shape = parse_shape(args.shape)
+    if not quantities:
         raise InputError("the scene has no sph layer: nothing to rasterise", where="--scene")
-    write_maps(args.out, channels, attributes)
+    ny, nx = shape
+    nch = sum(1 + len(f) for f in quantities.values())
+    band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
+    out = None
+    try:
+        for j0 in range(0, ny, band):
+            channels, attributes = raster_particles_dir(args.particles, quantities, shape,
+                                                        args.accuracy, args.threads,
+                                                        rows=(j0, min(ny, j0 + band)))
+            if out is None:
+                out = MapWriter(args.out, list(channels), shape, attributes)
+            out.write_rows(j0, channels)
+    except BaseException:
+        if out is not None:
+            out.abort()
+        raise
+    out.close()
     return 0

@@ -170,3 +170,50 @@ def test_bad_limits_refused(maps):
     mass, means = maps
     with pytest.raises(InputError, match="bad limits"):
         shade(layer(), mass, means, {"vmin": 2.0, "vmax": 1.0}, 1.0, 1.0)
+
+
+@pytest.mark.parametrize("rule", [{"method": "extremes"},
+                                  {"method": "percentile", "percentiles": [3, 97]}])
+def test_limits_over_stripes_equal_the_whole_frame(maps, rule):
+    """The colormap stage accumulates limits stripe by stripe: any split gives the numbers
+    compute_limits gives on the whole maps (the render command's path)."""
+    mass, means = maps
+    lay = layer(mode="intensity", limits=rule)
+    whole = compute_limits(lay, mass, means, 2.0, 3.0)
+    acc = colormap.LayerLimits(lay, 2.0, 3.0)
+    for a, b in ((0, 1), (1, 17), (17, len(mass))):
+        acc.add(mass[a:b], {k: v[a:b] for k, v in means.items()})
+    assert acc.result() == whole
+
+
+def test_uint16_layers_are_the_float_colours_rounded(maps):
+    mass, means = maps
+    lay = layer(mode="intensity", intensity={"a": 0.1, "b": 0.8, "gamma": 0.7}, opacity=0.6)
+    lim = compute_limits(lay, mass, means)
+    f = shade(lay, mass, means, lim, 1.0, 1.0)
+    u = shade(lay, mass, means, lim, 1.0, 1.0, dtype=np.uint16)
+    assert u.dtype == np.uint16
+    assert np.array_equal(u, np.round(np.clip(f.astype(np.float64), 0, 1) * 65535).astype(np.uint16))
+
+
+def test_colormap_stage_streams_stripes_into_the_whole_frame_colours(tmp_path, maps, monkeypatch):
+    """pipeline colormap reads the maps in stripes (here forced to a few rows) and writes the
+    same uint16 planes and limits as shading the whole frame at once."""
+    from pipeline import cli, images
+    mass, means = maps
+    ny, nx = mass.shape
+    images.write_maps(tmp_path / "m.exr", {"PartType0.mass": mass},
+                      attributes={"extent": [0.0, 2.0 * nx, 0.0, 3.0 * ny], "sides": [1, 1, 5.0]},
+                      tile=8)
+    sc = tmp_path / "s.yaml"
+    sc.write_text("name: s\nlayers:\n  - {name: g, kind: sph, species: gas, mode: intensity,"
+                  " limits: {method: percentile, percentiles: [1, 99]}}\n")
+    monkeypatch.setattr(images.MapReader, "stripe_rows", lambda self, *a, **k: 8)
+    assert cli.main(["colormap", str(tmp_path / "m.exr"), "--scene", str(sc), "--out",
+                     str(tmp_path / "l")]) == 0
+    planes, meta = colormap.read_layers(tmp_path / "l")
+    lay = scene.load(sc).layers[0]
+    m32 = mass.astype(np.float32).astype(np.float64)       # what the EXR file holds
+    lim = compute_limits(lay, m32, {}, 2.0 * 3.0, 5.0)
+    assert meta["limits"]["g"] == lim
+    assert np.array_equal(planes["g"], shade(lay, m32, {}, lim, 6.0, 5.0, dtype=np.uint16))

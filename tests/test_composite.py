@@ -116,3 +116,59 @@ def test_nonfinite_positions_skipped_and_empty_layers():
     out = composite.frame(sc, {"g": bg}, {4: {}, 5: {"Coordinates": np.zeros((0, 3))}},
                           (0, 8, 0, 8), (8, 8))
     assert out.shape == (8, 8, 3) and out.sum() == 0
+
+
+# --- 8-bit output: dithered quantisation (core/composite.c, gaepsi_quantize8) -------------------
+
+def _ramp(ny=64, nx=2048, lo=0.02, hi=0.06):
+    """A smooth dark ramp, like an early frame's red channel: 10 steps of 8 bits over 2048 px."""
+    return np.broadcast_to(np.linspace(lo, hi, nx, dtype=np.float32)[None, :, None],
+                           (ny, nx, 3)).copy()
+
+
+def _block_error(q, truth, width=8):
+    """Largest gap (in 8-bit steps) between the mean of `width`-column blocks and the true ramp.
+    A flat band wider than a block puts the blocks inside it up to half a step off the ramp."""
+    ny, nx, _ = q.shape
+    got = q[..., 0].astype(np.float64).reshape(ny, nx // width, width).mean(axis=(0, 2))
+    want = 255.0 * truth[..., 0].astype(np.float64).reshape(ny, nx // width, width).mean(axis=(0, 2))
+    return np.abs(got - want).max()
+
+
+def test_dark_ramp_shows_no_band_wider_than_a_few_pixels():
+    from pipeline.images import quantize
+    ramp = _ramp()
+    q = quantize(ramp, 8)
+    assert q.dtype == np.uint8
+    assert _block_error(q, ramp) < 0.2              # dithered: every 8-px block on the ramp
+    rounded = np.floor(ramp * 255 + 0.5)            # what rounding alone gives: ~200-px bands
+    runs = np.diff(np.flatnonzero(np.diff(rounded[0, :, 0]) != 0))
+    assert runs.max() > 150 and _block_error(rounded, ramp) > 0.4
+    assert np.abs(q.astype(np.float64) - 255 * ramp).max() <= 1.5   # noise of at most ±1 step
+
+
+def test_dither_bytes_do_not_depend_on_stripes_or_threads():
+    from pipeline.images import quantize
+    rng = np.random.default_rng(3)
+    img = rng.random((50, 33, 3), dtype=np.float32)
+    whole = quantize(img, 8, threads=1)
+    assert quantize(img, 8, threads=3).tobytes() == whole.tobytes()
+    parts = [quantize(img[a:b], 8, row0=a, threads=2) for a, b in ((0, 7), (7, 8), (8, 50))]
+    assert np.concatenate(parts).tobytes() == whole.tobytes()
+    # the noise is a function of the global row: a stripe quantised as row 0 differs
+    assert quantize(img[7:20], 8).tobytes() != whole[7:20].tobytes()
+
+
+def test_dither_keeps_black_white_and_16_bits_undithered():
+    from pipeline.images import quantize
+    img = np.zeros((4, 300, 3), np.float32)
+    img[1] = 1.0
+    img[2] = np.nan
+    img[3] = 0.5 / 255                       # half a step: dithered to 0 or 1, mean near 0.5
+    q = quantize(img, 8)
+    assert np.all(q[0] == 0) and np.all(q[1] == 255) and np.all(q[2] == 0)
+    assert set(np.unique(q[3])) <= {0, 1, 2} and 0.3 < q[3].mean() < 0.7
+    ramp = _ramp(4, 256)
+    q16 = quantize(ramp, 16)
+    assert q16.dtype == np.uint16
+    assert np.array_equal(q16, np.floor(ramp.astype(np.float64) * 65535 + 0.5).astype(np.uint16))

@@ -161,8 +161,8 @@ def test_stages_agree_with_render(tmp_path):
     assert pipeline("raster", parts, *args, "--shape", "36x40", "--out", maps) == 0
     assert pipeline("limits", maps, *args, "--out", tmp_path / "limits.json") == 0
     assert pipeline("colormap", maps, *args, "--limits", tmp_path / "limits.json",
-                    "--out", tmp_path / "layers.exr") == 0
-    assert pipeline("composite", tmp_path / "layers.exr", "--particles", parts, *args,
+                    "--out", tmp_path / "layers") == 0
+    assert pipeline("composite", tmp_path / "layers", "--particles", parts, *args,
                     "--out", tmp_path / "stages.png") == 0
     assert pipeline("render", snap, *args, "--shape", "36x40", "--quiet",
                     "--out", tmp_path / "render.png") == 0

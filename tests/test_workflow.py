@@ -198,7 +198,7 @@ def test_mixed_box_sizes(tmp_path):
 
 def _frame_outputs(out: Path, snap: str) -> list[Path]:
     return [out / "work" / f"{snap}.particles", out / "work" / f"{snap}.maps.exr",
-            out / "work" / f"{snap}.layers.exr", out / "frames" / f"{snap}.png",
+            out / "work" / f"{snap}.layers", out / "frames" / f"{snap}.png",
             out / "pyramids" / f"{snap}.dzi"]
 
 

@@ -1,4 +1,4 @@
-# colormap: float maps -> straight-alpha RGBA layers. The cross-frame rule `limits` fixes the
+# colormap: float maps -> straight-alpha RGBA layers (uint16 planes, stripe by stripe). The cross-frame rule `limits` fixes the
 # normalisation of the scene's reference-normalised layers from one snapshot's maps (the paper's
 # E5 rule: the last snapshot), so that the animation does not flicker.
 
@@ -28,7 +28,7 @@ rule colormap:
         scene=SCENE,
         limits=[LIMITS] if REFERENCE else [],
     output:
-        work("layers.exr"),
+        directory(work("layers")),
     params:
         limits=f"--limits {q(LIMITS)}" if REFERENCE else "",
     threads: THREADS
@@ -39,7 +39,7 @@ rule colormap:
     benchmark:
         bench("colormap")
     resources:
-        mem_mb=500 + FRAME_MB * (MAP_CHANNELS + 4 * LAYERS),
+        mem_mb=1000,  # stripes (docs/stages.md, colormap); percentile limits: + 16 B per pixel
     shell:
         "pipeline colormap {input.maps:q} --scene {input.scene:q} {params.limits}"
         " --threads {threads} --out {output:q} > {log:q} 2>&1"

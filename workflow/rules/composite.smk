@@ -3,7 +3,7 @@
 
 rule composite:
     input:
-        layers=work("layers.exr"),
+        layers=work("layers"),
         particles=work("particles"),
         scene=SCENE,
     output:
@@ -16,7 +16,7 @@ rule composite:
     benchmark:
         bench("composite")
     resources:
-        mem_mb=500 + FRAME_MB * (4 * LAYERS + 3),
+        mem_mb=1000,  # stripes; the point layers' particles are memory-mapped
     shell:
         "pipeline composite {input.layers:q} --particles {input.particles:q}"
         " --scene {input.scene:q} --threads {threads} --out {output:q} > {log:q} 2>&1"
