@@ -18,7 +18,9 @@
 
 #if defined(__GNUC__)
 #define GAEPSI_RESTRICT __restrict__
+#define GAEPSI_HIDDEN __attribute__((visibility("hidden")))   /* shared between units only */
 #else
 #define GAEPSI_RESTRICT
+#define GAEPSI_HIDDEN
 #endif
 #endif

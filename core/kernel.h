@@ -14,12 +14,21 @@
  *     int q^0 dt = t,  int q^2 dt = s^2 t + t^3/3,  int q dt = (t q + s^2 asinh(t/s)) / 2,
  *     int q^3 dt = t (2t^2 + 5s^2) q / 8 + 3/8 s^4 asinh(t/s).
  * Not part of the cffi interface (raster.h exports gaepsi_kernel_* wrappers for tests).
+ *
+ * Adding a kernel: give it an id below (before KERNEL_COUNT), its functions in units of h, and a
+ * case in each of the dispatchers at the end (kernel_breaks, kernel_sigma_of,
+ * kernel_marginal_cdf_of). Everything else (quadrature, factored tables, the raster schemes)
+ * takes the kernel id from gaepsi_raster_params.kernel and reaches the kernel only through them.
  */
 #ifndef GAEPSI_KERNEL_H
 #define GAEPSI_KERNEL_H
 #include <math.h>
 
 #define KERNEL_PI 3.14159265358979323846
+
+/* Kernel ids (gaepsi_raster_params.kernel). */
+enum { KERNEL_CUBIC_SPLINE = 0, KERNEL_COUNT };
+#define KERNEL_BREAKS_MAX 4   /* radii inside the support where a kernel's derivatives jump */
 #define KERNEL_NORM (8.0 / KERNEL_PI)
 
 /* 3D kernel, units of h: W(r, h) h^3. */
@@ -99,5 +108,30 @@ static inline double kernel_marginal_cdf(double u)
         for (int k = 0; k < 4; k++) acc += d * gw[k] * kernel_marginal(c + d * gx[k]);
     }
     return u < 0.0 ? 0.5 - acc : 0.5 + acc;
+}
+/* ---------------------------------------------------------------- dispatch by kernel id */
+/* The radii r (units of h, 0 < r < 1, ascending) where the kernel is not smooth (the quadrature
+ * splits its pieces at those circles): r[0..return value). */
+static inline int kernel_breaks(int kernel, double *r)
+{
+    switch (kernel) {
+    default: r[0] = 0.5; return 1;                  /* KERNEL_CUBIC_SPLINE */
+    }
+}
+
+/* Projected kernel Sigma h^2 at s = R/h. */
+static inline double kernel_sigma_of(int kernel, double s)
+{
+    switch (kernel) {
+    default: return kernel_sigma(s);
+    }
+}
+
+/* Fraction of the kernel with (x - x_i)/h < u. */
+static inline double kernel_marginal_cdf_of(int kernel, double u)
+{
+    switch (kernel) {
+    default: return kernel_marginal_cdf(u);
+    }
 }
 #endif

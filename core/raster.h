@@ -32,26 +32,40 @@ typedef struct {
     double large_support;  /* support in pixels above which the Gauss scheme is used */
     int large_points;      /* Gauss-Legendre points per axis per pixel there (1..8) */
     int exact;             /* 1: every pixel by quadrature (ignores the two above) */
+    int kernel;            /* kernel id (core/kernel.h; 0: the cubic spline) */
 } gaepsi_raster_params;
 
-/* Rasterise n particles (positions x, y; support radius h > 0; mass m >= 0, all finite; nfields
- * field arrays fields[k][i]) onto rows [j0, j1) of the ny x nx plane with origin (xmin, ymin) and
- * pixel size (dx, dy). Writes mass[(j - j0) * nx + i] (zeroed first) and, for each field,
- * means[k][...] = mass-weighted mean (NaN where the mass is 0). *contributions (may be NULL)
- * receives the number of particle-pixel pairs visited. Returns 0, GAEPSI_EINVAL/GAEPSI_ENOMEM, or
- * GAEPSI_EINPUT when some particle's x, y, h or m is not finite, h <= 0 or m < 0 (checked in the
- * prepass, which reads them anyway; nothing is written then). Field values are not checked. */
-int gaepsi_rasterize(int64_t n, const double *x, const double *y, const double *h,
-                     const double *m, int nfields, const double *const *fields,
-                     int64_t nx, int64_t ny, double xmin, double ymin, double dx, double dy,
-                     int64_t j0, int64_t j1, const gaepsi_raster_params *params, int threads,
-                     double *mass, double **means, int64_t *contributions);
+/* The particles of a call: positions x, y; support radius h > 0; mass m >= 0 (all finite); nfields
+ * field arrays fields[k][i]. */
+typedef struct {
+    int64_t n;
+    const double *x, *y, *h, *m;
+    int nfields;
+    const double *const *fields;
+} gaepsi_particles;
 
-/* A buffer of at least bytes bytes (page aligned; NULL when out of memory) for output maps, and
- * its release: freed buffers are kept for reuse by the process, up to a few of at most 512 MiB
- * and 2 GiB in all, so that its next maps need no fresh pages (pipeline/_core.py: empty). */
-void *gaepsi_buffer_get(size_t bytes);
-void gaepsi_buffer_put(void *p);
+/* The ny x nx plane with origin (xmin, ymin) and pixel size (dx, dy), of which rows [j0, j1) are
+ * rendered. */
+typedef struct {
+    int64_t nx, ny;
+    double xmin, ymin, dx, dy;
+    int64_t j0, j1;
+} gaepsi_plane;
+
+/* The output: mass[(j - j0) * nx + i] and, for each field, means[k][...] = its mass-weighted
+ * mean (NaN where the mass is 0); contributions receives the particle-pixel pairs visited. */
+typedef struct {
+    double *mass;
+    double **means;
+    int64_t contributions;
+} gaepsi_maps;
+
+/* Rasterise the particles onto the plane's rows (zeroed first). Returns 0, GAEPSI_EINVAL /
+ * GAEPSI_ENOMEM, or GAEPSI_EINPUT when some particle's x, y, h or m is not finite, h <= 0 or
+ * m < 0 (checked in the prepass, which reads them anyway; nothing is written then). Field values
+ * are not checked. */
+int gaepsi_rasterize(const gaepsi_particles *particles, const gaepsi_plane *plane,
+                     const gaepsi_raster_params *params, int threads, gaepsi_maps *out);
 
 /* The render's tile, rows x columns of the window (for tests that place particles across tile
  * edges; results never depend on it). */

@@ -183,23 +183,25 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "exact": int(bool(acc.exact))})
+        "exact": int(bool(acc.exact)), "kernel": 0})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
                         or [ffi.NULL])
-    count = ffi.new("int64_t *")
-    code = lib.gaepsi_rasterize(
-        n, _core.ptr(xs, "double *"), _core.ptr(ys, "double *"), _core.ptr(hs, "double *"),
-        _core.ptr(ms, "double *"), len(field_arrays), ffi.cast("const double *const *", field_ptrs),
-        nx, ny, xmin, ymin, dx, dy, j0, j1, params, threads, _core.ptr(mass, "double *"),
-        mean_ptrs, count)
+    particles = ffi.new("gaepsi_particles *", {
+        "n": n, "x": _core.ptr(xs, "double *"), "y": _core.ptr(ys, "double *"),
+        "h": _core.ptr(hs, "double *"), "m": _core.ptr(ms, "double *"),
+        "nfields": len(field_arrays), "fields": ffi.cast("const double *const *", field_ptrs)})
+    plane = ffi.new("gaepsi_plane *", {"nx": nx, "ny": ny, "xmin": xmin, "ymin": ymin, "dx": dx,
+                                       "dy": dy, "j0": j0, "j1": j1})
+    maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
+    code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
     if code == _core.EINPUT:              # the core's prepass found a bad particle: name it
         _check_particles(xs, ys, hs, ms)
         raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
     _core.check(code, "gaepsi_rasterize")
     if stats is not None:
-        stats["contributions"] = int(count[0])
+        stats["contributions"] = int(maps.contributions)
     return mass, means
 
 

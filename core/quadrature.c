@@ -1,0 +1,152 @@
+/* Quadrature of the projected kernel (see quadrature.h). */
+#include <math.h>
+#include <pthread.h>
+#include <stdlib.h>
+
+#include "quadrature.h"
+
+double gl_x[GL_MAX + 1][GL_MAX], gl_w[GL_MAX + 1][GL_MAX];
+double tau_tab[KERNEL_COUNT][2 * (TAU_CELLS + 2)];
+static pthread_once_t once = PTHREAD_ONCE_INIT;
+
+static void gl_rule(int n, double *x, double *w)
+{
+    for (int i = 0; i < n; i++) {
+        double z = cos(KERNEL_PI * (i + 0.75) / (n + 0.5)), dp = 1.0;
+        for (int it = 0; it < 100; it++) {
+            double p0 = 1.0, p1 = z;
+            for (int k = 2; k <= n; k++) {
+                double p2 = ((2.0 * k - 1.0) * z * p1 - (k - 1.0) * p0) / k;
+                p0 = p1; p1 = p2;
+            }
+            if (n == 1) { p1 = z; p0 = 1.0; }
+            dp = n * (z * p1 - p0) / (z * z - 1.0);
+            double dz = p1 / dp;
+            z -= dz;
+            if (fabs(dz) < 1e-16) break;
+        }
+        x[n - 1 - i] = z;                      /* ascending */
+        w[n - 1 - i] = 2.0 / ((1.0 - z * z) * dp * dp);
+    }
+}
+
+static void init_once(void)
+{
+    for (int n = 1; n <= GL_MAX; n++) gl_rule(n, gl_x[n], gl_w[n]);
+    for (int kernel = 0; kernel < KERNEL_COUNT; kernel++) {
+        double *tab = tau_tab[kernel];
+        for (int k = 0; k <= TAU_CELLS + 1; k++) {
+            double t0 = (double)k / TAU_CELLS, t1 = (double)(k + 1) / TAU_CELLS;
+            double f0 = t0 < 1.0 ? kernel_sigma_of(kernel, sqrt(t0)) : 0.0;
+            double f1 = t1 < 1.0 ? kernel_sigma_of(kernel, sqrt(t1)) : 0.0;
+            f0 = f0 > 0.0 ? f0 : 0.0;
+            f1 = f1 > 0.0 ? f1 : 0.0;
+            tab[2 * k] = f0;
+            tab[2 * k + 1] = f1 - f0;
+        }
+        /* normalise the interpolant itself: its plane integral pi * int f dtau is 1 (trapezoid
+         * rule, exact for the linear interpolant), so Gauss sums of large particles are 1 to
+         * ~1e-9 */
+        double trap = 0.0;
+        for (int k = 0; k < TAU_CELLS; k++) trap += tab[2 * k] + 0.5 * tab[2 * k + 1];
+        double norm = 1.0 / (KERNEL_PI * trap / TAU_CELLS);
+        for (int k = 0; k < 2 * (TAU_CELLS + 2); k++) tab[k] *= norm;
+    }
+}
+
+void quad_init(void) { pthread_once(&once, init_once); }
+
+/* ---------------------------------------------------------------- quadrature of Sigma */
+/* Points per axis for a piece of length len (units of h): the whole kernel integrates to 1 within
+ * 1.3e-11, single pixels agree with scipy dblquad to 1e-9 (tests/test_raster.py). */
+static int gl_order(double len)
+{
+    if (len > 0.5) return 20;
+    if (len > 0.2) return 14;
+    if (len > 0.05) return 10;
+    if (len > 0.01) return 7;
+    return 5;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* Integrate fn over [a, b] in pieces between the sorted breakpoints cut[0..nc). */
+#define PIECEWISE(a, b, cut, nc, ACC, EXPR_OF_T)                                   \
+    do {                                                                           \
+        qsort(cut, nc, sizeof(double), cmp_double);                                \
+        double lo_ = (a);                                                          \
+        for (int c_ = 0; c_ <= (nc); c_++) {                                       \
+            double hi_ = c_ < (nc) ? cut[c_] : (b);                                \
+            if (hi_ > (b)) hi_ = (b);                                              \
+            if (hi_ <= lo_) continue;                                              \
+            int n_ = gl_order(hi_ - lo_);                                          \
+            double m_ = 0.5 * (lo_ + hi_), d_ = 0.5 * (hi_ - lo_), s_ = 0.0;       \
+            for (int k_ = 0; k_ < n_; k_++) {                                      \
+                double t = m_ + d_ * gl_x[n_][k_];                                 \
+                s_ += gl_w[n_][k_] * (EXPR_OF_T);                                  \
+            }                                                                      \
+            ACC += d_ * s_;                                                        \
+            lo_ = hi_;                                                             \
+        }                                                                          \
+    } while (0)
+
+
+/* int_{a0}^{a1} Sigma(sqrt(a^2 + b^2)) da, split where the integrand is not smooth (the
+ * kernel's break circles and a = 0). */
+static double line_integral(int kernel, double b, double a0, double a1)
+{
+    double b2 = b * b;
+    if (b2 >= 1.0) return 0.0;
+    double r1 = sqrt(1.0 - b2);
+    if (a0 < -r1) a0 = -r1;
+    if (a1 > r1) a1 = r1;
+    if (a1 <= a0) return 0.0;
+    double cut[1 + 2 * KERNEL_BREAKS_MAX], br[KERNEL_BREAKS_MAX];
+    int nc = 0, nb = kernel_breaks(kernel, br);
+    cut[nc++] = 0.0;
+    for (int k = 0; k < nb; k++)
+        if (b2 < br[k] * br[k]) {
+            double rh = sqrt(br[k] * br[k] - b2);
+            cut[nc++] = -rh;
+            cut[nc++] = rh;
+        }
+    double acc = 0.0;
+    PIECEWISE(a0, a1, cut, nc, acc, kernel_sigma_of(kernel, sqrt(t * t + b2)));
+    return acc;
+}
+
+/* Fraction of the kernel in [u0,u1] x [v0,v1] (units of h), by nested Gauss-Legendre split at
+ * every line where the inner integral is not smooth. */
+double quad_box(int kernel, double u0, double u1, double v0, double v1)
+{
+    if (u0 < -1.0) u0 = -1.0;
+    if (u1 > 1.0) u1 = 1.0;
+    if (v0 < -1.0) v0 = -1.0;
+    if (v1 > 1.0) v1 = 1.0;
+    if (u1 <= u0 || v1 <= v0) return 0.0;
+    double cut[3 + 2 * KERNEL_BREAKS_MAX + 4 * (KERNEL_BREAKS_MAX + 1)], br[KERNEL_BREAKS_MAX + 1];
+    int nc = 0, nb = kernel_breaks(kernel, br);
+    cut[nc++] = -1.0;
+    for (int k = 0; k < nb; k++) cut[nc++] = -br[k];
+    cut[nc++] = 0.0;
+    for (int k = 0; k < nb; k++) cut[nc++] = br[k];
+    cut[nc++] = 1.0;
+    br[nb] = 1.0;                                   /* and the support's circle */
+    double us[2] = {u0, u1};
+    for (int k = 0; k < 2; k++) {
+        double u2 = us[k] * us[k];
+        for (int b = 0; b <= nb; b++)
+            if (u2 < br[b] * br[b]) {
+                double r = sqrt(br[b] * br[b] - u2);
+                cut[nc++] = -r;
+                cut[nc++] = r;
+            }
+    }
+    double acc = 0.0;
+    PIECEWISE(v0, v1, cut, nc, acc, line_integral(kernel, t, u0, u1));
+    return acc;
+}

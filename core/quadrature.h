@@ -1,0 +1,31 @@
+/* Quadrature of the projected kernel (core/kernel.h): Gauss-Legendre rules, the fraction of a
+ * kernel inside a box by nested Gauss-Legendre quadrature split where the integrand is not
+ * smooth, and the tabulated Sigma(sqrt(tau)) that the Gauss scheme samples.
+ * Not part of the cffi interface. Call quad_init() (thread-safe, once per process) first. */
+#ifndef GAEPSI_QUADRATURE_H
+#define GAEPSI_QUADRATURE_H
+#include "common.h"
+#include "kernel.h"
+
+#define GL_MAX 24
+/* Gauss-Legendre rule of n points on [-1, 1], ascending: gl_x[n][k], gl_w[n][k], n <= GL_MAX. */
+extern GAEPSI_HIDDEN double gl_x[GL_MAX + 1][GL_MAX], gl_w[GL_MAX + 1][GL_MAX];
+
+/* Sigma(sqrt(tau)), tau = s^2 in [0, 1], of each kernel: value and slope per cell (linear
+ * interpolant, normalised to integrate to 1 over the plane). */
+#define TAU_CELLS 4096
+extern GAEPSI_HIDDEN double tau_tab[KERNEL_COUNT][2 * (TAU_CELLS + 2)];
+
+GAEPSI_HIDDEN void quad_init(void);
+
+/* Fraction of the kernel in [u0,u1] x [v0,v1] (units of h), to ~1e-11. */
+GAEPSI_HIDDEN double quad_box(int kernel, double u0, double u1, double v0, double v1);
+
+static inline double sigma_tau(const double *tab, double tau)
+{
+    double a = tau * TAU_CELLS;
+    if (!(a < TAU_CELLS)) return 0.0;
+    int k = (int)a;
+    return tab[2 * k] + (a - k) * tab[2 * k + 1];
+}
+#endif

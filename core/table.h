@@ -1,0 +1,205 @@
+/* The factored summed-area table of a projected kernel (eigen-expansion), and its evaluation.
+ *
+ * C(a, b) = fraction of the kernel in cell (a, b) of an N x N grid over [-1, 1]^2 (units of h; by
+ * quadrature, quad_box). C is symmetric, and even in each index separately (the kernel is
+ * radial), so its eigenvectors are even and come from the quadrant u, v >= 0 alone. With its R
+ * eigenpairs of largest |lambda|, C ~ sum_r lambda_r e_r e_r^T, the fraction of the kernel with
+ * u' < u and v' < v is
+ *     F_R(u, v) = sum_r lambda_r E_r(u) E_r(v),   E_r(u) = sum of e_r over the cells below u
+ *                                                   (linear within a cell),
+ * and the weight of the pixel [u0, u1] x [v0, v1] is its mixed difference
+ *     w = sum_r lambda_r (E_r(u1) - E_r(u0)) (E_r(v1) - E_r(v0)):
+ * R multiply-adds per pixel from a particle's column factors (E_r differences at its pixel columns)
+ * and row factors. At full rank this is the full summed-area table; of N = 512, rank 4 is within
+ * 5e-4 (L1) of exact at every support up to 16 px and rank 6 within 7e-5 (docs/accuracy.md). The
+ * truncation leaves weights slightly negative near the kernel's rim (up to 2e-5 of the particle's
+ * mass at rank 4, 7e-6 at rank 6): they are clamped to 0, and each particle is renormalised by the
+ * sum S of its weights over the plane, so its deposited mass is exact.
+ *
+ * Layout: E[2 k RP + r] = E_r at corner k and E[2 k RP + RP + r] = E_r(k+1) - E_r(k), the slope
+ * in cell k (one fused multiply-add interpolates), for corners k = 0..N (slope 0 at N, so that a
+ * coordinate clamped to 1 reads E(N) without a branch) and r < RP = R rounded up to 4 (padding 0);
+ * lam[r] likewise.
+ *
+ * table.c builds the tables (quadrature of the cells, subspace iteration, cache); the inline
+ * evaluators below (edge values, column and row factors, clamped weights) are what the raster
+ * schemes run per particle. Not part of the cffi interface.
+ */
+#ifndef GAEPSI_TABLE_H
+#define GAEPSI_TABLE_H
+#include <string.h>
+#include <math.h>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
+#include "common.h"
+
+#define RANK_MAX 16
+#define RANK_PAD(R) (((R) + 3) & ~3)
+typedef struct { int kernel, size, rank, rp; double *E, *lam; } sep_table;
+
+/* The table (kernel, N, R), cached for the process (tables in use are never freed). With every
+ * slot taken, *owned = 1 and the caller frees the uncached table (table_free) after the call.
+ * Returns 0 when out of memory. */
+GAEPSI_HIDDEN int table_get(int kernel, int N, int R, sep_table *out, int *owned);
+GAEPSI_HIDDEN void table_free(sep_table *T);
+
+/* E at the pixel edges first, first+1, ..., first+ncorner-1 of one axis (u = (edge - p) * ih in
+ * units of h, clamped to [-1, 1], linear within its cell): Ec[c RP + r], for ncorner rounded up
+ * to 4 (the extra edges are valid; callers ignore them). An edge's values depend only on the
+ * edge, never on the range asked for. RP is a constant in each instance (table_range below). */
+static inline __attribute__((always_inline)) void
+sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int64_t ncorner,
+              double p, double ih, double *restrict Ec)
+{
+#if defined(__AVX2__)
+    const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
+                  top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd(),
+                  step = _mm256_set_pd(3.0, 2.0, 1.0, 0.0), vp = _mm256_set1_pd(p),
+                  vi = _mm256_set1_pd(ih);
+    for (int64_t c = 0; c < ncorner; c += 4) {
+        __m256d e = _mm256_add_pd(_mm256_set1_pd((double)(first + c)), step);
+        __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, vp), vi), one),
+                                  half);
+        a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
+        __m128i k = _mm256_cvttpd_epi32(a);
+        __m256d fr = _mm256_sub_pd(a, _mm256_cvtepi32_pd(k));
+        int off[4];
+        double fs[4];
+        _mm_storeu_si128((__m128i *)off, _mm_mullo_epi32(k, _mm_set1_epi32(2 * RP)));
+        _mm256_storeu_pd(fs, fr);
+        for (int l = 0; l < 4; l++) {
+            const double *row = E + off[l];
+            const __m256d f = _mm256_broadcast_sd(fs + l);
+            for (int r = 0; r < RP; r += 4)
+                _mm256_storeu_pd(Ec + (c + l) * RP + r,
+                                 _mm256_fmadd_pd(f, _mm256_loadu_pd(row + RP + r),
+                                                 _mm256_loadu_pd(row + r)));
+        }
+    }
+#else
+    int64_t padded = (ncorner + 3) & ~(int64_t)3;
+    for (int64_t c = 0; c < padded; c++) {
+        double a = (((double)(first + c) - p) * ih + 1.0) * (0.5 * N);
+        a = a > 0.0 ? a : 0.0;
+        a = a < (double)N ? a : (double)N;
+        int k = (int)a;
+        double f = a - k;
+        const double *e0 = E + (size_t)k * 2 * RP;
+        for (int r = 0; r < RP; r++) Ec[c * RP + r] = fma(f, e0[RP + r], e0[r]);
+    }
+#endif
+}
+
+#if defined(__AVX2__)
+/* Four columns' factors from the edge values of their five edges (e: edge 0, factor r; stride:
+ * doubles from one edge to the next), transposed: out[q] = factor r + q of the four columns. */
+static inline __attribute__((always_inline)) void
+column_block(const double *e, const int stride, __m256d out[4])
+{
+#define EC(q) _mm256_loadu_pd(e + (q) * stride)
+    __m256d d0 = _mm256_sub_pd(EC(1), EC(0)), d1 = _mm256_sub_pd(EC(2), EC(1));
+    __m256d d2 = _mm256_sub_pd(EC(3), EC(2)), d3 = _mm256_sub_pd(EC(4), EC(3));
+#undef EC
+    __m256d t0 = _mm256_unpacklo_pd(d0, d1), t1 = _mm256_unpackhi_pd(d0, d1);
+    __m256d t2 = _mm256_unpacklo_pd(d2, d3), t3 = _mm256_unpackhi_pd(d2, d3);
+    out[0] = _mm256_permute2f128_pd(t0, t2, 0x20);
+    out[1] = _mm256_permute2f128_pd(t1, t3, 0x20);
+    out[2] = _mm256_permute2f128_pd(t0, t2, 0x31);
+    out[3] = _mm256_permute2f128_pd(t1, t3, 0x31);
+}
+#endif
+
+/* Column factors of pixel columns col0 .. col0+ncol-1, transposed for the weights:
+ * At[r lda + c] = E_r(right edge of c) - E_r(left edge of c), r < RP; columns ncol..lda-1 (lda =
+ * ncol rounded up to 4) are 0. Ec: scratch of (lda + 1) RP. */
+static inline __attribute__((always_inline)) void
+sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double px, double ihx,
+            double *restrict At, int64_t lda, double *restrict Ec)
+{
+    sep_corners_k(T->E, T->size, RP, col0, ncol + 1, px, ihx, Ec);
+    for (int64_t c = ncol + 1; c <= lda; c++)       /* padding columns: zero width */
+        memcpy(Ec + c * RP, Ec + ncol * RP, sizeof(double) * RP);
+#if defined(__AVX2__)
+    for (int64_t c = 0; c < lda; c += 4)
+        for (int r = 0; r < RP; r += 4) {           /* 4 columns x 4 factors */
+            __m256d blk[4];
+            column_block(Ec + c * RP + r, RP, blk);
+            for (int q = 0; q < 4; q++) _mm256_storeu_pd(At + (r + q) * lda + c, blk[q]);
+        }
+#else
+    for (int64_t c = 0; c < lda; c++)
+        for (int r = 0; r < RP; r++) At[r * lda + c] = Ec[(c + 1) * RP + r] - Ec[c * RP + r];
+#endif
+}
+
+/* Row factors of pixel rows row0 .. row0+nrow-1: B[j RP + r] = lam_r (E_r(v_{j+1}) - E_r(v_j)).
+ * Ec: scratch of (nrow + 1) RP. */
+static inline __attribute__((always_inline)) void
+sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double py, double ihy,
+         double *restrict B, double *restrict Ec)
+{
+    sep_corners_k(T->E, T->size, RP, row0, nrow + 1, py, ihy, Ec);
+#if defined(__AVX2__)
+    for (int r = 0; r < RP; r += 4) {
+        const __m256d lam = _mm256_loadu_pd(T->lam + r);
+        __m256d lo = _mm256_loadu_pd(Ec + r);
+        for (int64_t j = 0; j < nrow; j++) {
+            __m256d hi = _mm256_loadu_pd(Ec + (j + 1) * RP + r);
+            _mm256_storeu_pd(B + j * RP + r, _mm256_mul_pd(lam, _mm256_sub_pd(hi, lo)));
+            lo = hi;
+        }
+    }
+#else
+    for (int64_t j = 0; j < nrow; j++)
+        for (int r = 0; r < RP; r++)
+            B[j * RP + r] = T->lam[r] * (Ec[(j + 1) * RP + r] - Ec[j * RP + r]);
+#endif
+}
+
+/* Weights of nrow pixel rows: w[j ldw + c] = max(sum_r B[j RP + r] At[r lda + c], 0), c < lda
+ * (r in order, by fused multiply-adds: the vector and scalar paths give the same bits); ldw = 0
+ * overwrites one row. S[4] accumulates the weights lane by lane (lane = column mod 4): each row's
+ * blocks are summed in order, then added to S, rows in order; the same order wherever a
+ * particle's sum is computed. R and RP are constants in each instance (table_range below). */
+static inline __attribute__((always_inline)) void
+sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
+              const double *restrict B, int64_t nrow, double *restrict w, int64_t ldw,
+              double *restrict S)
+{
+#if defined(__AVX2__)
+    const __m256d zero = _mm256_setzero_pd();
+    __m256d s4 = _mm256_loadu_pd(S);
+    for (int64_t j = 0; j < nrow; j++) {
+        const double *b = B + j * RP;
+        double *wr = w + j * ldw;
+        __m256d rs = zero, bs[RANK_MAX];
+        for (int r = 0; r < R; r++) bs[r] = _mm256_broadcast_sd(b + r);
+        for (int64_t c = 0; c < lda; c += 4) {
+            __m256d a0 = _mm256_mul_pd(bs[0], _mm256_loadu_pd(At + c));
+            for (int r = 1; r < R; r++)
+                a0 = _mm256_fmadd_pd(bs[r], _mm256_loadu_pd(At + r * lda + c), a0);
+            a0 = _mm256_max_pd(a0, zero);
+            _mm256_storeu_pd(wr + c, a0);
+            rs = _mm256_add_pd(rs, a0);
+        }
+        s4 = _mm256_add_pd(s4, rs);
+    }
+    _mm256_storeu_pd(S, s4);
+#else
+    for (int64_t j = 0; j < nrow; j++) {
+        const double *b = B + j * RP;
+        double *wr = w + j * ldw, rs[4] = {0.0, 0.0, 0.0, 0.0};
+        for (int64_t c = 0; c < lda; c++) {
+            double acc = b[0] * At[c];
+            for (int r = 1; r < R; r++) acc = fma(b[r], At[r * lda + c], acc);
+            wr[c] = acc > 0.0 ? acc : 0.0;
+            rs[c & 3] += wr[c];
+        }
+        for (int l = 0; l < 4; l++) S[l] += rs[l];
+    }
+#endif
+}
+
+static inline double sep_total(const double *S) { return (S[0] + S[1]) + (S[2] + S[3]); }
+#endif
