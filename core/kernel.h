@@ -30,6 +30,22 @@ static inline double kernel_w(double q)
     return 0.0;
 }
 
+/* Its derivative dW/dq h^3 (units of h; continuous, 0 outside the support). */
+static inline double kernel_dwdq(double q)
+{
+    if (q < 0.5) return KERNEL_NORM * q * (-12.0 + 18.0 * q);
+    if (q < 1.0) { double a = 1.0 - q; return KERNEL_NORM * -6.0 * a * a; }
+    return 0.0;
+}
+
+/* The 3D kernel for Python (core/kernel.c; pipeline/kernel.py): W h^3 and dW/dq h^3 of kernel id
+ * `kernel` (0: this cubic spline) at q[0..n) (units of h, q >= 0; NaN gives 0); w or dwdq may be
+ * NULL. Returns 0, or GAEPSI_EINVAL (core/common.h) for an unknown kernel id or n < 0. */
+#include <stdint.h>
+/* CDEF BEGIN */
+int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq);
+/* CDEF END */
+
 /* Antiderivatives in t of q^k along the line of sight at impact parameter s (q = sqrt(s^2+t^2)).
  * ash = asinh(t/s) (0 when s = 0; every use multiplies it by a power of s). */
 static inline double kernel_seg_inner(double t, double s2, double q, double ash)

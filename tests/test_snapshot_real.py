@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import pipeline.snapshot as snapshot
+from pipeline import kernel
 from pipeline.cli import main
 from pipeline.snapshot import derived
 
@@ -65,7 +66,7 @@ def test_lcdm_smoothing_lengths_by_gadget_definition(lcdm):
     d = x[pick, None, :] - x[None, :, :]
     d -= BOX * np.round(d / BOX)                                 # periodic minimum image
     r = np.sqrt((d ** 2).sum(-1))
-    rho = (m[None, :] * derived.kernel_w(r / h[pick, None])).sum(1) * 8 / (np.pi * h[pick] ** 3)
+    rho = (m[None, :] * kernel.w(r / h[pick, None])).sum(1) / h[pick] ** 3
     assert np.allclose(4 * np.pi / 3 * h[pick] ** 3 * rho, derived.N_NGB * m[pick], rtol=1e-9)
     volume = np.sum(m / le.read(0, "Density"))                 # SPH volumes m/rho tile the box
     assert volume == pytest.approx(BOX ** 3, rel=0.03)

@@ -7,14 +7,16 @@
   or 0 (neutral, μ ≈ 1.22) if asked.
 - ``smoothing_length``: GADGET's definition (4π/3) h³ ρ_i = N_ngb m_i with the SPH density
   ρ_i = Σ_j m_j W(|r_ij|, h_i) (the particle itself included), i.e. the weighted neighbour
-  number (32/3) Σ_j (m_j/m_i) w(r_ij/h_i) equals N_ngb exactly. Solved per particle by a
+  number (4π/3) Σ_j (m_j/m_i) w(r_ij/h_i) equals N_ngb exactly (w = W h³; the particle's own
+  weight is (4π/3) w(0) = 32/3). Solved per particle by a
   safeguarded Newton iteration over its nearest neighbours from a periodic k-d tree
   (scipy cKDTree with ``boxsize``).
 - ``density``: the SPH sum ρ_i = Σ_j m_j W(r_ij, h_i) for given h; for the h solved here it is
   N_ngb m_i / ((4π/3) h_i³) exactly.
 
 Neighbours are particles of the same type (gas for gas, dark matter for dark matter). The kernel
-is the cubic spline of docs/conventions.md: W(r, h) = 8/(πh³) w(r/h), h the support radius.
+is the one of core/kernel.h (docs/conventions.md), evaluated by the C core through
+``pipeline.kernel``: W(r, h) = w(r/h) / h³, h the support radius.
 Lengths in the snapshot's unit, masses in its mass unit, densities in mass/length³.
 """
 from __future__ import annotations
@@ -23,8 +25,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+from ..kernel import w as kernel_w
+from ..kernel import w_dwdq as kernel_w_dwdq
 
 from ..constants import BOLTZMANN_ERG_K, GAMMA, PROTON_MASS_G, UNIT_VELOCITY_CM_S, X_H  # noqa: F401
+_UNIT_BALL = 4.0 * np.pi / 3.0   # volume of the sphere of radius h, in units of h³
 N_NGB = 33                        # DesNumNgb of GADGET-2.0.7 lcdm_gas.param (the run of the lcdm_gas ICs)
 _CHUNK = 4096                     # particles per vectorised chunk (memory ~ CHUNK × k × 8 B × few)
 
@@ -49,23 +54,6 @@ def temperature(u, ne=None, ionisation: str = "ionised", x_h: float = X_H, gamma
     mu = mean_molecular_weight(ne, x_h)
     u_cgs = np.asarray(u, dtype=np.float64) * unit_velocity ** 2
     return (gamma - 1.0) * u_cgs * mu * PROTON_MASS_G / BOLTZMANN_ERG_K
-
-
-def kernel_w(q):
-    """Dimensionless cubic spline w(q), W(r, h) = 8/(π h³) w(r/h)."""
-    q = np.asarray(q, dtype=np.float64)
-    inner = 1.0 - 6.0 * q * q + 6.0 * q ** 3
-    outer = 2.0 * np.clip(1.0 - q, 0.0, None) ** 3
-    return np.where(q <= 0.5, inner, outer)
-
-
-def _kernel_w_dw(q):
-    """w(q) and dw/dq (q ≥ 0)."""
-    inner = q <= 0.5
-    one = np.clip(1.0 - q, 0.0, None)
-    w = np.where(inner, 1.0 - 6.0 * q * q + 6.0 * q ** 3, 2.0 * one ** 3)
-    dw = np.where(inner, -12.0 * q + 18.0 * q * q, -6.0 * one * one)
-    return w, dw
 
 
 def _tree(pos, box):
@@ -107,7 +95,7 @@ def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e
     n = len(pos)
     if n == 0:
         return np.zeros(0)
-    if not n_ngb > 32.0 / 3.0:
+    if not n_ngb > _UNIT_BALL * kernel_w(0.0)[0]:
         raise InputError("n_ngb must exceed 32/3 (the particle's own weight)", where="n_ngb", value=n_ngb)
     pos, tree = _tree(pos, box)
     mass = _masses(mass, n)
@@ -116,7 +104,7 @@ def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e
     def settle(idx, d, j, k):
         ratio = mass[j] / mass[idx, None]
         hi = d[:, -1].copy()
-        enough = (32.0 / 3.0) * np.sum(ratio * kernel_w(d / hi[:, None]), axis=1) >= n_ngb
+        enough = _UNIT_BALL * np.sum(ratio * kernel_w(d / hi[:, None]), axis=1) >= n_ngb
         if k == n and not enough.all():
             raise InputError(f"only {n} particles: the weighted neighbour number cannot reach "
                              f"{n_ngb}", where="n_ngb", value=n_ngb)
@@ -129,7 +117,7 @@ def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e
 
 
 def _solve(d, ratio, hi, n_ngb, rtol):
-    """Safeguarded Newton for f(h) = (32/3) Σ ratio·w(d/h) − n_ngb = 0 (f increases with h),
+    """Safeguarded Newton for f(h) = (4π/3) Σ ratio·w(d/h) − n_ngb = 0 (f increases with h),
     iterating only the rows not yet converged to ``rtol``."""
     lo = np.zeros_like(hi)
     kth = min(d.shape[1] - 1, int(n_ngb) // 2)
@@ -139,9 +127,9 @@ def _solve(d, ratio, hi, n_ngb, rtol):
         if not active.size:
             break
         ha, q = h[active], d[active] / h[active, None]
-        w, dw = _kernel_w_dw(q)
-        f = (32.0 / 3.0) * np.sum(ratio[active] * w, axis=1) - n_ngb
-        df = (32.0 / 3.0) * np.sum(ratio[active] * dw * -q, axis=1) / ha
+        w, dw = kernel_w_dwdq(q)
+        f = _UNIT_BALL * np.sum(ratio[active] * w, axis=1) - n_ngb
+        df = _UNIT_BALL * np.sum(ratio[active] * dw * -q, axis=1) / ha
         lo[active] = np.where(f < 0, ha, lo[active])
         hi[active] = np.where(f >= 0, ha, hi[active])
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -170,7 +158,7 @@ def density(pos, mass, h, box=None):
     def settle(idx, d, j, k):
         complete = (d[:, -1] >= h[idx]) | (k == n)   # every neighbour inside h was found
         hh = h[idx, None]
-        rho_c = np.sum(mass[j] * kernel_w(d / hh), axis=1) * 8.0 / (np.pi * hh[:, 0] ** 3)
+        rho_c = np.sum(mass[j] * kernel_w(d / hh), axis=1) / hh[:, 0] ** 3
         rho[idx[complete]] = rho_c[complete]
         return complete
 
