@@ -5,10 +5,10 @@
 
 int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq)
 {
-    if (kernel != 0 || n < 0 || (n > 0 && !q)) return GAEPSI_EINVAL;   /* 0: the cubic spline */
+    if (kernel < 0 || kernel >= KERNEL_COUNT || n < 0 || (n > 0 && !q)) return GAEPSI_EINVAL;
     for (int64_t i = 0; i < n; i++) {
-        if (w) w[i] = kernel_w(q[i]);
-        if (dwdq) dwdq[i] = kernel_dwdq(q[i]);
+        if (w) w[i] = kernel_w_of(kernel, q[i]);
+        if (dwdq) dwdq[i] = kernel_dwdq_of(kernel, q[i]);
     }
     return GAEPSI_OK;
 }

@@ -13,12 +13,15 @@
  * rounding: with q = sqrt(s^2 + t^2) and t the line-of-sight coordinate,
  *     int q^0 dt = t,  int q^2 dt = s^2 t + t^3/3,  int q dt = (t q + s^2 asinh(t/s)) / 2,
  *     int q^3 dt = t (2t^2 + 5s^2) q / 8 + 3/8 s^4 asinh(t/s).
- * Not part of the cffi interface (raster.h exports gaepsi_kernel_* wrappers for tests).
+ * Its one cffi entry is gaepsi_kernel_eval (core/kernel.c: the 3D kernel and its derivative
+ * over arrays, for Python's neighbour sums); raster.h exports gaepsi_kernel_* wrappers for tests.
  *
  * Adding a kernel: give it an id below (before KERNEL_COUNT), its functions in units of h, and a
  * case in each of the dispatchers at the end (kernel_breaks, kernel_sigma_of,
- * kernel_marginal_cdf_of). Everything else (quadrature, factored tables, the raster schemes)
- * takes the kernel id from gaepsi_raster_params.kernel and reaches the kernel only through them.
+ * kernel_marginal_cdf_of, kernel_w_of, kernel_dwdq_of). Everything else (quadrature, factored
+ * tables, the raster schemes, gaepsi_kernel_eval) takes the kernel id from its caller
+ * (gaepsi_raster_params.kernel, pipeline/kernel.py) and reaches the kernel only through them;
+ * tests/test_kernel.py checks each against its definition.
  */
 #ifndef GAEPSI_KERNEL_H
 #define GAEPSI_KERNEL_H
@@ -48,8 +51,9 @@ static inline double kernel_dwdq(double q)
 }
 
 /* The 3D kernel for Python (core/kernel.c; pipeline/kernel.py): W h^3 and dW/dq h^3 of kernel id
- * `kernel` (0: this cubic spline) at q[0..n) (units of h, q >= 0; NaN gives 0); w or dwdq may be
- * NULL. Returns 0, or GAEPSI_EINVAL (core/common.h) for an unknown kernel id or n < 0. */
+ * `kernel` (kernel_w_of, kernel_dwdq_of) at q[0..n) (units of h, q >= 0; NaN gives 0); w or dwdq
+ * may be NULL. Returns 0, or GAEPSI_EINVAL (core/common.h) for an id outside [0, KERNEL_COUNT)
+ * or n < 0. */
 #include <stdint.h>
 /* CDEF BEGIN */
 int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq);
@@ -148,6 +152,20 @@ static inline double kernel_marginal_cdf_of(int kernel, double u)
 {
     switch (kernel) {
     default: return kernel_marginal_cdf(u);
+    }
+}
+
+/* 3D kernel W h^3 and its derivative dW/dq h^3 at q = r/h. */
+static inline double kernel_w_of(int kernel, double q)
+{
+    switch (kernel) {
+    default: return kernel_w(q);
+    }
+}
+static inline double kernel_dwdq_of(int kernel, double q)
+{
+    switch (kernel) {
+    default: return kernel_dwdq(q);
     }
 }
 #endif

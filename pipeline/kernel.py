@@ -13,7 +13,7 @@ import numpy as np
 from . import _core
 from .errors import InputError
 
-CUBIC_SPLINE = 0            # the kernel id of the cubic spline in core/kernel.h
+CUBIC_SPLINE = 0            # KERNEL_CUBIC_SPLINE of core/kernel.h (its kernel ids)
 
 
 def w_dwdq(q, kernel: int = CUBIC_SPLINE, derivative: bool = True):
