@@ -10,6 +10,10 @@ image row j everywhere (docs/conventions.md). All writes are atomic (pipeline.at
 """
 from __future__ import annotations
 
+import functools
+import struct
+import threading
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -45,16 +49,19 @@ def encode(path, spec, pixels, name=None) -> None:
         raise OSError(f"{name or path}: write failed: {oiio.geterror()}")
 
 
-MAPS_COMPRESSION = "none"   # decoding ZIP cost more than shading (bench/results/scene_bench.json)
+# Maps are uncompressed scanline EXR by default: decoding ZIP, or 64² tiles, cost more than
+# shading the pixels (docs/stages.md, raster; bench/results/scene_bench.json).
+MAPS_COMPRESSION = "none"
 
 
 class MapWriter:
     """Named float planes of one (ny, nx) image written band by band, top to bottom, as one
-    tiled float32 EXR/TIFF (``write_maps``' format): ``write_rows(j0, {name: (rows, nx)})`` with
-    j0 and the rows multiples of the tile size (the last band may end at the image's bottom).
-    Only the band is in memory; the file appears (atomically) at ``close()``."""
+    float32 EXR/TIFF (``write_maps``' format): ``write_rows(j0, {name: (rows, nx)})``. Scanline
+    by default; ``tile`` > 0 writes tiles of that size (then bands are whole tile rows, the last
+    one may end at the image's bottom). Only the band is in memory; the file appears
+    (atomically) at ``close()``."""
 
-    def __init__(self, path, names, shape, attributes: dict | None = None, tile: int = 64,
+    def __init__(self, path, names, shape, attributes: dict | None = None, tile: int = 0,
                  compression: str | None = None):
         oiio = _oiio()
         self.path, self.names, self.tile = Path(path), list(names), tile
@@ -64,7 +71,8 @@ class MapWriter:
             raise InputError("no channels to write", where=str(path))
         spec = oiio.ImageSpec(self.width, self.height, len(self.names), oiio.FLOAT)
         spec.channelnames = tuple(self.names)
-        spec.tile_width = spec.tile_height = tile
+        if tile:
+            spec.tile_width = spec.tile_height = tile
         spec.attribute("compression", compression or MAPS_COMPRESSION)
         for key, value in (attributes or {}).items():
             spec.attribute(str(key), str(value))
@@ -76,13 +84,14 @@ class MapWriter:
             raise OSError(f"{path}: cannot write: {oiio.geterror()}")
 
     def band_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
-        """Rows per band: a multiple of the tile size near ``budget`` bytes."""
-        return max(self.tile, int(budget // max(1.0, bytes_per_row)) // self.tile * self.tile)
+        """Rows per band near ``budget`` bytes (a multiple of the tile size)."""
+        t = self.tile or 1
+        return max(t, int(budget // max(1.0, bytes_per_row)) // t * t)
 
     def write_rows(self, j0: int, channels: dict) -> None:
 
         n = len(channels[self.names[0]])
-        if j0 != self.rows or (j0 + n != self.height and n % self.tile):
+        if j0 != self.rows or (self.tile and j0 + n != self.height and n % self.tile):
             raise InputError(f"band [{j0}, {j0 + n}) out of order or not whole tile rows",
                              where=str(self.path))
         data = np.empty((n, self.width, len(self.names)), dtype=np.float32)
@@ -92,7 +101,9 @@ class MapWriter:
                 raise InputError(f"channel shape {np.shape(plane)} differs from {(n, self.width)}",
                                  where=f"{self.path}: channel {name}")
             data[:, :, k] = plane
-        if not self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data):
+        ok = (self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data) if self.tile else
+              self._out.write_scanlines(j0, j0 + n, 0, data))
+        if not ok:
             raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
         self.rows += n
 
@@ -113,10 +124,73 @@ class MapWriter:
             self._ctx.__exit__(OSError, OSError(), None)
 
 
-def write_maps(path, channels: dict, attributes: dict | None = None, tile: int = 64,
+# --- PNG encoding of small 8-bit images (pyramid tiles) -----------------------------------------
+# Rows unfiltered, one deflate stream at level 1, from libdeflate where the system has it (about
+# twice zlib's speed at level 1 on our tiles, bench/results/pyramid.json), else zlib.
+
+
+@functools.lru_cache(maxsize=1)
+def _libdeflate():
+    import ctypes
+    import ctypes.util
+    for name in ("libdeflate.so.0", ctypes.util.find_library("deflate")):
+        if not name:
+            continue
+        try:
+            lib = ctypes.CDLL(name)
+        except OSError:
+            continue
+        lib.libdeflate_alloc_compressor.restype = ctypes.c_void_p
+        lib.libdeflate_alloc_compressor.argtypes = [ctypes.c_int]
+        lib.libdeflate_zlib_compress.restype = ctypes.c_size_t
+        lib.libdeflate_zlib_compress.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                                                 ctypes.c_void_p, ctypes.c_size_t]
+        lib.libdeflate_zlib_compress_bound.restype = ctypes.c_size_t
+        lib.libdeflate_zlib_compress_bound.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
+        return lib
+    return None
+
+
+_COMPRESSORS = threading.local()   # a libdeflate compressor is not shared between threads
+
+
+def _deflate(raw: np.ndarray) -> bytes:
+    """zlib stream (RFC 1950) of a contiguous uint8 array at level 1."""
+    lib = _libdeflate()
+    if lib is None:
+        return zlib.compress(memoryview(raw).cast("B"), 1)
+    comp = getattr(_COMPRESSORS, "c", None)
+    if comp is None:
+        comp = _COMPRESSORS.c = lib.libdeflate_alloc_compressor(1)
+    bound = lib.libdeflate_zlib_compress_bound(comp, raw.nbytes)
+    out = np.empty(bound, np.uint8)
+    n = lib.libdeflate_zlib_compress(comp, raw.ctypes.data, raw.nbytes, out.ctypes.data, bound)
+    if n == 0:
+        return zlib.compress(memoryview(raw).cast("B"), 1)
+    return out[:n].tobytes()
+
+
+def png_bytes(pixels: np.ndarray) -> bytes:
+    """A PNG file of an (h, w, 1|2|3|4) uint8 image (grey, grey+alpha, RGB, RGBA; alpha
+    straight), rows unfiltered, deflated at level 1."""
+    h, w, c = pixels.shape
+    raw = np.empty((h, 1 + w * c), np.uint8)
+    raw[:, 0] = 0                                                    # filter type None
+    raw[:, 1:] = pixels.reshape(h, w * c)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xffffffff))
+
+    colour = {1: 0, 2: 4, 3: 2, 4: 6}[c]
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour, 0, 0, 0))
+            + chunk(b"IDAT", _deflate(raw)) + chunk(b"IEND", b""))
+
+
+def write_maps(path, channels: dict, attributes: dict | None = None, tile: int = 0,
                compression: str | None = None) -> None:
-    """Write named float planes (all the same shape) as one tiled float32 image (``MapWriter``;
-    uncompressed EXR by default, ``compression`` e.g. ``zip``)."""
+    """Write named float planes (all the same shape) as one float32 image (``MapWriter``;
+    uncompressed scanline EXR by default; ``tile``, ``compression`` e.g. 64, ``zip``)."""
     names = list(channels)
     if not names:
         raise InputError("no channels to write", where=str(path))

@@ -33,14 +33,10 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import InputError
-from .images import encode, image_size, iter_stripes, read_image
+from .images import encode, image_size, iter_stripes, png_bytes, read_image
 
 DZI_NS = "http://schemas.microsoft.com/deepzoom/2008"
 FORMATS = ("png", "jpg")
-# PNG tiles: zlib level 3, no row filter (libpng PNG_FILTER_NONE). On colour-mapped renders this
-# costs ~3 ms of CPU per 256² tile for ~40 kB, against 17 ms / 46 kB for libpng's default (level 6,
-# adaptive filters) and 8.5 ms / 35 kB for level 6 unfiltered (what libvips writes).
-PNG_OPTIONS = {"png:compressionLevel": 3, "png:filter": 0x08}
 
 
 def files_dir(dzi_path) -> Path:
@@ -60,50 +56,37 @@ def level_size(width: int, height: int, level: int) -> tuple[int, int]:
     return -(-width // (1 << shift)), -(-height // (1 << shift))
 
 
-def downsample2(rows: np.ndarray) -> np.ndarray:
-    """2 × 2 premultiplied means of (n, w, c) uint8 rows -> (ceil(n/2), ceil(w/2), c) uint8.
+def downsample2(rows: np.ndarray, threads: int | None = 1) -> np.ndarray:
+    """2 × 2 premultiplied means of (n, w, c) uint8 rows -> (ceil(n/2), ceil(w/2), c) uint8
+    (core/pyramid.c, gaepsi_downsample2).
 
     An odd last row (the last row of an odd level) or column is averaged with itself,
     i.e. a partial block is the mean of the pixels it has. With 4 channels the colour is
     alpha-weighted (premultiplied), alpha is the plain mean.
     """
-    if rows.shape[0] % 2:
-        rows = np.concatenate([rows, rows[-1:]])
-    if rows.shape[1] % 2:
-        rows = np.concatenate([rows, rows[:, -1:]], axis=1)
-    c = rows.shape[2]
-    if c != 4:                                           # opaque: plain means, sums fit uint16
-        s = rows[0::2].astype(np.uint16)
-        s += rows[1::2]
-        s = s[:, 0::2] + s[:, 1::2]
-        s += 2
-        s >>= 2
-        return s.astype(np.uint8)
-    m, w = rows.shape[0] // 2, rows.shape[1] // 2
-    blocks = rows.reshape(m, 2, w, 2, c).astype(np.uint32)
-    alpha = blocks[..., 3:4]
-    alpha_sum = alpha.sum(axis=(1, 3))
-    colour = (blocks[..., :3] * alpha).sum(axis=(1, 3))
-    out = np.empty((m, w, 4), np.uint8)
-    safe = np.maximum(alpha_sum, 1)
-    out[..., :3] = np.where(alpha_sum > 0, (colour + safe // 2) // safe, 0)
-    out[..., 3:] = (alpha_sum + 2) // 4
+    from . import _core
+    rows = np.ascontiguousarray(rows, dtype=np.uint8)
+    n, w, c = rows.shape
+    out = np.empty(((n + 1) // 2, (w + 1) // 2, c), np.uint8)
+    code = _core.lib().gaepsi_downsample2(_core.ptr(rows, "uint8_t *"), n, w, c,
+                                          _core.ptr(out, "uint8_t *"), threads or 1)
+    _core.check(code, "gaepsi_downsample2")
     return out
 
 
 def write_tile(path, tile: np.ndarray, format: str, quality: int = 90) -> None:
-    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` with ``PNG_OPTIONS``,
-    or ``jpg`` at ``quality`` with alpha composited over black."""
+    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (rows unfiltered,
+    deflate level 1: ``images.png_bytes``), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
+    composited over black."""
+    if format == "png":
+        Path(path).write_bytes(png_bytes(np.ascontiguousarray(tile, dtype=np.uint8)))
+        return
     import OpenImageIO as oiio
-    if format == "jpg" and tile.shape[2] in (2, 4):
+    if tile.shape[2] in (2, 4):
         alpha = tile[..., -1:].astype(np.uint16)
         tile = ((tile[..., :-1] * alpha + 127) // 255).astype(np.uint8)
     spec = oiio.ImageSpec(tile.shape[1], tile.shape[0], tile.shape[2], oiio.UINT8)
-    spec.attribute("oiio:UnassociatedAlpha", 1)   # our alpha is straight, as PNG stores it
-    for key, value in PNG_OPTIONS.items():
-        spec.attribute(key, value)
-    if format == "jpg":
-        spec.attribute("Compression", f"jpeg:{quality}")
+    spec.attribute("Compression", f"jpeg:{quality}")
     encode(path, spec, tile)
 
 

@@ -216,4 +216,4 @@ def test_colormap_stage_streams_stripes_into_the_whole_frame_colours(tmp_path, m
     m32 = mass.astype(np.float32).astype(np.float64)       # what the EXR file holds
     lim = compute_limits(lay, m32, {}, 2.0 * 3.0, 5.0)
     assert meta["limits"]["g"] == lim
-    assert np.array_equal(planes["g"], shade(lay, m32, {}, lim, 6.0, 5.0, dtype=np.uint16))
+    assert np.array_equal(planes["g"][:], shade(lay, m32, {}, lim, 6.0, 5.0, dtype=np.uint16))

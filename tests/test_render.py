@@ -54,6 +54,7 @@ def test_stage_commands(tmp_path):
     layers, meta = colormap.read_layers(tmp_path / "snap_000.layers")
     assert sorted(layers) == ["gas", "sfr"]
     assert all(a.dtype == np.uint16 and a.shape == (48, 64, 4) for a in layers.values())
+    layers = {name: plane[:] for name, plane in layers.items()}
     assert np.all(layers["gas"][:3, :, 3] == 0)                         # no mass: transparent
     assert np.all(layers["sfr"][np.nan_to_num(sfr) == 0][:, 3] == 0)    # no SFR: transparent
     assert "extent" in meta["attributes"] and set(meta["limits"]) == {"gas", "sfr"}
