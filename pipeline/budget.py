@@ -1,0 +1,106 @@
+"""What a workflow plan needs: disk and memory per frame and in total (docs/workflow.md,
+"Disk and memory"), from the frame shape and the scene alone, so it is known before any job.
+
+One place for these numbers: the rules' ``mem_mb`` resources and the estimate the workflow
+prints at planning (``snakemake -n``) both come from ``Budget``. Byte counts per frame pixel:
+
+* maps (raster → colormap/limits): 4 B per channel (uncompressed float32 EXR, images.MapWriter);
+* layers (colormap → composite): 8 B per sph layer (uint16 RGBA, colormap.LayerWriter);
+* the frame PNG and its pyramid: ~1.2 B and ~1.6 B (bench/results/scene_bench.json; they depend
+  on the picture);
+* a stage holds ~64 MB stripes (colormap, composite), ~1 GiB bands (raster) or ~2 tile rows
+  (pyramid); percentile limits also keep 8 B per pixel for the value and 8 B for the mass.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+MIB = 2**20
+BASE_MB = 500                 # a job's interpreter, numpy, OpenImageIO and the C core
+STRIPE_MB = 64                # colormap/composite stripe (colormap.RasterMaps, composite.STRIPE_BYTES)
+RASTER_BAND_MB = 1024         # raster.BAND_BYTES
+FRAME_PNG_B = 1.2             # per frame pixel (bench/results/scene_bench.json)
+PYRAMID_B = 1.6               # per frame pixel, all levels
+PARTICLE_B = 48               # per particle in {snap}.particles (positions float64, h, m, a field)
+
+
+@dataclass
+class Budget:
+    height: int
+    width: int
+    map_channels: int
+    layers: int
+    percentile_layers: int = 0      # sph layers whose own limits are percentiles
+    particles: int | None = None    # particles a frame's scene reads (None: not known yet)
+    tile_size: int = 254
+    keep: tuple = ()                # config keep: intermediates not deleted (maps, layers)
+
+    @property
+    def pixels(self) -> int:
+        return self.height * self.width
+
+    # -- disk (bytes) -----------------------------------------------------------------------
+    def disk(self) -> dict:
+        """Bytes per frame of each file between stages (particles: None where not known)."""
+        px = self.pixels
+        return {"particles": None if self.particles is None else self.particles * PARTICLE_B,
+                "maps": 4 * self.map_channels * px, "layers": 8 * self.layers * px,
+                "frame": FRAME_PNG_B * px, "pyramid": PYRAMID_B * px}
+
+    def kept_per_frame(self) -> float:
+        """What stays on disk per frame at the end: frame, pyramid, and what ``keep`` names."""
+        d = self.disk()
+        return d["frame"] + d["pyramid"] + sum(d[k] or 0 for k in self.keep)
+
+    def peak_per_frame(self) -> float:
+        """The most a frame holds at once while its chain runs: colormap reads the maps while
+        writing the layers (the particles live on until composite has drawn the points)."""
+        d = self.disk()
+        return (d["particles"] or 0) + d["maps"] + d["layers"]
+
+    # -- memory (MiB) per job ---------------------------------------------------------------
+    def mem_mb(self, stage: str, input_mb: float = 0.0) -> int:
+        px, nch = self.pixels, self.map_channels
+        if stage == "remap":
+            return math.ceil(BASE_MB + 3 * input_mb)
+        if stage == "raster":
+            band = min(RASTER_BAND_MB * 1.5, 12 * nch * px / MIB)   # float64 maps + float32 copy
+            return math.ceil(BASE_MB + 2 * input_mb + band)
+        if stage in ("colormap", "limits"):
+            return math.ceil(BASE_MB + 4 * STRIPE_MB + 16 * px * self.percentile_layers / MIB)
+        if stage == "composite":
+            return math.ceil(BASE_MB + 4 * STRIPE_MB + input_mb)
+        if stage == "pyramid":
+            return math.ceil(BASE_MB + self.width * 4 * 3 * 2 * (self.tile_size + 2) / MIB
+                             + 4 * STRIPE_MB)
+        raise KeyError(stage)
+
+    def report(self, frames: int, jobs: int = 1) -> str:
+        """Lines for the planning log: per frame and for all ``frames``, ``jobs`` in flight."""
+        d = self.disk()
+
+        def size(b):
+            if b is None:
+                return "?"
+            for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+                if abs(b) < 1000 or unit == "PB":
+                    return f"{b:.3g} {unit}"
+                b /= 1000.0
+
+        per = ", ".join(f"{k} {size(v)}" for k, v in d.items())
+        mem = ", ".join(f"{s} {self.mem_mb(s)}" for s in
+                        ("raster", "colormap", "composite", "pyramid"))
+        peak = self.peak_per_frame()
+        return "\n".join([
+            f"plan: {frames} frame(s) of {self.width} x {self.height} px "
+            f"({self.pixels / 1e6:.4g} Mpx), {self.map_channels} map channel(s), "
+            f"{self.layers} sph layer(s)",
+            f"plan: disk per frame: {per}",
+            f"plan: intermediates (temp) peak {size(peak)} per frame in flight "
+            f"({size(peak * jobs)} with {jobs} at once); kept per frame {size(self.kept_per_frame())}"
+            f" ({self.kept_per_frame() / self.pixels:.2g} B/px; keep: {list(self.keep) or 'none'})",
+            f"plan: total kept {size(frames * self.kept_per_frame())} for {frames} frame(s), "
+            "plus the Time Machine's videos",
+            f"plan: memory per job (MiB, + particles where they are read): {mem}",
+        ])
