@@ -25,11 +25,22 @@ validate(config, "config/schema/config.schema.yaml")
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/snapshots.smk"
-include: "workflow/rules/remap.smk"
-include: "workflow/rules/raster.smk"
-include: "workflow/rules/colormap.smk"
-include: "workflow/rules/composite.smk"
-include: "workflow/rules/pyramid.smk"
+
+# Each frame's still pyramid: by the per-frame stages, or in huge mode (config huge.enabled) by
+# one MPI job per frame straight from the snapshot (docs/workflow.md).
+if HUGE:
+
+    include: "workflow/rules/huge.smk"
+
+else:
+
+    include: "workflow/rules/remap.smk"
+    include: "workflow/rules/raster.smk"
+    include: "workflow/rules/colormap.smk"
+    include: "workflow/rules/composite.smk"
+    include: "workflow/rules/pyramid.smk"
+
+
 include: "workflow/rules/video.smk"
 include: "workflow/rules/timemachine.smk"
 

@@ -16,6 +16,7 @@ detection rules and every header quirk handled here. Also the ``pipeline inspect
 from __future__ import annotations
 
 import builtins
+import glob
 import json
 import re
 import sys
@@ -74,6 +75,28 @@ def _resolve(path) -> Path:
             return candidate
     raise InputError(f"no snapshot file (tried {', '.join(c.name for c in dict.fromkeys(candidates))})",
                      where=str(path))
+
+
+def member_files(path) -> list[Path]:
+    """The files of the snapshot that ``path`` names, as ``open`` takes it, found by name
+    without reading them: ``[path]`` for a file; for a multi-file prefix ``snap_007`` its
+    members ``snap_007.0 … .N`` (or ``.0.hdf5 …``) on disk, in index order; [] where none."""
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    found = [(int(m["i"]), p) for p in path.parent.glob(glob.escape(path.name) + ".*")
+             if (m := _MEMBER.match(p.name)) and m["stem"] == path.name]
+    return [p for _, p in sorted(found)]
+
+
+def snapshot_of(file) -> str:
+    """The name ``open`` takes for the snapshot a file belongs to: a member ``snap_007.K``
+    (``snap_007.K.hdf5``) of a multi-file snapshot whose ``.0`` exists stands for its prefix
+    ``snap_007``; any other file for itself."""
+    m = _MEMBER.match(Path(file).name)
+    if m and Path(file).with_name(f"{m['stem']}.0{m['ext'] or ''}").exists():
+        return str(Path(file).with_name(m["stem"]))
+    return str(file)
 
 
 def open(path, box: float | None = None, format1_blocks=None, n_ngb: float = derived.N_NGB,  # noqa: A001

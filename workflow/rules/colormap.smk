@@ -2,7 +2,7 @@
 # normalisation of the scene's reference-normalised layers from one snapshot's maps (the paper's
 # E5 rule: the last snapshot), so that the animation does not flicker.
 
-if REFERENCE and not HUGE:  # (huge mode: the reference frame's huge job writes them)
+if REFERENCE:
 
     rule limits:
         input:

@@ -6,7 +6,7 @@ rule timemachine:
         videos=[tm_row(level, row) for level, row in VIDEO_ROWS],
         frames=FRAME_LIST,
         # the frames' meta.json (in remap's particles folders, or frame_meta's in huge mode)
-        meta=[meta(name) for name in NAMES] if HUGE else [work("particles", n) for n in NAMES],
+        meta=[meta_input(name) for name in NAMES],
     output:
         tm=f"{TM_DIR}/tm.json",
         viewer=f"{TM_DIR}/index.html",

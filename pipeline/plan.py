@@ -1,0 +1,287 @@
+"""The workflow's plan, without Snakemake: which snapshots, the frame geometry, where every file
+between stages goes, and each frame's metadata. ``workflow/rules/common.smk`` builds one ``Plan``
+from the validated config (config/schema/config.schema.yaml) and the rule files take their inputs,
+outputs and parameters from it; tests/test_plan.py tests it directly.
+
+    plan = Plan(config)                  # refuses bad input: pipeline.errors.InputError
+    plan.names, plan.snapshots["snap_007"], plan.shape, plan.work("maps.exr", "snap_007")
+
+Snapshots come from ``config["snapshots"]`` (a list of paths, or a glob; a multi-file snapshot
+is named by its prefix, ``pipeline.snapshot.member_files``/``snapshot_of``) or are the synthetic
+universe ``pipeline synth`` writes (``config["synthetic"]``). A frame is named by its snapshot's
+file stem (``{snap}`` in the rules). The layout of the output folder is docs/stages.md's.
+"""
+from __future__ import annotations
+
+import glob
+import json
+import math
+import os
+
+from .errors import InputError
+
+
+def snapshot_name(path) -> str:
+    """The {snap} name of a snapshot: its file stem (snap_007 for snap_007.hdf5, ic.dat -> ic;
+    a multi-file snapshot is named by its prefix already)."""
+    root, ext = os.path.splitext(os.path.basename(str(path)))
+    return root if ext and not ext[1:].isdigit() else root + ext
+
+
+def snapshot_files(path) -> list[str]:
+    """The files that make up the snapshot at ``path`` (a file, or a multi-file prefix)."""
+    from .snapshot import member_files
+    return [str(p) for p in member_files(path)]
+
+
+def configured_snapshots(spec, without_files: bool = False) -> list[str]:
+    """``config["snapshots"]`` (a list, or a glob) -> ordered snapshot paths. Refuses a glob that
+    matches nothing and a path that does not exist (unless planning ``without_files``)."""
+    from .snapshot import snapshot_of
+    if isinstance(spec, str):
+        if without_files:
+            raise InputError("planning without files needs an explicit list of snapshot paths, "
+                             "not a glob", where="config: snapshots", value=spec)
+        files = [f for f in glob.glob(spec) if os.path.isfile(f)]
+        if not files:
+            raise InputError("the glob matches no file", where="config: snapshots", value=spec)
+        paths = list(dict.fromkeys(snapshot_of(f) for f in sorted(files)))
+    else:
+        paths = [str(p) for p in spec]
+    if not without_files:
+        for k, p in enumerate(paths):
+            if not snapshot_files(p):
+                raise InputError("no such snapshot file (nor multi-file parts .0, .1, ...)",
+                                 where=f"config: snapshots[{k}]", value=p)
+    return paths
+
+
+def synthetic_snapshots(out: str, syn: dict) -> tuple[list, dict]:
+    """The snapshots `pipeline synth` writes for ``config["synthetic"]`` (docs/stages.md):
+    (paths, path -> its files)."""
+    ext = ".hdf5" if syn["format"] == "hdf5" else ""
+    paths, files = [], {}
+    for i in range(syn["snapshots"]):
+        path = f"{out}/snapshots/snap_{i:03d}{ext}"
+        paths.append(path)
+        files[path] = ([path] if syn["files"] == 1 else
+                       [f"{out}/snapshots/snap_{i:03d}.{k}{ext}" for k in range(syn["files"])])
+    return paths, files
+
+
+def by_name(paths) -> dict:
+    """name -> snapshot path, in time order; refuses two snapshots with one name."""
+    out = {}
+    for k, p in enumerate(paths):
+        name = snapshot_name(p)
+        if name in out:
+            raise InputError(f"two snapshots are both named {name!r} ({out[name]} and {p}); "
+                             "frames are named by file stem", where=f"config: snapshots[{k}]")
+        out[name] = p
+    return out
+
+
+def common_box(snapshots: dict, scene, box=None) -> float:
+    """Open every snapshot (header only): their one common box side, and the scene's fields
+    checked against the first. ``box``: config ``box`` (headers without a usable BoxSize)."""
+    from . import snapshot
+    boxes = {}
+    first = next(iter(snapshots))
+    for name, path in snapshots.items():
+        try:
+            snap = snapshot.open(path, box=box)
+        except InputError:
+            raise
+        except Exception as err:  # an unreadable file that the reader did not foresee
+            raise InputError(f"cannot read the snapshot: {err}", where=path) from err
+        boxes[name] = float(snap.header["BoxSize"])
+        if not boxes[name] > 0:
+            raise InputError("the header's BoxSize is 0 and no periodic box could be inferred; "
+                             "give the box side in the config key `box`", where=f"{path}: BoxSize")
+        if name == first:
+            scene.check(snap, where=path)
+    for name, side in boxes.items():
+        if not math.isclose(side, boxes[first], rel_tol=1e-9):
+            raise InputError(f"BoxSize {side} differs from {boxes[first]} of {snapshots[first]}; "
+                             "all frames of one Time Machine must share one box",
+                             where=f"{snapshots[name]}: BoxSize")
+    return boxes[first]
+
+
+def resolve_matrix(remap: dict):
+    """The remap matrix: config remap.matrix, or the best one for remap.shape (pipeline.remap)."""
+    from .remap import resolve_matrix as resolve
+    key = "matrix" if "matrix" in remap else "shape"
+    try:
+        return resolve(**{key: remap[key]})
+    except InputError as err:
+        raise InputError(err.message, where=f"config: remap.{key} ({err.where})",
+                         value=remap[key]) from None
+
+
+def frame_shape(resolution: dict, matrix, box) -> tuple[int, int]:
+    """(height, width) of every frame, from config['resolution'] and the cuboid's sides."""
+    from .remap import Remap
+    if "shape" in resolution:
+        return tuple(resolution["shape"])
+    if "width" in resolution:
+        l1, l2, _ = Remap(matrix, 1.0).sides
+        return max(1, round(resolution["width"] * l2 / l1)), resolution["width"]
+    if box is None:
+        raise InputError("a pixel size needs the box size: give plan.header.BoxSize",
+                         where="config: resolution.pixel_size")
+    l1, l2, _ = Remap(matrix, box).sides
+    size = resolution["pixel_size"]
+    return max(1, math.ceil(l2 / size)), max(1, math.ceil(l1 / size))
+
+
+def reference_snapshot(scene, scene_path, names: list):
+    """The snapshot name the scene's reference-normalised layers take their limits from, or None."""
+    refs = {layer.limits.reference for layer in scene.reference_layers()}
+    if not refs:
+        return None
+    if len(refs) > 1:
+        raise InputError(f"layers name different reference snapshots {sorted(refs)}; "
+                         "the workflow takes all limits from one", where=scene_path)
+    ref = refs.pop()
+    if ref in ("first", "last"):
+        return names[0] if ref == "first" else names[-1]
+    if ref not in names:
+        raise InputError(f"the reference snapshot is not one of the frames ({names[0]} ... "
+                         f"{names[-1]})", where=f"{scene_path}: limits.reference", value=ref)
+    return ref
+
+
+def frame_meta(path, matrix, box=None) -> dict:
+    """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
+    from . import snapshot
+    from .remap import Remap
+    header = snapshot.open(path, box=box).header
+    remap = Remap(matrix, header["BoxSize"])
+    return {"snapshot": path, "box": remap.box, "matrix": remap.matrix.tolist(),
+            "sides": list(remap.sides), "extent": list(remap.extent),
+            "redshift": header.get("Redshift"), "time": header.get("Time"), "header": header}
+
+
+def write_frame_meta(path, matrix, target, box=None) -> None:
+    """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
+    from .atomic import write_text
+    write_text(target, json.dumps(frame_meta(path, matrix, box), indent=1, default=str) + "\n")
+
+
+class Plan:
+    """Everything the rules need, from the validated config, computed once.
+
+    ``check_headers``: open every snapshot's header (one common box, the scene's fields in the
+    first). The Snakemake process that builds the DAG does; a job process (Slurm re-reads the
+    Snakefile in every job) reads the first header only, for the geometry — checked already."""
+
+    def __init__(self, config: dict, check_headers: bool = True):
+        from . import scene as scene_mod
+        self.config = config
+        self.out = config["output"].rstrip("/")
+        self.scene_path = config["scene"]
+        self.scene = scene_mod.load(self.scene_path)
+        self.without_files = config["plan"]["without_files"]
+        self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
+        self.huge = config["huge"]["enabled"]
+        self.threads = config["threads"]
+        self.pyramid_config = config["pyramid"]
+        self.tm = config["timemachine"]
+        self.synthetic = "snapshots" not in config
+        if self.synthetic:
+            paths, files = synthetic_snapshots(self.out, config["synthetic"])
+        else:
+            paths = configured_snapshots(config["snapshots"], self.without_files)
+            files = {p: (snapshot_files(p) if not self.without_files else [p]) for p in paths}
+        self.snapshots = by_name(paths)            # name -> path, in time order
+        self.snapshot_files = {snapshot_name(p): f for p, f in files.items()}
+        self.names = list(self.snapshots)
+        self.box = self._box(check_headers)
+        self.matrix = resolve_matrix(config["remap"])
+        self.matrix_text = ";".join(",".join(str(int(v)) for v in row) for row in self.matrix)
+        self.height, self.width = frame_shape(config["resolution"], self.matrix, self.box)
+        self.shape = f"{self.height}x{self.width}"
+        self.reference = reference_snapshot(self.scene, self.scene_path, self.names)
+        self.limits = f"{self.out}/limits.json"
+        self._timemachine()
+
+    def _box(self, check_headers: bool):
+        """The simulation box (length unit), or None where it cannot be known yet."""
+        if self.without_files:
+            return self.config["plan"]["header"].get("BoxSize")
+        if self.synthetic:
+            return self.config["synthetic"]["box"]  # `pipeline synth --box`
+        if not check_headers:
+            from . import snapshot
+            return float(snapshot.open(self.snapshots[self.names[0]],
+                                       box=self.box_override).header["BoxSize"])
+        return common_box(self.snapshots, self.scene, self.box_override)
+
+    def _timemachine(self) -> None:
+        """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""
+        from .video import Layout, dataset_id
+        tm = self.tm
+        lay = Layout(width=self.width, height=self.height, video_width=tm["video_width"],
+                     video_height=tm["video_height"], tile_stride=tm["tile_stride"])
+        self.video_rows = [(level, row) for level in range(lay.nlevels)
+                           for row in range(lay.level_info[level]["rows"])]
+        self.dataset = dataset_id(tm["video_width"], tm["video_height"], tm["fps"], tm["crf"])
+        self.video_size = f"{tm['video_width']}x{tm['video_height']}"
+        self.tm_dir = f"{self.out}/timemachine"
+        self.frame_list = f"{self.out}/pyramids/frames.txt"  # every frame's pyramid, in order
+
+    # -- memory estimates (MiB) for the jobs' resources ---------------------------------------
+    @property
+    def frame_mb(self) -> int:
+        """One float32 channel of a frame."""
+        return math.ceil(self.height * self.width * 4 / 2**20)
+
+    @property
+    def map_channels(self) -> int:
+        """The raster's channels: a mass map and one mean per shown field, per particle type."""
+        return sum(1 + len(f) for f in self.scene.raster_quantities().values())
+
+    @property
+    def layers(self) -> int:
+        return len(self.scene.sph_layers)
+
+    # -- the files between stages (docs/stages.md) --------------------------------------------
+    def work(self, name, snap="{snap}") -> str:
+        """A per-frame intermediate file under OUT/work/."""
+        return f"{self.out}/work/{snap}.{name}"
+
+    def frame(self, snap="{snap}") -> str:
+        return f"{self.out}/frames/{snap}.png"
+
+    def log(self, rule, key="{snap}") -> str:
+        return f"{self.out}/logs/{rule}/{key}.log"
+
+    def bench(self, rule, key="{snap}") -> str:
+        return f"{self.out}/benchmarks/{rule}/{key}.tsv"
+
+    def pyramid(self, snap="{snap}") -> str:
+        """A frame's Deep Zoom descriptor (written last: it marks the finished pyramid)."""
+        return f"{self.out}/pyramids/{snap}.dzi"
+
+    def pyramid_tiles(self, snap="{snap}") -> str:
+        return f"{self.out}/pyramids/{snap}_files"
+
+    def meta(self, snap="{snap}") -> str:
+        """A frame's metadata (redshift, time, extent): remap's, inside its particles folder; in
+        huge mode (no particles folder) the frame_meta job's."""
+        return self.work("meta.json", snap) if self.huge else \
+            f"{self.work('particles', snap)}/meta.json"
+
+    def meta_input(self, snap="{snap}") -> str:
+        """What a job reading a frame's ``meta`` depends on: that file in huge mode, else remap's
+        particles folder (a directory output, which holds it)."""
+        return self.meta(snap) if self.huge else self.work("particles", snap)
+
+    def huge_report(self, snap="{snap}") -> str:
+        """Stripes, particles per stripe, load imbalance and seconds per stage of a huge job."""
+        return f"{self.out}/pyramids/{snap}.huge.json"
+
+    def tm_row(self, level="{level}", row="{row}") -> str:
+        """The folder of one row of video tiles, <dataset>/<level>/<row>/<col>.mp4."""
+        return f"{self.tm_dir}/{self.dataset}/{level}/{row}"

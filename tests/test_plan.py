@@ -1,0 +1,127 @@
+"""The workflow's plan (pipeline.plan) without running Snakemake: snapshot discovery (globs,
+multi-file and HDF5 snapshots), refusals naming the key, the frame geometry, the reference
+snapshot, the output layout of both modes, and the frame metadata huge mode writes in place of
+remap's."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.plan import Plan, by_name, configured_snapshots, frame_meta, snapshot_name
+from pipeline.remap import Remap, parse_matrix
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENE = str(ROOT / "config" / "scenes" / "demo.yaml")
+SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
+MATRIX = "3,1,0;2,1,0;0,2,1"
+
+
+def _config(**keys) -> dict:
+    """A config as the Snakefile sees it: validated, the schema's defaults filled in."""
+    from snakemake.utils import validate
+    config = {"scene": SCENE, "remap": {"matrix": MATRIX},
+              "timemachine": {"video_width": 64, "video_height": 64}, **keys}
+    validate(config, str(SCHEMA))
+    return config
+
+
+@pytest.fixture(scope="module")
+def snaps(tmp_path_factory):
+    """Two 2-file GADGET-2 snapshots and two HDF5 ones, written by `pipeline synth`."""
+    base = tmp_path_factory.mktemp("plan")
+    for kind, args in (("g2", ["--files", "2"]), ("h5", ["--format", "hdf5"])):
+        subprocess.run([sys.executable, "-m", "pipeline", "synth", "--out", str(base / kind),
+                        "--scene", SCENE, "--n", "8", "--snapshots", "2", *args],
+                       check=True, capture_output=True, cwd=ROOT)
+    return base
+
+
+def test_a_glob_finds_each_multifile_snapshot_once_with_all_its_files(snaps):
+    plan = Plan(_config(output=str(snaps / "out"), snapshots=str(snaps / "g2" / "snap_*"),
+                        resolution={"width": 64}))
+    assert plan.names == ["snap_000", "snap_001"]
+    assert plan.snapshots["snap_001"] == str(snaps / "g2" / "snap_001")
+    assert plan.snapshot_files["snap_001"] == [str(snaps / "g2" / "snap_001.0"),
+                                               str(snaps / "g2" / "snap_001.1")]
+    h5 = configured_snapshots(str(snaps / "h5" / "snap_*.hdf5"))
+    assert [snapshot_name(p) for p in h5] == ["snap_000", "snap_001"]
+
+
+def test_the_geometry_and_the_box_come_from_the_headers(snaps):
+    plan = Plan(_config(output="out", snapshots=[str(snaps / "g2" / "snap_000"),
+                                                 str(snaps / "g2" / "snap_001")],
+                        resolution={"width": 384}))
+    l1, l2, _ = Remap(parse_matrix(MATRIX), 1.0).sides
+    assert (plan.height, plan.width) == (round(384 * l2 / l1), 384)
+    assert plan.shape == f"{plan.height}x384" and plan.matrix_text == MATRIX
+    assert plan.box == 25000.0                       # `pipeline synth`'s default box, from the header
+    assert plan.reference == "snap_001"              # the demo scene normalises by the last frame
+    # a job process reads only the first header, and plans the same
+    job = Plan(_config(output="out", snapshots=[str(snaps / "g2" / "snap_000"),
+                                                str(snaps / "g2" / "snap_001")],
+                       resolution={"width": 384}), check_headers=False)
+    assert (job.box, job.shape, job.names) == (plan.box, plan.shape, plan.names)
+
+
+def test_planning_without_files_uses_the_given_header():
+    plan = Plan(_config(output="out/", snapshots=[f"/nowhere/snap_{i:03d}" for i in range(5)],
+                        plan={"without_files": True, "header": {"BoxSize": 10000.0}},
+                        resolution={"pixel_size": 100.0}))
+    l1, l2, _ = Remap(parse_matrix(MATRIX), 10000.0).sides   # pixels of 100 length units
+    assert (plan.height, plan.width) == (math.ceil(l2 / 100.0), math.ceil(l1 / 100.0))
+    assert plan.shape == f"{plan.height}x{plan.width}" and plan.box == 10000.0
+    assert plan.out == "out" and plan.snapshot_files["snap_004"] == ["/nowhere/snap_004"]
+
+
+@pytest.mark.parametrize("keys, needle", [
+    ({"snapshots": "/nowhere/snap_*"}, "the glob matches no file"),
+    ({"snapshots": ["/nowhere/snap_000"]}, "config: snapshots[0]"),
+    ({"snapshots": "/nowhere/*", "plan": {"without_files": True, "header": {}}},
+     "needs an explicit list"),
+    ({"remap": {"matrix": "2,0,0;0,1,0;0,0,1"}, "plan": {"without_files": True, "header": {}},
+      "snapshots": ["/a/s"]}, "config: remap.matrix"),
+    ({"resolution": {"pixel_size": 10.0}, "plan": {"without_files": True, "header": {}},
+      "snapshots": ["/a/s"]}, "plan.header.BoxSize"),
+])
+def test_bad_plans_are_refused_naming_the_key(keys, needle):
+    with pytest.raises(InputError) as err:
+        Plan(_config(output="out", **{"resolution": {"width": 64}, **keys}))
+    assert needle in str(err.value)
+
+
+def test_two_snapshots_with_one_name_are_refused():
+    with pytest.raises(InputError) as err:
+        by_name(["a/snap_000.hdf5", "b/snap_000"])
+    assert "both named 'snap_000'" in str(err.value) and "snapshots[1]" in str(err.value)
+
+
+def test_the_output_layout_of_both_modes():
+    keys = dict(output="out", snapshots=["/a/snap_000"], resolution={"width": 64},
+                plan={"without_files": True, "header": {"BoxSize": 1.0}})
+    staged = Plan(_config(**keys))
+    huge = Plan(_config(huge={"enabled": True}, **keys))
+    assert staged.work("maps.exr", "snap_000") == "out/work/snap_000.maps.exr"
+    assert staged.pyramid() == "out/pyramids/{snap}.dzi" and staged.frame("s") == "out/frames/s.png"
+    assert staged.meta("s") == "out/work/s.particles/meta.json"   # inside remap's output
+    assert staged.meta_input("s") == "out/work/s.particles"
+    assert huge.meta("s") == huge.meta_input("s") == "out/work/s.meta.json"
+    assert staged.tm_row(1, 2) == f"out/timemachine/{staged.dataset}/1/2"
+    assert (staged.log("raster"), staged.bench("video", "L0_R1")) == \
+        ("out/logs/raster/{snap}.log", "out/benchmarks/video/L0_R1.tsv")
+
+
+def test_frame_meta_from_the_header_equals_what_remap_writes(snaps, tmp_path):
+    path = str(snaps / "g2" / "snap_001")
+    subprocess.run([sys.executable, "-m", "pipeline", "remap", path, "--scene", SCENE,
+                    "--matrix", MATRIX, "--out", str(tmp_path / "p")], check=True,
+                   capture_output=True, cwd=ROOT)
+    remapped = json.loads((tmp_path / "p" / "meta.json").read_text())
+    mine = json.loads(json.dumps(frame_meta(path, parse_matrix(MATRIX)), default=str))
+    for key in ("snapshot", "box", "matrix", "sides", "extent", "redshift", "time"):
+        assert mine[key] == remapped[key], key
