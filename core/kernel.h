@@ -1,6 +1,14 @@
-/* The SPH kernel, defined once (docs/conventions.md).
+/* The SPH kernels, defined once (docs/conventions.md). h is the support radius (W = 0 for r >= h);
+ * every kernel is the 3D one of Dehnen & Aly 2012 (MNRAS 425, 1068; Table 1), q = r/h:
  *
- * GADGET cubic spline with h the support radius:
+ *   id                     w(q) = W(r, h) h^3                               breaks
+ *   KERNEL_CUBIC_SPLINE    16/pi [(1-q)^3 - 4(1/2-q)^3]      (GADGET's)     1/2
+ *   KERNEL_QUINTIC_SPLINE  2187/(40 pi) [(1-q)^5 - 6(2/3-q)^5 + 15(1/3-q)^5] 1/3, 2/3
+ *   KERNEL_WENDLAND_C2     21/(2 pi) (1-q)^4 (1 + 4q)                       -
+ *   KERNEL_WENDLAND_C4     495/(32 pi) (1-q)^6 (1 + 6q + 35/3 q^2)          -
+ *   KERNEL_WENDLAND_C6     1365/(64 pi) (1-q)^8 (1 + 8q + 25q^2 + 32q^3)    -
+ *   KERNEL_QUARTIC_SPLINE  15625/(512 pi) [(1-q)^4 - 5(3/5-q)^4 + 10(1/5-q)^4] 1/5, 3/5
+ * ((a-q)^n means (a-q)_+^n, 0 for q > a). The cubic, GADGET cubic spline:
  *     W(r, h) = 8/(pi h^3) * { 1 - 6q^2 + 6q^3   (0 <= q <= 1/2)
  *                            { 2 (1 - q)^3        (1/2 < q <= 1)
  *                            { 0                  (q > 1),          q = r/h.
@@ -13,21 +21,29 @@
  * rounding: with q = sqrt(s^2 + t^2) and t the line-of-sight coordinate,
  *     int q^0 dt = t,  int q^2 dt = s^2 t + t^3/3,  int q dt = (t q + s^2 asinh(t/s)) / 2,
  *     int q^3 dt = t (2t^2 + 5s^2) q / 8 + 3/8 s^4 asinh(t/s).
- * Not part of the cffi interface (raster.h exports gaepsi_kernel_* wrappers for tests).
+ * The other kernels are in core/kernel.c (kpoly_*: one generic piecewise polynomial, its
+ * projection by the same antiderivatives to any power where the monomials are safe and by
+ * Gauss-Legendre near the rim where they cancel; see there).
+ * Not part of the cffi interface except the CDEF block below (gaepsi_kernel_*_of, for tests and
+ * the neighbour search); raster.h exports the cubic's gaepsi_kernel_* wrappers.
  *
  * Adding a kernel: give it an id below (before KERNEL_COUNT), its functions in units of h, and a
  * case in each of the dispatchers at the end (kernel_breaks, kernel_sigma_of,
  * kernel_marginal_cdf_of). Everything else (quadrature, factored tables, the raster schemes)
  * takes the kernel id from gaepsi_raster_params.kernel and reaches the kernel only through them.
+ * A piecewise polynomial of the form above needs only a row in kernel.c's table.
  */
 #ifndef GAEPSI_KERNEL_H
 #define GAEPSI_KERNEL_H
 #include <math.h>
 
+#include "common.h"
+
 #define KERNEL_PI 3.14159265358979323846
 
 /* Kernel ids (gaepsi_raster_params.kernel). */
-enum { KERNEL_CUBIC_SPLINE = 0, KERNEL_COUNT };
+enum { KERNEL_CUBIC_SPLINE = 0, KERNEL_QUINTIC_SPLINE, KERNEL_WENDLAND_C2, KERNEL_WENDLAND_C4,
+       KERNEL_WENDLAND_C6, KERNEL_QUARTIC_SPLINE, KERNEL_COUNT };
 #define KERNEL_BREAKS_MAX 4   /* radii inside the support where a kernel's derivatives jump */
 #define KERNEL_NORM (8.0 / KERNEL_PI)
 
@@ -109,13 +125,33 @@ static inline double kernel_marginal_cdf(double u)
     }
     return u < 0.0 ? 0.5 - acc : 0.5 + acc;
 }
+/* ---------------------------------------------------------------- the other kernels (kernel.c) */
+/* Every id but the cubic's: the breaks (return value: how many), w(q), dw/dq, Sigma(s) and the
+ * fraction with offset below u. Sigma and the cdf use the Gauss-Legendre rules of quadrature.h:
+ * call quad_init() first (every entry of the core does). */
+GAEPSI_HIDDEN int kpoly_breaks(int kernel, double *r);
+GAEPSI_HIDDEN double kpoly_w(int kernel, double q);
+GAEPSI_HIDDEN double kpoly_dw(int kernel, double q);
+GAEPSI_HIDDEN double kpoly_sigma(int kernel, double s);
+GAEPSI_HIDDEN double kpoly_marginal_cdf(int kernel, double u);
+
 /* ---------------------------------------------------------------- dispatch by kernel id */
 /* The radii r (units of h, 0 < r < 1, ascending) where the kernel is not smooth (the quadrature
  * splits its pieces at those circles): r[0..return value). */
 static inline int kernel_breaks(int kernel, double *r)
 {
     switch (kernel) {
-    default: r[0] = 0.5; return 1;                  /* KERNEL_CUBIC_SPLINE */
+    case KERNEL_CUBIC_SPLINE: r[0] = 0.5; return 1;
+    default: return kpoly_breaks(kernel, r);
+    }
+}
+
+/* 3D kernel W h^3 at q = r/h. */
+static inline double kernel_w_of(int kernel, double q)
+{
+    switch (kernel) {
+    case KERNEL_CUBIC_SPLINE: return kernel_w(q);
+    default: return kpoly_w(kernel, q);
     }
 }
 
@@ -123,7 +159,8 @@ static inline int kernel_breaks(int kernel, double *r)
 static inline double kernel_sigma_of(int kernel, double s)
 {
     switch (kernel) {
-    default: return kernel_sigma(s);
+    case KERNEL_CUBIC_SPLINE: return kernel_sigma(s);
+    default: return kpoly_sigma(kernel, s);
     }
 }
 
@@ -131,7 +168,21 @@ static inline double kernel_sigma_of(int kernel, double s)
 static inline double kernel_marginal_cdf_of(int kernel, double u)
 {
     switch (kernel) {
-    default: return kernel_marginal_cdf(u);
+    case KERNEL_CUBIC_SPLINE: return kernel_marginal_cdf(u);
+    default: return kpoly_marginal_cdf(kernel, u);
     }
 }
+
+/* CDEF BEGIN */
+/* The kernel of id kernel (0 cubic spline, 1 quintic spline, 2/3/4 Wendland C2/C4/C6, 5 quartic
+ * spline; core/kernel.h), units of h = the support radius: 3D w(q) = W h^3 and its derivative
+ * dw/dq = dW/dr h^4; projected Sigma(s) = Sigma h^2; the fraction of the kernel inside the box
+ * [u0,u1] x [v0,v1] (by quadrature, ~1e-11); the fraction with x-offset below u. NaN for an
+ * unknown id. */
+double gaepsi_kernel_w_of(int kernel, double q);
+double gaepsi_kernel_dw_of(int kernel, double q);
+double gaepsi_kernel_sigma_of(int kernel, double s);
+double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1);
+double gaepsi_kernel_marginal_cdf_of(int kernel, double u);
+/* CDEF END */
 #endif
