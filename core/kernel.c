@@ -1,5 +1,7 @@
-/* The kernels other than the cubic's closed forms (see kernel.h): one generic piecewise
- * polynomial in q = r/h,
+/* The kernels over arrays for the Python side (gaepsi_kernel_eval: pipeline/kernel.py, the
+ * neighbour sums of pipeline/snapshot/derived.py, so that the kernel is defined once), the
+ * test entries gaepsi_kernel_*_of, and the kernels other than the cubic's closed forms (see
+ * kernel.h): one generic piecewise polynomial in q = r/h,
  *     w(q) = norm * sum_i c_i (a_i - q)_+^n * P(q),
  * covering the splines (P = 1, terms at a_i = 1 and the breaks) and the Wendland functions (one
  * term (1 - q)^n, P of degree <= 3), normalised per Dehnen & Aly 2012, Table 1 (4 pi int w q^2 dq
@@ -22,6 +24,7 @@
 #include <math.h>
 #include <pthread.h>
 
+#include "common.h"
 #include "kernel.h"
 #include "quadrature.h"
 
@@ -109,11 +112,11 @@ double kpoly_w(int kernel, double q)
     return q < 1.0 ? kp_eval(&KP[kernel], q, 1.0 - q) : 0.0;
 }
 
-double kpoly_dw(int kernel, double q)
+double kpoly_dwdq(int kernel, double q)
 {
     const kpoly *K = &KP[kernel];
     double aq = fabs(q);
-    if (aq >= 1.0) return 0.0;
+    if (!(aq < 1.0)) return 0.0;
     double P = 0.0, dP = 0.0;
     for (int l = K->np - 1; l >= 0; l--) { dP = dP * aq + P; P = P * aq + K->P[l]; }
     double sum = 0.0;
@@ -214,19 +217,17 @@ double kpoly_marginal_cdf(int kernel, double u)
 }
 
 /* ---------------------------------------------------------------- the cffi entries */
+int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq)
+{
+    if (kernel < 0 || kernel >= KERNEL_COUNT || n < 0 || (n > 0 && !q)) return GAEPSI_EINVAL;
+    for (int64_t i = 0; i < n; i++) {
+        if (w) w[i] = kernel_w_of(kernel, q[i]);
+        if (dwdq) dwdq[i] = kernel_dwdq_of(kernel, q[i]);
+    }
+    return GAEPSI_OK;
+}
+
 #define CHECK_ID(k) do { if ((k) < 0 || (k) >= KERNEL_COUNT) return NAN; } while (0)
-
-double gaepsi_kernel_w_of(int kernel, double q)
-{
-    CHECK_ID(kernel);
-    return kernel_w_of(kernel, q);
-}
-
-double gaepsi_kernel_dw_of(int kernel, double q)
-{
-    CHECK_ID(kernel);
-    return kpoly_dw(kernel, q);
-}
 
 double gaepsi_kernel_sigma_of(int kernel, double s)
 {

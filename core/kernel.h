@@ -1,13 +1,14 @@
 /* The SPH kernels, defined once (docs/conventions.md). h is the support radius (W = 0 for r >= h);
  * every kernel is the 3D one of Dehnen & Aly 2012 (MNRAS 425, 1068; Table 1), q = r/h:
  *
- *   id                     w(q) = W(r, h) h^3                               breaks
- *   KERNEL_CUBIC_SPLINE    16/pi [(1-q)^3 - 4(1/2-q)^3]      (GADGET's)     1/2
- *   KERNEL_QUINTIC_SPLINE  2187/(40 pi) [(1-q)^5 - 6(2/3-q)^5 + 15(1/3-q)^5] 1/3, 2/3
- *   KERNEL_WENDLAND_C2     21/(2 pi) (1-q)^4 (1 + 4q)                       -
- *   KERNEL_WENDLAND_C4     495/(32 pi) (1-q)^6 (1 + 6q + 35/3 q^2)          -
- *   KERNEL_WENDLAND_C6     1365/(64 pi) (1-q)^8 (1 + 8q + 25q^2 + 32q^3)    -
- *   KERNEL_QUARTIC_SPLINE  15625/(512 pi) [(1-q)^4 - 5(3/5-q)^4 + 10(1/5-q)^4] 1/5, 3/5
+ * with w(q) = W(r, h) h^3:
+ *   id                                                                          breaks
+ *   0 KERNEL_CUBIC_SPLINE    16/pi [(1-q)^3 - 4(1/2-q)^3]  (GADGET's)            1/2
+ *   1 KERNEL_QUARTIC_SPLINE  15625/(512 pi) [(1-q)^4 - 5(3/5-q)^4 + 10(1/5-q)^4]  1/5, 3/5
+ *   2 KERNEL_QUINTIC_SPLINE  2187/(40 pi) [(1-q)^5 - 6(2/3-q)^5 + 15(1/3-q)^5]   1/3, 2/3
+ *   3 KERNEL_WENDLAND_C2     21/(2 pi) (1-q)^4 (1 + 4q)                          -
+ *   4 KERNEL_WENDLAND_C4     495/(32 pi) (1-q)^6 (1 + 6q + 35/3 q^2)             -
+ *   5 KERNEL_WENDLAND_C6     1365/(64 pi) (1-q)^8 (1 + 8q + 25q^2 + 32q^3)       -
  * ((a-q)^n means (a-q)_+^n, 0 for q > a). The cubic, GADGET cubic spline:
  *     W(r, h) = 8/(pi h^3) * { 1 - 6q^2 + 6q^3   (0 <= q <= 1/2)
  *                            { 2 (1 - q)^3        (1/2 < q <= 1)
@@ -24,26 +25,32 @@
  * The other kernels are in core/kernel.c (kpoly_*: one generic piecewise polynomial, its
  * projection by the same antiderivatives to any power where the monomials are safe and by
  * Gauss-Legendre near the rim where they cancel; see there).
- * Not part of the cffi interface except the CDEF block below (gaepsi_kernel_*_of, for tests and
- * the neighbour search); raster.h exports the cubic's gaepsi_kernel_* wrappers.
+ * Its cffi entries (core/kernel.c): gaepsi_kernel_eval (the 3D kernel and its derivative over
+ * arrays, for Python's neighbour sums, pipeline/kernel.py) and gaepsi_kernel_*_of (Sigma, box
+ * fractions and the marginal cdf of any kernel, for tests); raster.h exports the cubic's
+ * gaepsi_kernel_* wrappers for tests.
  *
  * Adding a kernel: give it an id below (before KERNEL_COUNT), its functions in units of h, and a
  * case in each of the dispatchers at the end (kernel_breaks, kernel_sigma_of,
- * kernel_marginal_cdf_of). Everything else (quadrature, factored tables, the raster schemes)
- * takes the kernel id from gaepsi_raster_params.kernel and reaches the kernel only through them.
- * A piecewise polynomial of the form above needs only a row in kernel.c's table.
+ * kernel_marginal_cdf_of, kernel_w_of, kernel_dwdq_of), and its name in pipeline/kernel.py.
+ * Everything else (quadrature, factored tables, the raster schemes, gaepsi_kernel_eval) takes the
+ * kernel id from its caller (gaepsi_raster_params.kernel, pipeline/kernel.py) and reaches the
+ * kernel only through them; tests/test_kernel*.py check each against its definition. A
+ * piecewise polynomial of the form above needs only a row in kernel.c's table.
  */
 #ifndef GAEPSI_KERNEL_H
 #define GAEPSI_KERNEL_H
 #include <math.h>
+
+#include <stdint.h>
 
 #include "common.h"
 
 #define KERNEL_PI 3.14159265358979323846
 
 /* Kernel ids (gaepsi_raster_params.kernel). */
-enum { KERNEL_CUBIC_SPLINE = 0, KERNEL_QUINTIC_SPLINE, KERNEL_WENDLAND_C2, KERNEL_WENDLAND_C4,
-       KERNEL_WENDLAND_C6, KERNEL_QUARTIC_SPLINE, KERNEL_COUNT };
+enum { KERNEL_CUBIC_SPLINE = 0, KERNEL_QUARTIC_SPLINE, KERNEL_QUINTIC_SPLINE, KERNEL_WENDLAND_C2,
+       KERNEL_WENDLAND_C4, KERNEL_WENDLAND_C6, KERNEL_COUNT };   /* pipeline/kernel.py NAMES */
 #define KERNEL_BREAKS_MAX 4   /* radii inside the support where a kernel's derivatives jump */
 #define KERNEL_NORM (8.0 / KERNEL_PI)
 
@@ -52,6 +59,14 @@ static inline double kernel_w(double q)
 {
     if (q < 0.5) return KERNEL_NORM * (1.0 - 6.0 * q * q + 6.0 * q * q * q);
     if (q < 1.0) { double a = 1.0 - q; return KERNEL_NORM * 2.0 * a * a * a; }
+    return 0.0;
+}
+
+/* Its derivative dW/dq h^3 (units of h; continuous, 0 outside the support). */
+static inline double kernel_dwdq(double q)
+{
+    if (q < 0.5) return KERNEL_NORM * q * (-12.0 + 18.0 * q);
+    if (q < 1.0) { double a = 1.0 - q; return KERNEL_NORM * -6.0 * a * a; }
     return 0.0;
 }
 
@@ -131,7 +146,7 @@ static inline double kernel_marginal_cdf(double u)
  * call quad_init() first (every entry of the core does). */
 GAEPSI_HIDDEN int kpoly_breaks(int kernel, double *r);
 GAEPSI_HIDDEN double kpoly_w(int kernel, double q);
-GAEPSI_HIDDEN double kpoly_dw(int kernel, double q);
+GAEPSI_HIDDEN double kpoly_dwdq(int kernel, double q);
 GAEPSI_HIDDEN double kpoly_sigma(int kernel, double s);
 GAEPSI_HIDDEN double kpoly_marginal_cdf(int kernel, double u);
 
@@ -155,6 +170,15 @@ static inline double kernel_w_of(int kernel, double q)
     }
 }
 
+/* Its derivative dW/dq h^3. */
+static inline double kernel_dwdq_of(int kernel, double q)
+{
+    switch (kernel) {
+    case KERNEL_CUBIC_SPLINE: return kernel_dwdq(q);
+    default: return kpoly_dwdq(kernel, q);
+    }
+}
+
 /* Projected kernel Sigma h^2 at s = R/h. */
 static inline double kernel_sigma_of(int kernel, double s)
 {
@@ -174,13 +198,13 @@ static inline double kernel_marginal_cdf_of(int kernel, double u)
 }
 
 /* CDEF BEGIN */
-/* The kernel of id kernel (0 cubic spline, 1 quintic spline, 2/3/4 Wendland C2/C4/C6, 5 quartic
- * spline; core/kernel.h), units of h = the support radius: 3D w(q) = W h^3 and its derivative
- * dw/dq = dW/dr h^4; projected Sigma(s) = Sigma h^2; the fraction of the kernel inside the box
- * [u0,u1] x [v0,v1] (by quadrature, ~1e-11); the fraction with x-offset below u. NaN for an
- * unknown id. */
-double gaepsi_kernel_w_of(int kernel, double q);
-double gaepsi_kernel_dw_of(int kernel, double q);
+/* W h^3 and dW/dq h^3 of kernel id `kernel` (kernel_w_of, kernel_dwdq_of) at q[0..n) (units of
+ * h, q >= 0; NaN gives 0); w or dwdq may be NULL. Returns 0, or GAEPSI_EINVAL (core/common.h)
+ * for an id outside [0, KERNEL_COUNT) or n < 0. */
+int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq);
+/* Of kernel id `kernel`, units of h: the projected Sigma(s) = Sigma h^2; the fraction of the
+ * kernel inside the box [u0,u1] x [v0,v1] (by quadrature, ~1e-11); the fraction with x-offset
+ * below u. NaN for an unknown id. */
 double gaepsi_kernel_sigma_of(int kernel, double s);
 double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1);
 double gaepsi_kernel_marginal_cdf_of(int kernel, double u);
