@@ -231,7 +231,7 @@ class Stripe:
                                   self.subset(rows), self.frame.extent, self.frame.shape,
                                   rows=rows, threads=self.threads, step=lap)
                 del maps
-                pixels = quantize(rgb, 8)
+                pixels = quantize(rgb, 8, row0=rows[0], threads=self.threads)
                 del rgb
                 pyr.write_rows(pixels)
                 if own_rows is not None:
