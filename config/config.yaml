@@ -12,6 +12,7 @@ remap:
 resolution:
   width: 2048
 accuracy: default
+kernel: null          # SPH kernel (cubic, quartic, quintic, wendland2|4|6); null: the snapshot's own
 threads: 2
 pyramid:
   tile_size: 254

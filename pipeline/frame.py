@@ -45,17 +45,21 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
     parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
 
 
 @dataclass(frozen=True)
 class Frame:
     """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
-    the snapshot has none of (nothing is read for them); ``sides``: the cuboid (L1, L2, L3)."""
+    the snapshot has none of (nothing is read for them); ``sides``: the cuboid (L1, L2, L3);
+    ``kernel``: the SPH kernel the raster uses (pipeline.kernel.of_snapshot)."""
     snap: object
     remap: object
     empty: frozenset
     shape: tuple
     sides: tuple
+    kernel: str = "cubic"
 
     @property
     def extent(self) -> tuple:
@@ -75,10 +79,13 @@ class Frame:
         return {"pixel_area": self.dx * self.dy, "depth": self.sides[2]}
 
 
-def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False) -> Frame:
+def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
+               kernel=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the remap
-    (``matrix``: text or 3×3; default identity, the whole box projected along z)."""
+    (``matrix``: text or 3×3; default identity, the whole box projected along z). ``kernel``:
+    the SPH kernel, overriding the snapshot's own (pipeline.kernel.of_snapshot)."""
+    from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
     from .remap import Remap, check_matrix, parse_matrix
 
@@ -93,7 +100,8 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
         raise InputError("the header's BoxSize is 0 and the particles do not fill a periodic box; "
                          "give the box side (--box)", where=f"{snapshot_path}: BoxSize")
     remap = Remap(matrix, side)
-    return Frame(snap, remap, empty, tuple(shape), tuple(float(s) for s in remap.sides))
+    return Frame(snap, remap, empty, tuple(shape), tuple(float(s) for s in remap.sides),
+                 of_snapshot(snap, kernel))
 
 
 def read_particles(snap, scene, remap, empty=(), threads=None, progress=None) -> dict:
@@ -116,8 +124,9 @@ def read_particles(snap, scene, remap, empty=(), threads=None, progress=None) ->
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None):
-    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows."""
+                progress=None, kernel="cubic"):
+    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows, with the SPH
+    kernel ``kernel`` (a name of pipeline.kernel.NAMES)."""
     from .raster import rasterize
     ny, nx = shape
     j0, j1 = rows or (0, ny)
@@ -130,7 +139,7 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
         pos = fields["Coordinates"]
         mass, means = rasterize(pos[:, 0], pos[:, 1], fields["SmoothingLength"], fields["Masses"],
                                 shape, extent, fields={n: fields[n] for n in names} or None,
-                                accuracy=accuracy, threads=threads, rows=rows)
+                                accuracy=accuracy, threads=threads, rows=rows, kernel=kernel)
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(pos)} particles of type {ptype} onto {nx}x{j1 - j0} pixels"

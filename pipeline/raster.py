@@ -32,6 +32,7 @@ import numpy as np
 from . import _core
 from .errors import InputError
 from .frame import parse_shape
+from .kernel import kernel_id, kernel_name
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,7 @@ def _check_plane(shape, extent, rows):
 
 
 def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None,
-              rows=None, stats=None):
+              rows=None, stats=None, kernel="cubic"):
     """Rasterise particles onto an image plane (see the module docstring).
 
     x, y, h, m: 1-D arrays (float32/float64/integer; converted to float64) of positions in the
@@ -156,10 +157,12 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     name -> 1-D array of per-particle values. ``shape = (ny, nx)``; ``extent = (xmin, xmax, ymin,
     ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores). ``rows``:
     ``(j0, j1)`` window. ``stats``: a dict that receives ``contributions`` (particle–pixel pairs).
+    ``kernel``: the SPH kernel, a name of ``pipeline.kernel.NAMES`` (or alias, or core id).
     Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, nx) and a dict of them.
     """
     ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows)
     acc = resolve_accuracy(accuracy)
+    kernel = kernel_id(kernel)
     xs = _as_float64("x", x, None)
     n = len(xs)
     if n >= 2**32:
@@ -184,7 +187,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "exact": int(bool(acc.exact)), "kernel": 0})
+        "exact": int(bool(acc.exact)), "kernel": kernel})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
@@ -228,9 +231,11 @@ def _load(directory: Path, ptype: int, name: str):
 
 
 def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None, rows=None):
+                         threads=None, rows=None, kernel=None):
     """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows."""
+    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
+    ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
+    cubic spline where it names none)."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -239,6 +244,8 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     if "extent" not in meta:
         raise InputError("no 'extent' key", where=f"{meta_path}")
     extent = tuple(float(v) for v in meta["extent"])
+    kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
+                         "--kernel" if kernel is not None else f"{meta_path}: kernel")
     channels = {}
     counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
     for ptype, names in sorted(quantities.items()):
@@ -257,14 +264,14 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads, rows=rows)
+                                accuracy=accuracy, threads=threads, rows=rows, kernel=kernel)
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
-                  "time": json.dumps(meta.get("time"))}
+                  "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel)}
     return channels, attributes
 
 
@@ -277,6 +284,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--accuracy", default="default", choices=sorted(PRESETS),
                         help="raster accuracy preset (docs/accuracy.md)")
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads")
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, from "
+                             "meta.json, else cubic)")
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
@@ -305,7 +315,8 @@ def run(args) -> int:
         for j0 in range(0, ny, band):
             channels, attributes = raster_particles_dir(args.particles, quantities, shape,
                                                         args.accuracy, args.threads,
-                                                        rows=(j0, min(ny, j0 + band)))
+                                                        rows=(j0, min(ny, j0 + band)),
+                                                        kernel=args.kernel)
             if out is None:
                 out = MapWriter(args.out, list(channels), shape, attributes)
             out.write_rows(j0, channels)

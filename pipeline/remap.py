@@ -33,6 +33,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .kernel import of_snapshot
 
 
 # ----------------------------------------------------------------------------------------------
@@ -559,7 +560,8 @@ def run(args) -> int:
         meta = {"snapshot": str(args.snapshot), "box": remap.box, "matrix": remap.matrix.tolist(),
                 "sides": list(remap.sides), "extent": list(remap.extent),
                 "redshift": _jsonable(header.get("Redshift")), "time": _jsonable(header.get("Time")),
-                "header": _jsonable(header), "counts": counts, "remap": remap.meta()}
+                "header": _jsonable(header), "counts": counts, "remap": remap.meta(),
+                "kernel": of_snapshot(snap)}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     print(f"{args.out}: {sum(counts.values())} particles in the cuboid "
           f"{' x '.join(f'{s:.6g}' for s in remap.sides)}")

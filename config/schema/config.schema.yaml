@@ -103,6 +103,13 @@ properties:
     enum: [fast, default, fine, exact]
     default: default
     description: raster accuracy preset (docs/accuracy.md)
+  kernel:
+    type: [string, "null"]
+    enum: [null, cubic, quartic, quintic, wendland2, wendland4, wendland6]
+    default: null
+    description: >-
+      SPH kernel of the raster (core/kernel.h; pipeline.kernel.NAMES); null takes the snapshot's
+      own (its metadata, e.g. SWIFT's HydroScheme "Kernel function"), else the cubic spline
   threads:
     type: integer
     minimum: 1

@@ -206,7 +206,8 @@ def setup(args, rank: int, ranks: int) -> Job:
     shape = parse_shape(args.shape)
     reference = read_limits(args.limits) if args.limits else None
     # the scene's warnings once, from rank 0
-    frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0)
+    frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0,
+                       kernel=args.kernel)
     layout = _layout(args, shape, ranks)
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),
                              note=rank == 0)

@@ -196,7 +196,7 @@ class Stripe:
         from ..frame import raster_maps
         t = time.perf_counter()
         maps = raster_maps(self.scene, self.subset(rows), self.frame.shape, self.frame.extent,
-                           self.accuracy, self.threads, rows=rows)
+                           self.accuracy, self.threads, rows=rows, kernel=self.frame.kernel)
         stages.add("raster", time.perf_counter() - t)
         return maps
 

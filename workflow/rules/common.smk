@@ -311,10 +311,13 @@ def tm_row(level="{level}", row="{row}"):
     return f"{TM_DIR}/{DATASET}/{level}/{row}"
 
 
+# config kernel: the raster's SPH kernel where it overrides the snapshot's own (raster, huge).
+KERNEL_OPTION = f"--kernel {q(config['kernel'])}" if config.get("kernel") else ""
+
 # huge mode: `pipeline huge` options shared by its two rules (raster.smk).
 HUGE_RANKS = config["huge"]["ranks"]
 HUGE_MEM_PER_RANK = config["huge"]["mem_mb_per_rank"]
 HUGE_OPTIONS = " ".join([
     f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", f"--accuracy {q(config['accuracy'])}",
     f"--tile-size {PYR['tile_size']}", f"--overlap {PYR['overlap']}", f"--format {PYR['format']}",
-    f"--threads {THREADS}", f"--balance {config['huge']['balance']}"])
+    f"--threads {THREADS}", f"--balance {config['huge']['balance']}", KERNEL_OPTION])

@@ -10,6 +10,7 @@ rule raster:
     params:
         shape=SHAPE,
         accuracy=config["accuracy"],
+        kernel=KERNEL_OPTION,
     threads: THREADS
     conda:
         ENV
@@ -21,7 +22,8 @@ rule raster:
         mem_mb=lambda wc, input: 500 + 2 * input.size_mb + FRAME_MB * MAP_CHANNELS,
     shell:
         "pipeline raster {input.particles:q} --scene {input.scene:q} --shape {params.shape}"
-        " --accuracy {params.accuracy:q} --threads {threads} --out {output:q} > {log:q} 2>&1"
+        " --accuracy {params.accuracy:q} {params.kernel} --threads {threads} --out {output:q}"
+        " > {log:q} 2>&1"
 
 
 # huge (config huge.enabled): one MPI job per frame renders it straight from the snapshot into
