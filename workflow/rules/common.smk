@@ -32,6 +32,9 @@ def q(value):
 
 PLAN = Plan(config, check_headers=workflow.is_main_process)
 
+# config kernel: the raster's SPH kernel where it overrides the snapshot's own (raster, huge).
+KERNEL_OPTION = f"--kernel {q(config['kernel'])}" if config.get("kernel") else ""
+
 OUT = PLAN.out
 SCENE = PLAN.scene_path
 SCENE_SPEC = PLAN.scene
@@ -61,14 +64,3 @@ VIDEO_THREADS = TM["encoders"]
 TM_DIR = PLAN.tm_dir
 FRAME_LIST = PLAN.frame_list
 
-# the paths of the files between stages (docs/stages.md)
-work = PLAN.work
-frame = PLAN.frame
-log = PLAN.log
-bench = PLAN.bench
-pyramid = PLAN.pyramid
-pyramid_tiles = PLAN.pyramid_tiles
-meta = PLAN.meta
-meta_input = PLAN.meta_input
-huge_report = PLAN.huge_report
-tm_row = PLAN.tm_row

@@ -8,7 +8,7 @@
 HUGE_OPTIONS = " ".join([
     f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", f"--accuracy {q(config['accuracy'])}",
     f"--tile-size {PYR['tile_size']}", f"--overlap {PYR['overlap']}", f"--format {PYR['format']}",
-    f"--threads {THREADS}", f"--balance {config['huge']['balance']}"])
+    f"--threads {THREADS}", f"--balance {config['huge']['balance']}", KERNEL_OPTION])
 
 
 rule huge:
