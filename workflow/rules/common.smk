@@ -64,3 +64,14 @@ VIDEO_THREADS = TM["encoders"]
 TM_DIR = PLAN.tm_dir
 FRAME_LIST = PLAN.frame_list
 
+# the paths of the files between stages (docs/stages.md)
+work = PLAN.work
+frame = PLAN.frame
+log = PLAN.log
+bench = PLAN.bench
+pyramid = PLAN.pyramid
+pyramid_tiles = PLAN.pyramid_tiles
+meta = PLAN.meta
+meta_input = PLAN.meta_input
+huge_report = PLAN.huge_report
+tm_row = PLAN.tm_row
