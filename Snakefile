@@ -52,7 +52,23 @@ wildcard_constraints:
 
 
 rule all:
-    """The Time Machine (its tm.json and viewer) and every frame's still pyramid."""
+    """The Time Machine (its tm.json and viewer) and every frame's still pyramid, metadata and
+    (but in huge mode) frame PNG: a frame output deleted is made again with its chain."""
     default_target: True
     input:
         rules.timemachine.output,
+        [pyramid(name) for name in NAMES],
+        [meta(name) for name in NAMES],
+        [] if HUGE else [frame(name) for name in NAMES],
+
+
+onstart:
+    disk_watch_start()
+
+
+onsuccess:
+    disk_watch_report()
+
+
+onerror:
+    disk_watch_report()

@@ -8,7 +8,8 @@ real Snakefile, scene (config/scenes/e5.yaml) and Time Machine layout. Target: u
 
     .venv/bin/python bench/dryrun_bench.py [--snapshots 1367] [--shape 20480x36570]
 
-Prints the time and the job count per rule; writes bench/results/dryrun.json.
+Prints the time, the job count per rule and the disk/memory estimate the dry run prints
+(pipeline/budget.py); writes bench/results/dryrun.json.
 """
 from __future__ import annotations
 
@@ -87,6 +88,8 @@ def main(argv=None) -> int:
         "target_seconds": 60,
         "jobs": counts.get("total"),
         "jobs_per_rule": {k: v for k, v in counts.items() if k != "total"},
+        "estimate": [line for line in (proc.stdout + proc.stderr).splitlines()
+                     if line.startswith("plan: ")],
         "machine": f"{platform.node()} ({os.cpu_count()} cores, shared with other work)",
         "snakemake": subprocess.run([sys.executable, "-m", "snakemake", "--version"],
                                     capture_output=True, text=True).stdout.strip(),
@@ -95,6 +98,7 @@ def main(argv=None) -> int:
           f"{result['cpu_seconds']:.1f} s CPU, load average {result['load_average']:.1f}")
     for rule, n in result["jobs_per_rule"].items():
         print(f"  {rule:12s} {n}")
+    print("\n".join(result["estimate"]) or "no disk/memory estimate printed")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"written {args.out}")

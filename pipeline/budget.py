@@ -76,8 +76,8 @@ class Budget:
                              + 4 * STRIPE_MB)
         raise KeyError(stage)
 
-    def report(self, frames: int, jobs: int = 1) -> str:
-        """Lines for the planning log: per frame and for all ``frames``, ``jobs`` in flight."""
+    def report(self, frames: int) -> str:
+        """Lines for the planning log: per frame and for all ``frames``."""
         d = self.disk()
 
         def size(b):
@@ -98,7 +98,7 @@ class Budget:
             f"{self.layers} sph layer(s)",
             f"plan: disk per frame: {per}",
             f"plan: intermediates (temp) peak {size(peak)} per frame in flight "
-            f"({size(peak * jobs)} with {jobs} at once); kept per frame {size(self.kept_per_frame())}"
+            f"({peak / self.pixels:.3g} B/px); kept per frame {size(self.kept_per_frame())}"
             f" ({self.kept_per_frame() / self.pixels:.2g} B/px; keep: {list(self.keep) or 'none'})",
             f"plan: total kept {size(frames * self.kept_per_frame())} for {frames} frame(s), "
             "plus the Time Machine's videos",

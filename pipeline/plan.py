@@ -268,15 +268,29 @@ class Plan:
         return f"{self.out}/pyramids/{snap}_files"
 
     def meta(self, snap="{snap}") -> str:
-        """A frame's metadata (redshift, time, extent): remap's, inside its particles folder; in
-        huge mode (no particles folder) the frame_meta job's."""
-        return self.work("meta.json", snap) if self.huge else \
-            f"{self.work('particles', snap)}/meta.json"
+        """A frame's metadata (redshift, time, extent), the frame_meta job's, from the header: a
+        small file of its own, so remap's particles folder can be temp()."""
+        return self.work("meta.json", snap)
 
     def meta_input(self, snap="{snap}") -> str:
-        """What a job reading a frame's ``meta`` depends on: that file in huge mode, else remap's
-        particles folder (a directory output, which holds it)."""
-        return self.meta(snap) if self.huge else self.work("particles", snap)
+        """What a job reading a frame's ``meta`` depends on (the file itself)."""
+        return self.meta(snap)
+
+    # -- disk and memory (pipeline.budget) ----------------------------------------------------
+    @property
+    def keep(self) -> tuple:
+        """Intermediates kept after the run (config keep); the others are temp()."""
+        return tuple(self.config.get("keep", ()))
+
+    @property
+    def budget(self):
+        from .budget import Budget
+        percentile = sum(1 for layer in self.scene.sph_layers
+                         if layer.limits.method == "percentile" and not layer.limits.reference)
+        particles = self.config["synthetic"]["n"] ** 3 if self.synthetic else None
+        return Budget(self.height, self.width, self.map_channels, self.layers, percentile,
+                      particles=particles, tile_size=self.pyramid_config["tile_size"],
+                      keep=self.keep)
 
     def huge_report(self, snap="{snap}") -> str:
         """Stripes, particles per stripe, load imbalance and seconds per stage of a huge job."""

@@ -61,6 +61,9 @@ def test_dry_run_plans_every_frame_and_video_row(tmp_path):
     height = round(384 * l2 / l1)
     lay = Layout(width=384, height=height, video_width=192, video_height=112)
     assert f"--shape {height}x384" in proc.stdout
+    # the disk and memory the plan needs, printed before any job (pipeline/budget.py)
+    assert f"plan: 4 frame(s) of 384 x {height} px" in proc.stdout
+    assert "plan: disk per frame: particles" in proc.stdout and "memory per job" in proc.stdout
     rows = sum(info["rows"] for info in lay.level_info)
     assert rows > 1 and lay.nlevels == 2
     assert {rule: stats[rule] for rule in FRAME_RULES} == {rule: 4 for rule in FRAME_RULES}
@@ -197,9 +200,13 @@ def test_mixed_box_sizes(tmp_path):
 # --- real runs ---------------------------------------------------------------------------------
 
 def _frame_outputs(out: Path, snap: str) -> list[Path]:
+    """What a finished frame leaves: its PNG and pyramid (the intermediates are temp())."""
+    return [out / "frames" / f"{snap}.png", out / "pyramids" / f"{snap}.dzi"]
+
+
+def _intermediates(out: Path, snap: str) -> list[Path]:
     return [out / "work" / f"{snap}.particles", out / "work" / f"{snap}.maps.exr",
-            out / "work" / f"{snap}.layers", out / "frames" / f"{snap}.png",
-            out / "pyramids" / f"{snap}.dzi"]
+            out / "work" / f"{snap}.layers"]
 
 
 @pytest.mark.slow
@@ -244,6 +251,49 @@ def test_corrupt_snapshot_fails_its_frame_only_and_rerun_redoes_just_it(tmp_path
     assert len(tm["capture-times"]) == 3
 
 
+CHAIN = {  # a per-frame output deleted -> the frame's jobs that make it again
+    "pyramids/{snap}.dzi": {"pyramid"},
+    "frames/{snap}.png": {"remap", "raster", "colormap", "composite", "pyramid"},
+    "work/{snap}.meta.json": {"frame_meta"},
+}
+
+
+@pytest.mark.slow
+def test_intermediates_are_temp_and_each_deleted_output_reruns_exactly_its_chain(tmp_path):
+    """After a run only the frames' PNGs, pyramids and metadata stay (no intermediate: 0 of the
+    4 B per frame pixel allowed); deleting one kind of a frame's outputs plans exactly that
+    frame's chain (the intermediates it needs were temp: made again from the snapshot) and
+    what reads it, nothing of the other frames; a rerun restores it."""
+    configfile = small_config(tmp_path, snapshots=2, width=256, video=(128, 72))
+    out = tmp_path / "out"
+    first = snakemake(tmp_path, configfile)
+    assert first.returncode == 0, first.stdout[-4000:]
+    assert "plan: disk per frame:" in first.stdout and "intermediates under out/work: peak" in first.stdout
+    assert sorted(p.name for p in (out / "work").iterdir()) == ["snap_000.meta.json",
+                                                                 "snap_001.meta.json"]
+    assert all(p.exists() for snap in ("snap_000", "snap_001") for p in _frame_outputs(out, snap))
+    for path, chain in CHAIN.items():
+        victim = out / path.format(snap="snap_000")
+        victim.unlink()
+        planned = {j for j in started_jobs(snakemake(tmp_path, configfile, "-n").stdout)
+                   if j[0] != "video"}
+        frame_jobs = {j for j in planned if j[1].startswith("snap=")}
+        assert frame_jobs == {(rule, "snap=snap_000") for rule in chain}, (path, planned)
+        assert planned - frame_jobs <= {("frame_list", ""), ("timemachine", ""), ("all", "")}
+        if path.startswith("frames/"):     # the longest chain: run it, then nothing is left
+            again = snakemake(tmp_path, configfile)
+            assert again.returncode == 0, again.stdout[-4000:]
+            assert {j for j in started_jobs(again.stdout) if j[0] != "video"} == planned
+            assert victim.exists()
+            assert snakemake(tmp_path, configfile, "-n").stdout.count("Nothing to be done") == 1
+        else:
+            assert snakemake(tmp_path, configfile).returncode == 0 and victim.exists()
+    keep = small_config(tmp_path, snapshots=2, width=256, video=(128, 72), keep=["maps"])
+    (out / "frames" / "snap_001.png").unlink()
+    assert snakemake(tmp_path, keep).returncode == 0
+    assert (out / "work" / "snap_001.maps.exr").exists()        # keep: [maps] keeps the maps
+
+
 @pytest.mark.slow
 def test_killed_raster_job_is_redone_and_nothing_else(tmp_path):
     """Also the whole contract of a finished run: two Time Machine levels, every video, a log
@@ -272,6 +322,7 @@ def test_killed_raster_job_is_redone_and_nothing_else(tmp_path):
     assert failed_jobs(text) == {("raster", "out/work/snap_001.maps.exr")}, text[-4000:]
     maps = out / "work" / "snap_001.maps.exr"
     assert not maps.exists()  # a killed job leaves no output that looks done
+    assert (out / "work" / "snap_001.particles").exists()  # temp, but its raster did not finish
     for snap in ("snap_000", "snap_002"):
         assert all(p.exists() for p in _frame_outputs(out, snap)), snap
 
@@ -280,7 +331,9 @@ def test_killed_raster_job_is_redone_and_nothing_else(tmp_path):
     ran = {j for j in started_jobs(second.stdout) if j[0] != "video"}
     expected = {(rule, "snap=snap_001") for rule in FRAME_RULES if rule != "remap"}
     assert ran == expected | {("frame_list", ""), ("timemachine", ""), ("all", "")}
-    assert maps.exists()
+    assert not maps.exists() and (out / "frames" / "snap_001.png").exists()   # temp: consumed
+    assert not any(p.exists() for snap in ("snap_000", "snap_001", "snap_002")
+                   for p in _intermediates(out, snap))
 
     tm = out / "timemachine"
     r = json.loads(next(tm.glob("*/r.json")).read_text())
@@ -288,7 +341,8 @@ def test_killed_raster_job_is_redone_and_nothing_else(tmp_path):
     videos = sorted(tm.glob("*/*/*/*.mp4"))
     assert len(videos) == sum(info["rows"] * info["cols"] for info in r["level_info"])
     assert all(v.stat().st_size > 0 for v in videos) and (tm / "index.html").exists()
-    jobs = {rule: 3 for rule in FRAME_RULES} | {"synth": 1, "limits": 1, "frame_list": 1,
+    jobs = {rule: 3 for rule in FRAME_RULES + ("frame_meta",)} | {"synth": 1, "limits": 1,
+                                                                   "frame_list": 1,
                                                 "video": sum(i["rows"] for i in r["level_info"]),
                                                 "timemachine": 1}
     for rule, count in jobs.items():  # a log and a benchmark file per job

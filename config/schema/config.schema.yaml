@@ -138,6 +138,14 @@ properties:
       encoders: {type: integer, minimum: 1, default: 2, description: parallel encoders (threads) of a video job}
       label: {type: string, enum: [redshift, time], default: redshift, description: capture-time labels}
       title: {type: string, default: gaepsi Time Machine}
+  keep:
+    description: >-
+      intermediates to keep after the run (they are temp() otherwise, deleted once their
+      consumers are done): maps (re-colour a frame without re-rasterising), layers, particles
+    type: array
+    uniqueItems: true
+    items: {type: string, enum: [particles, maps, layers]}
+    default: []
   plan:
     description: >-
       plan the workflow without the snapshot files (e.g. the E5 dry run): headers are not read

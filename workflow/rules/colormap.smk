@@ -1,6 +1,7 @@
-# colormap: float maps -> straight-alpha RGBA layers (uint16 planes, stripe by stripe). The cross-frame rule `limits` fixes the
-# normalisation of the scene's reference-normalised layers from one snapshot's maps (the paper's
-# E5 rule: the last snapshot), so that the animation does not flicker.
+# colormap: float maps -> straight-alpha RGBA layers (uint16 planes), stripe by stripe. The
+# cross-frame rule `limits` fixes the normalisation of the scene's reference-normalised layers
+# from one snapshot's maps (the paper's E5 rule: the last snapshot), so that the animation does
+# not flicker.
 
 if REFERENCE:
 
@@ -17,7 +18,7 @@ if REFERENCE:
         benchmark:
             bench("limits", "limits")
         resources:
-            mem_mb=500 + FRAME_MB * MAP_CHANNELS,
+            mem_mb=BUDGET.mem_mb("limits"),
         shell:
             "pipeline limits {input.maps:q} --scene {input.scene:q} --out {output:q} > {log:q} 2>&1"
 
@@ -28,7 +29,7 @@ rule colormap:
         scene=SCENE,
         limits=[LIMITS] if REFERENCE else [],
     output:
-        directory(work("layers")),
+        intermediate(directory(work("layers")), "layers"),
     params:
         limits=f"--limits {q(LIMITS)}" if REFERENCE else "",
     threads: THREADS
@@ -39,7 +40,7 @@ rule colormap:
     benchmark:
         bench("colormap")
     resources:
-        mem_mb=1000,  # stripes (docs/stages.md, colormap); percentile limits: + 16 B per pixel
+        mem_mb=BUDGET.mem_mb("colormap"),
     shell:
         "pipeline colormap {input.maps:q} --scene {input.scene:q} {params.limits}"
         " --threads {threads} --out {output:q} > {log:q} 2>&1"

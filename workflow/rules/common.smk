@@ -75,3 +75,60 @@ meta = PLAN.meta
 meta_input = PLAN.meta_input
 huge_report = PLAN.huge_report
 tm_row = PLAN.tm_row
+
+# --- disk and memory (pipeline/budget.py; docs/workflow.md, "Disk and memory") ----------------
+# Intermediates are temp() unless config `keep` names them: Snakemake deletes each once every
+# job that reads it is done. The estimate is printed when the DAG is built (also by -n).
+KEEP = PLAN.keep
+BUDGET = PLAN.budget
+
+
+def intermediate(path, kind):
+    """A per-frame intermediate output: kept if config keep names its kind, else temp()."""
+    return path if kind in KEEP else temp(path)
+
+
+if workflow.is_main_process:
+    print(BUDGET.report(len(NAMES)), file=sys.stderr)
+
+
+_DISK = {"peak": 0, "stop": None}
+
+
+def _work_bytes():
+    """Bytes under OUT/work (the intermediates) now."""
+    total = 0
+    for root, _, files in os.walk(f"{OUT}/work"):
+        for name in files:
+            try:
+                total += os.stat(os.path.join(root, name)).st_size
+            except FileNotFoundError:
+                pass
+    return total
+
+
+def _sample_disk():
+    while not _DISK["stop"].wait(2.0):
+        _DISK["peak"] = max(_DISK["peak"], _work_bytes())
+
+
+def disk_watch_start():
+    """onstart: sample the intermediates' size every 2 s for the peak (a daemon thread)."""
+    import threading
+
+    _DISK["stop"] = threading.Event()
+    _DISK["peak"] = _work_bytes()
+    threading.Thread(target=_sample_disk, daemon=True).start()
+
+
+def disk_watch_report():
+    """onsuccess/onerror: the intermediates' peak during the run and what is left, per pixel."""
+    if _DISK["stop"] is None:
+        return
+    _DISK["stop"].set()
+    now = _work_bytes()
+    peak = max(_DISK["peak"], now)
+    px = HEIGHT * WIDTH
+    print(f"intermediates under {OUT}/work: peak {peak / 1e6:.1f} MB during the run "
+          f"({peak / px:.2f} B per frame pixel), {now / 1e6:.1f} MB left at the end "
+          f"({now / px / max(1, len(NAMES)):.2f} B per frame pixel per frame)", file=sys.stderr)

@@ -1,4 +1,5 @@
-# composite: RGBA layers stacked over black, point/circle layers drawn from the particles -> frame.
+# composite: RGBA layers stacked over black, point/circle layers drawn from the particles ->
+# frame, stripe by stripe (8 bits dithered).
 
 
 rule composite:
@@ -16,7 +17,7 @@ rule composite:
     benchmark:
         bench("composite")
     resources:
-        mem_mb=1000,  # stripes; the point layers' particles are memory-mapped
+        mem_mb=BUDGET.mem_mb("composite"),
     shell:
         "pipeline composite {input.layers:q} --particles {input.particles:q}"
         " --scene {input.scene:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

@@ -63,26 +63,3 @@ if REFERENCE:
             log("huge", REFERENCE),
         benchmark:
             bench("huge", REFERENCE)
-
-
-localrules:
-    frame_meta,
-
-
-rule frame_meta:
-    """What remap's meta.json tells the Time Machine (redshift, time, extent), from the header."""
-    input:
-        lambda wc: SNAPSHOT_FILES[wc.snap],
-    output:
-        meta(),
-    params:
-        path=lambda wc: SNAPSHOTS[wc.snap],
-    log:
-        log("frame_meta"),
-    benchmark:
-        bench("frame_meta")
-    run:
-        from pipeline.plan import write_frame_meta
-
-        write_frame_meta(params.path, MATRIX, output[0], box=BOX_OVERRIDE)
-        shell("echo {output} > {log:q}")

@@ -22,7 +22,7 @@ rule pyramid:
     benchmark:
         bench("pyramid")
     resources:
-        mem_mb=500 + math.ceil(WIDTH * 4 * 2 * 1024 / 2**20),
+        mem_mb=BUDGET.mem_mb("pyramid"),
     shell:
         "pipeline pyramid {input:q} --out {output.dzi:q} --tile-size {params.tile_size}"
         " --overlap {params.overlap} --format {params.format} --threads {threads}"

@@ -1,4 +1,5 @@
-# raster: remapped particles -> float maps (mass and mass-weighted means) of the full frame.
+# raster: remapped particles -> float maps (mass and mass-weighted means) of the full frame,
+# rendered and written band by band.
 
 
 rule raster:
@@ -6,7 +7,7 @@ rule raster:
         particles=work("particles"),
         scene=SCENE,
     output:
-        work("maps.exr"),
+        intermediate(work("maps.exr"), "maps"),
     params:
         shape=SHAPE,
         accuracy=config["accuracy"],
@@ -19,7 +20,7 @@ rule raster:
     benchmark:
         bench("raster")
     resources:
-        mem_mb=lambda wc, input: 500 + 2 * input.size_mb + FRAME_MB * MAP_CHANNELS,
+        mem_mb=lambda wc, input: BUDGET.mem_mb("raster", input.size_mb),
     shell:
         "pipeline raster {input.particles:q} --scene {input.scene:q} --shape {params.shape}"
         " --accuracy {params.accuracy:q} {params.kernel} --threads {threads} --out {output:q}"

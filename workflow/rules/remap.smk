@@ -7,7 +7,7 @@ rule remap:
         snapshot=lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
         scene=SCENE,
     output:
-        directory(work("particles")),
+        intermediate(directory(work("particles")), "particles"),
     params:
         path=lambda wc: SNAPSHOTS[wc.snap],
         matrix=MATRIX_TEXT,
@@ -19,7 +19,7 @@ rule remap:
     benchmark:
         bench("remap")
     resources:
-        mem_mb=lambda wc, input: 500 + 3 * input.size_mb,
+        mem_mb=lambda wc, input: BUDGET.mem_mb("remap", input.size_mb),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
         " {params.box} --out {output:q} > {log:q} 2>&1"

@@ -27,3 +27,27 @@ if SYNTHETIC:
             " --files {params.syn[files]} --seed {params.syn[seed]} --box {params.syn[box]}"
             " --z-start {params.syn[z_start]} --z-end {params.syn[z_end]} --workers {threads}"
             " > {log:q} 2>&1"
+
+
+localrules:
+    frame_meta,
+
+
+rule frame_meta:
+    """What the Time Machine reads of a frame (redshift, time, extent), from the header: its own
+    small file, so the particles folder can be temp() (both modes)."""
+    input:
+        lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
+    output:
+        meta(),
+    params:
+        path=lambda wc: SNAPSHOTS[wc.snap],
+    log:
+        log("frame_meta"),
+    benchmark:
+        bench("frame_meta")
+    run:
+        from pipeline.plan import write_frame_meta
+
+        write_frame_meta(params.path, MATRIX, output[0], box=BOX_OVERRIDE)
+        shell("echo {output} > {log:q}")
