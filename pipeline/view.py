@@ -1,0 +1,488 @@
+"""What a frame looks at: the remap cuboid or a region of it, periodic images, the line of sight.
+
+A ``View`` turns snapshot positions into the frame's coordinates (x → image columns, y → rows,
+z → the line of sight, which the raster projects out) and says what every particle deposits
+(docs/remap.md, "Periodic images" and "Regions"):
+
+* a **periodic** snapshot is seen through the remap cuboid C = [0, L1) × [0, L2) × [0, L3) of
+  ``pipeline.remap.Remap`` (the identity matrix: the box itself), or through a *region* of it;
+* a **non-periodic** one (BoxSize 0, an isolated galaxy) through a region around its particles
+  or around a given centre; its positions are used as they are.
+
+The frame's volume is the box F = [x0, x1) × [y0, y1) × [z0, z1) (``View.frame``; C itself when
+there is no region). ``View.deposits(pos, h)`` gives what the raster must draw so that the image
+is the projection of exactly the mass inside F:
+
+* every particle whose kernel (support radius h) crosses a face of C also deposits its periodic
+  images p + v, for every lattice vector v (the columns of ``View.lattice``) whose kernel reaches
+  C: the kernel leaving one face re-enters at another, shifted by v;
+* the raster integrates the kernel along the whole line of sight, so a particle (or image) at
+  depth z deposits the fraction ``F((z1 − z)/h) − F((z0 − z)/h)`` of its mass, F being the
+  cumulative of the kernel's one-dimensional marginal (core/kernel.h): the part of its kernel
+  between the frame's z faces. The in-plane faces need no fraction: the raster clips at the
+  extent. The sum over all images of these fractions × the in-plane fraction inside the extent
+  is exactly 1 for any lattice (docs/remap.md has the proof), so mass is conserved exactly;
+* when a lattice vector runs along the line of sight with length L3 (the identity remap, and any
+  matrix whose third output axis is a lattice vector) and F spans the whole depth, the images
+  across the z faces lie on the particle's own column: the particle then deposits its whole
+  column once and no z images are made ("column mode").
+
+The order of deposits is fixed by a key ``slot · total + index`` (slot 0: the particle itself,
+1, 2, ...: its images in a fixed enumeration order; ``index``: the particle's place in the
+snapshot), so the workflow, ``render`` and every rank of ``huge`` sum the same contributions in
+the same order.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+CDF_NODES = 4096          # intervals of the marginal-cdf table on [-1, 1]
+
+
+# ----------------------------------------------------------------------------------------------
+# The kernel's fraction beyond a plane
+# ----------------------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=1)
+def _cdf_table() -> tuple[np.ndarray, np.ndarray]:
+    """Nodes u in [-1, 1] and F(u), the fraction of the kernel with (z − z_i)/h < u, from the
+    core's kernel (core/kernel.h, kernel_marginal_cdf): exactly 0 at −1, ½ at 0, 1 at 1, and
+    F(−u) = 1 − F(u) to the last bit."""
+    from . import _core
+    lib = _core.lib()
+    half = CDF_NODES // 2
+    u = np.linspace(-1.0, 1.0, CDF_NODES + 1)
+    f = np.empty(CDF_NODES + 1)
+    for k in range(half, CDF_NODES + 1):
+        f[k] = lib.gaepsi_kernel_marginal_cdf(float(u[k]))
+    f[half], f[CDF_NODES] = 0.5, 1.0
+    # A cumulative must not decrease (the core's quadrature wobbles by rounding near u = 1).
+    f[half:] = np.minimum(np.maximum.accumulate(f[half:]), 1.0)
+    f[:half] = 1.0 - f[CDF_NODES:half:-1]
+    return u, f
+
+
+def kernel_cdf(u) -> np.ndarray:
+    """F(u): the fraction of a particle's kernel mass on the side z − z_i < u·h of a plane
+    (0 for u ≤ −1, 1 for u ≥ 1; a table of the core's exact cumulative, linearly interpolated,
+    which is itself the exact cumulative of a kernel, so fractions still add up to 1)."""
+    nodes, values = _cdf_table()
+    return np.interp(np.asarray(u, dtype=np.float64), nodes, values)
+
+
+def depth_fraction(z, h, z0: float, z1: float) -> np.ndarray:
+    """The fraction of each kernel (centre z, support h) between the planes z0 < z1."""
+    z = np.asarray(z, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    return kernel_cdf((z1 - z) / h) - kernel_cdf((z0 - z) / h)
+
+
+# ----------------------------------------------------------------------------------------------
+# Regions
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Region:
+    """``region: {center: [x, y, z], size: [lx, ly, lz]}`` or ``{center, radius: r}`` (a cube of
+    side 2r). ``center`` is in the snapshot's coordinates and length unit; ``size`` along the
+    frame's axes (x: image columns, y: rows, z: line of sight). Either may be left out: the
+    centre of a periodic frame is then the cuboid's, of a non-periodic one the particles'; the
+    size the cuboid's sides, or the particles' extent."""
+    center: tuple | None = None
+    size: tuple | None = None
+
+    @classmethod
+    def parse(cls, spec, where: str = "region") -> "Region | None":
+        """A mapping (config), or None -> Region / None; bad keys and values -> InputError."""
+        if spec is None:
+            return None
+        if isinstance(spec, Region):
+            return spec
+        if not isinstance(spec, dict):
+            raise InputError("region must be a mapping {center: [x, y, z], size: [lx, ly, lz]} "
+                             "or {center: [x, y, z], radius: r}", where=where, value=spec)
+        unknown = set(spec) - {"center", "size", "radius"}
+        if unknown:
+            raise InputError(f"unknown key(s) {sorted(unknown)}; allowed: center, size, radius",
+                             where=where)
+        if "size" in spec and "radius" in spec:
+            raise InputError("give size or radius, not both", where=where)
+        center = _vector(spec["center"], f"{where}.center") if spec.get("center") is not None else None
+        size = None
+        if spec.get("size") is not None:
+            size = _vector(spec["size"], f"{where}.size", positive=True)
+        elif spec.get("radius") is not None:
+            r = _number(spec["radius"], f"{where}.radius", positive=True)
+            size = (2 * r, 2 * r, 2 * r)
+        return cls(center=center, size=size)
+
+    @classmethod
+    def from_cli(cls, center=None, size=None, radius=None) -> "Region | None":
+        """``--center X,Y,Z``, ``--size LX,LY,LZ`` (or one length for a cube), ``--radius R``."""
+        if center is None and size is None and radius is None:
+            return None
+        spec = {}
+        if center is not None:
+            spec["center"] = _cli_numbers(center, "--center", 3)
+        if size is not None:
+            values = _cli_numbers(size, "--size", None)
+            spec["size"] = values * 3 if len(values) == 1 else values
+        if radius is not None:
+            spec["radius"] = _cli_numbers(radius, "--radius", 1)[0]
+        where = "--center/--size/--radius"
+        if "size" in spec and "radius" in spec:
+            raise InputError("give --size or --radius, not both", where=where)
+        return cls.parse(spec, where=where)
+
+    def to_dict(self) -> dict:
+        return {"center": None if self.center is None else list(self.center),
+                "size": None if self.size is None else list(self.size)}
+
+
+def _number(v, where: str, positive: bool = False) -> float:
+    if isinstance(v, bool):
+        raise InputError("must be a number", where=where, value=v)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise InputError("must be a number", where=where, value=v) from None
+    if not np.isfinite(x) or (positive and not x > 0):
+        raise InputError("must be finite" + (" and > 0" if positive else ""), where=where, value=v)
+    return x
+
+
+def _vector(v, where: str, positive: bool = False) -> tuple:
+    if not isinstance(v, (list, tuple, np.ndarray)) or len(v) != 3:
+        raise InputError("must be three numbers [x, y, z]", where=where, value=v)
+    return tuple(_number(x, f"{where}[{k}]", positive) for k, x in enumerate(v))
+
+
+def _cli_numbers(text, where: str, count):
+    try:
+        values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
+    except ValueError:
+        raise InputError("must be comma-separated numbers", where=where, value=text) from None
+    if count is not None and len(values) != count:
+        raise InputError(f"must be {count} comma-separated number(s)", where=where, value=text)
+    if count is None and len(values) not in (1, 3):
+        raise InputError("must be one length (a cube) or three, LX,LY,LZ", where=where, value=text)
+    return values
+
+
+# ----------------------------------------------------------------------------------------------
+# Deposits
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Deposits:
+    """What the raster draws: ``source[k]`` is the input particle, ``position[k]`` (float64, the
+    frame's coordinates) where it is drawn, ``weight[k]`` the fraction of its mass drawn there,
+    ``slot[k]`` 0 for the particle itself and 1, 2, ... for its periodic images; sorted by
+    ``key = slot · total + index``. ``count`` is the number of input particles."""
+    source: np.ndarray
+    position: np.ndarray
+    weight: np.ndarray
+    slot: np.ndarray
+    key: np.ndarray
+    count: int
+
+    @property
+    def images(self) -> int:
+        return int(np.count_nonzero(self.slot))
+
+    def take(self, values) -> np.ndarray:
+        """A per-particle array, one value per deposit."""
+        return np.asarray(values)[self.source]
+
+    def masses(self, masses) -> np.ndarray:
+        """The masses drawn: m[source] × weight (float64; exact copies where the weight is 1)."""
+        m = np.asarray(masses, dtype=np.float64)[self.source]
+        return np.where(self.weight == 1.0, m, m * self.weight)
+
+
+class View:
+    """The frame of a snapshot: the remap (or none), the region, the frame box F.
+
+    Attributes: ``remap`` (``pipeline.remap.Remap`` or None when not periodic), ``periodic``,
+    ``frame`` ((x0, x1), (y0, y1), (z0, z1)), ``extent`` (x0, x1, y0, y1: the image plane),
+    ``depth`` (z1 − z0), ``shift`` (added to positions, modulo the box, before remapping, so a
+    region's centre lands at the cuboid's centre), ``lattice`` (3×3, columns: the lattice vectors
+    in the frame's coordinates), ``column`` (column mode, see the module docstring).
+    """
+
+    def __init__(self, remap=None, frame=None, shift=None, region=None):
+        self.remap = remap
+        self.periodic = remap is not None
+        self.region = region
+        self.shift = None if shift is None else np.asarray(shift, dtype=np.float64)
+        if frame is None:
+            frame = tuple((0.0, float(s)) for s in remap.sides)
+        self.frame = tuple((float(a), float(b)) for a, b in frame)
+        (x0, x1), (y0, y1), (z0, z1) = self.frame
+        self.extent = (x0, x1, y0, y1)
+        self.depth = z1 - z0
+        if self.periodic:
+            r = remap.box * remap._r                      # upper triangular, QR order
+            self._qr_lattice = r
+            self.lattice = r[list(remap.perm), :]
+            self.column = self._has_line_of_sight_vector() and self._full_depth()
+        else:
+            self._qr_lattice = None
+            self.lattice = None
+            self.column = False
+
+    def __repr__(self):
+        sides = " x ".join(f"{b - a:.6g}" for a, b in self.frame)
+        return (f"View({'periodic ' + repr(self.remap) if self.periodic else 'not periodic'}, "
+                f"frame {sides}{', column mode' if self.column else ''})")
+
+    def _full_depth(self) -> bool:
+        z0, z1 = self.frame[2]
+        return z0 == 0.0 and z1 == float(self.remap.sides[2])
+
+    def _has_line_of_sight_vector(self) -> bool:
+        """Is (0, 0, L3) a lattice vector (so z images lie on the particle's own column)?"""
+        L3 = float(self.remap.sides[2])
+        n = np.linalg.solve(self.lattice, np.array([0.0, 0.0, L3]))
+        return bool(np.all(np.abs(n - np.round(n)) < 1e-9))
+
+    # -- positions ---------------------------------------------------------------------------
+    def apply(self, positions, threads=None) -> np.ndarray:
+        """Snapshot positions (N, 3) -> frame coordinates (N, 3) float64."""
+        if not self.periodic:
+            pos = np.asarray(positions)
+            if pos.ndim != 2 or pos.shape[1] != 3:
+                raise InputError("positions must be an (N, 3) array", where="positions",
+                                 value=list(pos.shape))
+            out = np.array(pos, dtype=np.float64)
+            bad = ~np.all(np.isfinite(out), axis=1)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise InputError("position is not finite", where=f"positions[{i}]",
+                                 value=out[i].tolist())
+            return out
+        if self.shift is None:
+            return self.remap.apply(positions, threads=threads)
+        pos = np.asarray(positions, dtype=np.float64) + self.shift     # shift in [0, box)
+        box = self.remap.box
+        pos = np.where(pos >= box, pos - box, pos)     # keeps what apply accepts, [-box, 2 box)
+        return self.remap.apply(pos, threads=threads)
+
+    def inside(self, pos) -> np.ndarray:
+        """Mask of frame positions inside F (points and circles layers draw those)."""
+        pos = np.asarray(pos)
+        m = np.ones(len(pos), dtype=bool)
+        for a, (lo, hi) in enumerate(self.frame):
+            m &= (pos[:, a] >= lo) & (pos[:, a] < hi)
+        return m
+
+    # -- deposits ----------------------------------------------------------------------------
+    def deposits(self, pos, h, index=None, total=None) -> Deposits:
+        """What particles at frame positions ``pos`` (N, 3) with support radii ``h`` (N,)
+        deposit: themselves (weighted by their depth fraction inside F) and their periodic
+        images (docs/remap.md). ``index`` (N,) int64: their places in the snapshot (default
+        0..N−1), ``total``: the snapshot's particle count (default N); they fix the order.
+        Particles with non-finite or non-positive h are kept whole and get no images (the
+        raster refuses them, naming the index)."""
+        pos = np.asarray(pos, dtype=np.float64)
+        h = np.asarray(h, dtype=np.float64)
+        n = len(pos)
+        index = np.arange(n, dtype=np.int64) if index is None else np.asarray(index, np.int64)
+        total = n if total is None else int(total)
+        good = np.isfinite(h) & (h > 0)
+        if self.periodic:
+            src, shift_n, position = self._images(pos, h, good)
+        else:
+            src, shift_n, position = np.arange(n), np.zeros((n, 3), np.int64), pos
+        hs = h[src]
+        slot = _slots(src, np.any(shift_n != 0, axis=1))
+        (x0, x1), (y0, y1), (z0, z1) = self.frame
+        gs = good[src]
+        if self.column:
+            z_shift = shift_n @ self._qr_lattice[self.remap.perm[2], :]
+            keep = ~gs | (np.abs(z_shift) <= 1e-12 * self.remap.box)
+            weight = np.ones(len(src))
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                weight = np.where(gs, depth_fraction(position[:, 2], np.where(gs, hs, 1.0), z0, z1),
+                                  1.0)
+            keep = weight > 0
+        # In-plane: drop what cannot reach the extent (the raster would clip it anyway).
+        reach = np.where(gs, hs, 0.0)
+        keep &= ((position[:, 0] + reach > x0) & (position[:, 0] - reach < x1)
+                 & (position[:, 1] + reach > y0) & (position[:, 1] - reach < y1)) | ~gs
+        src, position, weight, slot = src[keep], position[keep], weight[keep], slot[keep]
+        key = slot.astype(np.int64) * total + index[src]
+        order = np.argsort(key, kind="stable")
+        return Deposits(source=src[order], position=position[order], weight=weight[order],
+                        slot=slot[order], key=key[order], count=n)
+
+    def _images(self, pos, h, good):
+        """(source, lattice shift n (K, 3) in QR order, position (K, 3)) of every particle and
+        every periodic image p + lattice·n whose kernel's bounding box meets C."""
+        remap = self.remap
+        L = np.asarray(remap.sides, dtype=np.float64)
+        n = len(pos)
+        hh = np.where(good, h, 0.0)
+        near = good & (np.any(pos - hh[:, None] < 0.0, axis=1)
+                       | np.any(pos + hh[:, None] > L, axis=1))
+        far = np.flatnonzero(~near)
+        cand = np.flatnonzero(near)
+        perm = list(remap.perm)
+        S = self._qr_lattice
+        Lq = np.asarray(remap.qr_sides, dtype=np.float64)
+        c = np.empty((len(cand), 3))
+        c[:, perm] = pos[cand]                               # QR-order coordinates
+        src = cand
+        hc = hh[cand]
+        ns = np.zeros((len(cand), 3), dtype=np.int64)
+        for axis in (2, 1, 0):        # R is upper triangular: a shift along column `axis` moves
+            s = S[axis, axis]         # only axes <= axis, so each axis is final once handled
+            lo = np.floor((-hc - c[:, axis]) / s).astype(np.int64)
+            hi = np.ceil((Lq[axis] + hc - c[:, axis]) / s).astype(np.int64)
+            count = hi - lo + 1
+            if count.size and count.max() > 1 << 16:
+                k = int(np.argmax(count))
+                raise InputError(f"a smoothing length of {hc[k]:g} spans {int(count[k])} periodic "
+                                 f"images of the cuboid's side {Lq[axis]:g}: wrong units?",
+                                 where=f"SmoothingLength[{int(src[k])}]")
+            rep = np.repeat(np.arange(len(src)), count)
+            starts = np.cumsum(count) - count
+            step = lo[rep] + (np.arange(len(rep)) - starts[rep])
+            c = c[rep] + np.outer(step, S[:, axis])
+            ns = ns[rep]
+            ns[:, axis] = step
+            src, hc = src[rep], hc[rep]
+            ok = (c[:, axis] > -hc) & (c[:, axis] < Lq[axis] + hc)
+            c, ns, src, hc = c[ok], ns[ok], src[ok], hc[ok]
+        # The particles themselves keep their exact positions (a zero shift adds nothing, but
+        # take them from the input all the same).
+        position = np.empty_like(c)
+        position[:] = c[:, perm]
+        own = ~np.any(ns != 0, axis=1)
+        position[own] = pos[src[own]]
+        src = np.concatenate([far, src])
+        ns = np.concatenate([np.zeros((len(far), 3), np.int64), ns])
+        position = np.concatenate([pos[far], position])
+        order = np.lexsort((ns[:, 0], ns[:, 1], ns[:, 2], src))
+        return src[order], ns[order], position[order]
+
+    def meta(self) -> dict:
+        return {"periodic": self.periodic, "frame": [list(f) for f in self.frame],
+                "extent": list(self.extent), "depth": self.depth, "column": self.column,
+                "shift": None if self.shift is None else self.shift.tolist(),
+                "region": None if self.region is None else self.region.to_dict(),
+                "remap": None if self.remap is None else {"matrix": self.remap.matrix.tolist(),
+                                                          "box": self.remap.box}}
+
+    @classmethod
+    def from_meta(cls, meta: dict, where: str = "meta.json") -> "View":
+        """The View a ``meta()`` describes (the workflow's raster stage rebuilds it)."""
+        from .remap import Remap
+        try:
+            remap = Remap(meta["remap"]["matrix"], meta["remap"]["box"]) if meta["periodic"] else None
+            region = Region.parse(meta.get("region"), where=f"{where}: view.region")
+            return cls(remap=remap, frame=[tuple(f) for f in meta["frame"]], shift=meta.get("shift"),
+                       region=region)
+        except (KeyError, TypeError) as err:
+            raise InputError(f"not a view description ({err})", where=f"{where}: view") from None
+
+
+def _slots(src: np.ndarray, is_image: np.ndarray) -> np.ndarray:
+    """0 for a particle itself, 1, 2, ... for its images in their (sorted) order. ``src`` is
+    sorted, so each particle's rows are contiguous."""
+    slot = np.zeros(len(src), dtype=np.int64)
+    if not len(src):
+        return slot
+    img = is_image.astype(np.int64)
+    run = np.cumsum(img)
+    first = np.r_[True, src[1:] != src[:-1]]
+    base = np.maximum.accumulate(np.where(first, run - img, 0))
+    slot = np.where(is_image, run - base, 0)
+    return slot
+
+
+# ----------------------------------------------------------------------------------------------
+# Making a view
+# ----------------------------------------------------------------------------------------------
+
+def make_view(box, periodic: bool = True, matrix=None, region: Region | None = None,
+              bounds=None, shape=None, where: str = "snapshot") -> View:
+    """The View of a snapshot.
+
+    ``box``: the periodic box side; ``periodic``: False for isolated runs (BoxSize 0); ``matrix``:
+    the remap (default identity); ``region``: a ``Region`` or None; ``bounds``: for a
+    non-periodic snapshot without a full region, ((lo), (hi)) of the particles' kernels
+    (min(x − h), max(x + h) per axis), which the frame then encloses; ``shape``: (ny, nx) — a
+    frame sized from the bounds is widened along x or y so its pixels are square.
+    """
+    from .remap import Remap, check_matrix, parse_matrix
+    if matrix is not None and not isinstance(matrix, np.ndarray):
+        matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
+    if periodic:
+        remap = Remap(np.eye(3, dtype=int) if matrix is None else matrix, box)
+        if region is None:
+            return View(remap)
+        sides = np.asarray(remap.sides, dtype=np.float64)
+        size = sides if region.size is None else np.asarray(region.size)
+        if np.any(size > sides * (1 + 1e-12)):
+            raise InputError(f"region size {list(size)} exceeds the cuboid's sides "
+                             f"{[round(float(s), 6) for s in sides]}", where="region.size",
+                             value=list(size))
+        size = np.minimum(size, sides)
+        shift = None
+        if region.center is not None:
+            # The world point that the cuboid's centre shows, and the shift bringing the
+            # region's centre there (modulo the box; a shift of the torus changes nothing else).
+            mid = remap.inverse(sides[None, :] / 2)[0]
+            shift = np.mod(mid - np.asarray(region.center), remap.box)
+            shift[shift >= remap.box] = 0.0
+        lo, hi = sides / 2 - size / 2, sides / 2 + size / 2
+        frame = [(float(a), float(b)) for a, b in zip(lo, hi)]
+        for a in range(3):
+            if size[a] == sides[a]:
+                frame[a] = (0.0, float(sides[a]))
+        return View(remap, frame=frame, shift=shift, region=region)
+    if matrix is not None and not np.array_equal(matrix, np.eye(3, dtype=int)):
+        raise InputError("a remap needs a periodic box, and this snapshot is not periodic "
+                         "(BoxSize 0 or an isolated run); give --box if it is", where=f"{where}: BoxSize")
+    region = region or Region()
+    if region.center is not None and region.size is not None:
+        c, size = np.asarray(region.center), np.asarray(region.size)
+    else:
+        if bounds is None:
+            raise InputError("a non-periodic snapshot needs a region, or its particles' bounds",
+                             where=f"{where}: region")
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
+            raise InputError("no particles to frame", where=f"{where}: region")
+        c = (lo + hi) / 2 if region.center is None else np.asarray(region.center)
+        if region.size is not None:
+            size = np.asarray(region.size)
+        else:
+            size = 2 * np.maximum(hi - c, c - lo)
+            size = np.where(size > 0, size, 1.0)
+            if shape is not None:
+                ny, nx = shape
+                px = max(size[0] / nx, size[1] / ny)
+                size[0], size[1] = px * nx, px * ny
+    frame = [(float(a - s / 2), float(a + s / 2)) for a, s in zip(c, size)]
+    return View(None, frame=frame, region=region)
+
+
+def kernel_bounds(positions_and_h) -> tuple[np.ndarray, np.ndarray] | None:
+    """((lo), (hi)): min(x − h) and max(x + h) per axis over [(pos (N, 3), h (N,) or 0), ...]."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for pos, h in positions_and_h:
+        pos = np.asarray(pos, dtype=np.float64)
+        if not len(pos):
+            continue
+        r = np.asarray(h, dtype=np.float64).reshape(-1, 1) if np.ndim(h) else float(h)
+        lo = np.minimum(lo, np.min(pos - r, axis=0))
+        hi = np.maximum(hi, np.max(pos + r, axis=0))
+    return (lo, hi) if np.all(np.isfinite(lo)) else None
