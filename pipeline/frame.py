@@ -45,21 +45,44 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
     parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z",
+                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
+                        help="the region's sides along the frame's axes (one length: a cube)")
+    parser.add_argument("--radius", default=None, metavar="R",
+                        help="instead of --size: a cube of side 2R")
+
+
+def region_of(args):
+    """The ``pipeline.view.Region`` of the command line's --center/--size/--radius, or None."""
+    from .view import Region
+    return Region.from_cli(getattr(args, "center", None), getattr(args, "size", None),
+                           getattr(args, "radius", None))
 
 
 @dataclass(frozen=True)
 class Frame:
     """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
-    the snapshot has none of (nothing is read for them); ``sides``: the cuboid (L1, L2, L3)."""
+    the snapshot has none of (nothing is read for them); ``view``: what the frame looks at
+    (``pipeline.view.View``: the cuboid or a region of it, periodic images); ``remap``: its
+    ``Remap`` (None for a non-periodic snapshot); ``sides``: the frame box's sides (the cuboid's
+    L1, L2, L3 when there is no region)."""
     snap: object
-    remap: object
+    view: object
     empty: frozenset
     shape: tuple
-    sides: tuple
+
+    @property
+    def remap(self):
+        return self.view.remap
+
+    @property
+    def sides(self) -> tuple:
+        return tuple(b - a for a, b in self.view.frame)
 
     @property
     def extent(self) -> tuple:
-        return (0.0, self.sides[0], 0.0, self.sides[1])
+        return self.view.extent
 
     @property
     def dx(self) -> float:
@@ -71,53 +94,87 @@ class Frame:
 
     @property
     def geometry(self) -> dict:
-        """What a density needs: ``{"pixel_area": dx·dy, "depth": L3}``."""
-        return {"pixel_area": self.dx * self.dy, "depth": self.sides[2]}
+        """What a density needs: ``{"pixel_area": dx·dy, "depth": the frame's depth}``."""
+        return {"pixel_area": self.dx * self.dy, "depth": self.view.depth}
 
 
-def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False) -> Frame:
+def is_periodic(snap) -> bool:
+    """The snapshot's own word (``snap.periodic``) where its reader gives one, else BoxSize > 0."""
+    periodic = getattr(snap, "periodic", None)
+    return bool(float(snap.header["BoxSize"]) > 0 if periodic is None else periodic)
+
+
+def snapshot_view(snap, scene, shape, matrix=None, region=None, empty=(), where="snapshot"):
+    """The ``View`` of a snapshot (``pipeline.view.make_view``); for a non-periodic one without
+    a full region, its frame encloses the kernels (or points) of the types the scene shows."""
+    from .view import kernel_bounds, make_view
+    periodic = is_periodic(snap)
+    bounds = None
+    if not periodic and (region is None or region.center is None or region.size is None):
+        shown = []
+        sph = set(scene.raster_quantities())
+        for ptype in scene.needs():
+            if ptype in empty:
+                continue
+            pos = np.asarray(snap.read(ptype, "Coordinates"))
+            h = np.asarray(snap.read(ptype, "SmoothingLength")) if ptype in sph else 0.0
+            shown.append((pos, h))
+        bounds = kernel_bounds(shown)
+    return make_view(float(snap.header["BoxSize"]), periodic=periodic, matrix=matrix,
+                     region=region, bounds=bounds, shape=shape, where=where)
+
+
+def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
+               region=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
-    check the scene against it (``quiet``: without its warnings) and set up the remap
-    (``matrix``: text or 3×3; default identity, the whole box projected along z)."""
+    check the scene against it (``quiet``: without its warnings) and set up the view
+    (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
+    ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
+    run) is framed around its particles or the region's centre."""
     from . import snapshot as snapshot_mod
-    from .remap import Remap, check_matrix, parse_matrix
+    from .remap import check_matrix, parse_matrix
 
-    matrix = np.eye(3, dtype=int) if matrix is None else (
-        parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix))
+    if matrix is not None:
+        matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
     snap = snapshot_mod.open(snapshot_path, box=box)
     hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
     with hush:
         empty = frozenset(scene.check(snap, where=str(snapshot_path)))
-    side = float(snap.header["BoxSize"])
-    if not side > 0:
-        raise InputError("the header's BoxSize is 0 and the particles do not fill a periodic box; "
-                         "give the box side (--box)", where=f"{snapshot_path}: BoxSize")
-    remap = Remap(matrix, side)
-    return Frame(snap, remap, empty, tuple(shape), tuple(float(s) for s in remap.sides))
+    view = snapshot_view(snap, scene, shape, matrix, region, empty, where=str(snapshot_path))
+    return Frame(snap, view, empty, tuple(shape))
 
 
-def read_particles(snap, scene, remap, empty=(), threads=None, progress=None) -> dict:
-    """ptype -> {field: array} of exactly ``scene.needs()``, positions remapped into the cuboid
-    (x → columns, y → rows, z → line of sight). Types in ``empty`` get {} (nothing read)."""
+def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:
+    """ptype -> {field: array} of exactly ``scene.needs()``, positions in the frame's coordinates
+    (``view.apply``: x → columns, y → rows, z → line of sight). Types in ``empty`` get {}
+    (nothing read); types no sph layer shows keep only the particles inside the frame box."""
     out = {}
+    sph = set(scene.raster_quantities())
     for ptype, names in scene.needs().items():
         if ptype in empty:
             out[ptype] = {}
             continue
-        fields = {"Coordinates": remap.apply(snap.read(ptype, "Coordinates"), threads=threads)}
+        fields = {"Coordinates": view.apply(snap.read(ptype, "Coordinates"), threads=threads)}
         for name in names:
             if name != "Coordinates":
                 fields[name] = np.asarray(snap.read(ptype, name))
+        if ptype not in sph and hasattr(view, "inside"):
+            keep = view.inside(fields["Coordinates"])
+            if not keep.all():
+                fields = {k: v[keep] for k, v in fields.items()}
         out[ptype] = fields
         if progress:
-            progress(f"read and remapped {len(fields['Coordinates'])} particles of type {ptype} "
-                     f"({', '.join(names)})")
+            progress(f"read {len(fields['Coordinates'])} particles of type {ptype} "
+                     f"({', '.join(names)}) into the frame")
     return out
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None):
-    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows."""
+                progress=None, view=None):
+    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows. With a
+    ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
+    fraction inside the frame's depth); without one (huge mode, whose records already hold the
+    deposits) the particles as they are."""
     from .raster import rasterize
     ny, nx = shape
     j0, j1 = rows or (0, ny)
@@ -127,13 +184,22 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
         if not fields or len(fields["Coordinates"]) == 0:
             out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
             continue
-        pos = fields["Coordinates"]
-        mass, means = rasterize(pos[:, 0], pos[:, 1], fields["SmoothingLength"], fields["Masses"],
-                                shape, extent, fields={n: fields[n] for n in names} or None,
-                                accuracy=accuracy, threads=threads, rows=rows)
+        pos, h, m = fields["Coordinates"], fields["SmoothingLength"], fields["Masses"]
+        values = {n: fields[n] for n in names}
+        images = 0
+        if view is not None:
+            dep = view.deposits(pos, h)
+            pos, h, m = dep.position, dep.take(h), dep.masses(m)
+            values = {n: dep.take(v) for n, v in values.items()}
+            images = dep.images
+        mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent,
+                                fields=values or None, accuracy=accuracy, threads=threads,
+                                rows=rows)
         out[ptype] = (mass, dict(means or {}))
         if progress:
-            progress(f"rasterised {len(pos)} particles of type {ptype} onto {nx}x{j1 - j0} pixels"
+            progress(f"rasterised {len(pos)} particles of type {ptype}"
+                     + (f" ({images} periodic images)" if images else "")
+                     + f" onto {nx}x{j1 - j0} pixels"
                      + (f" with means of {', '.join(names)}" if names else ""))
     return out
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 from .frame import (add_frame_arguments, colour_rows, open_frame, parse_shape, raster_maps,
-                    read_particles, split_maps)
+                    read_particles, region_of, split_maps)
 
 
 class Progress:
@@ -35,28 +35,31 @@ class Progress:
         self.last = now
 
 
-def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None):
+def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
+          region=None):
     """Everything up to the raster maps: (particles, maps, frame)."""
-    fr = open_frame(snapshot_path, scene, shape, matrix, box)
+    fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region)
     L1, L2, L3 = fr.sides
     ny, nx = shape
     if abs((L1 / nx) / (L2 / ny) - 1) > 0.01:
-        print(f"note: pixels are not square: the cuboid's image plane is {L1:.6g} x {L2:.6g} "
+        print(f"note: pixels are not square: the frame's image plane is {L1:.6g} x {L2:.6g} "
               f"(aspect {L1 / L2:.4g}), the image {nx}x{ny} (aspect {nx / ny:.4g})", file=sys.stderr)
-    progress(f"opened {snapshot_path}; cuboid {L1:.6g} x {L2:.6g} x {L3:.6g}")
-    particles = read_particles(fr.snap, scene, fr.remap, fr.empty, threads=threads,
+    progress(f"opened {snapshot_path}; {fr.view}")
+    particles = read_particles(fr.snap, scene, fr.view, fr.empty, threads=threads,
                                progress=progress)
-    maps = raster_maps(scene, particles, shape, fr.extent, accuracy, threads, progress=progress)
+    maps = raster_maps(scene, particles, shape, fr.extent, accuracy, threads, progress=progress,
+                       view=fr.view)
     return particles, maps, fr
 
 
 def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default", threads=None,
-                     progress=None, box=None) -> dict:
+                     progress=None, box=None, region=None) -> dict:
     """Layer name -> limits of every sph layer on this (reference) snapshot, by each layer's rule:
     what ``pipeline raster`` + ``pipeline limits`` give, in memory."""
     from .colormap import compute_limits
     progress = progress or (lambda message: None)
-    _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box)
+    _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
+                        region)
     mass, means = split_maps(maps)
     geometry = fr.geometry
     return {layer.name: compute_limits(layer, mass[layer.species], means[layer.species],
@@ -65,17 +68,18 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
 
 
 def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=None,
-           threads=None, progress=None, box=None) -> np.ndarray:
+           threads=None, progress=None, box=None, region=None) -> np.ndarray:
     """The frame (ny, nx, 3) float32 in [0, 1] of one snapshot with one scene.
 
     ``matrix``: the remap matrix (text or 3×3; default identity: the whole box, projected along z);
     ``limits``: a limits file's dict for layers whose limits come from a reference snapshot;
-    ``box``: the periodic box side where the header's BoxSize is 0 or wrong."""
+    ``box``: the periodic box side where the header's BoxSize is 0 or wrong; ``region``: a
+    ``pipeline.view.Region`` (docs/remap.md, Regions) or None (the whole cuboid)."""
     from .colormap import frame_limits
 
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress,
-                                box)
+                                box, region)
     mass, means = split_maps(maps)
     lims = frame_limits(scene, mass, means, fr.geometry, limits, where="--limits")
     del mass, means
@@ -105,14 +109,16 @@ def run(args) -> int:
     scene = load(args.scene)
     shape = parse_shape(args.shape)
     progress = Progress(quiet=args.quiet)
+    region = region_of(args)
     limits = read_limits(args.limits) if args.limits else None
     if args.limits_from:
         limits = reference_limits(args.limits_from, scene, shape, matrix=args.matrix,
                                   accuracy=args.accuracy, threads=args.threads, progress=progress,
-                                  box=args.box)
+                                  box=args.box, region=region)
         progress(f"took the limits of {args.limits_from}")
     rgb = render(args.snapshot, scene, shape, matrix=args.matrix, accuracy=args.accuracy,
-                 limits=limits, threads=args.threads, progress=progress, box=args.box)
+                 limits=limits, threads=args.threads, progress=progress, box=args.box,
+                 region=region)
     write_image(args.out, rgb, bits=args.bits)
     progress(f"wrote {args.out} ({shape[1]}x{shape[0]}, {args.bits} bit)")
     return 0
