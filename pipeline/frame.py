@@ -63,7 +63,8 @@ def region_of(args):
 @dataclass(frozen=True)
 class Frame:
     """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
-    the snapshot has none of (nothing is read for them); ``view``: what the frame looks at
+    the snapshot has none of (nothing is read for them); ``scene``: the scene as this snapshot
+    serves it (``Scene.served``: without optional layers it lacks a field for); ``view``: what the frame looks at
     (``pipeline.view.View``: the cuboid or a region of it, periodic images); ``remap``: its
     ``Remap`` (None for a non-periodic snapshot); ``sides``: the frame box's sides (the cuboid's
     L1, L2, L3 when there is no region)."""
@@ -71,6 +72,7 @@ class Frame:
     view: object
     empty: frozenset
     shape: tuple
+    scene: object = None
 
     @property
     def remap(self):
@@ -104,17 +106,18 @@ def is_periodic(snap) -> bool:
     return bool(float(snap.header["BoxSize"]) > 0 if periodic is None else periodic)
 
 
-def snapshot_view(snap, scene, shape, matrix=None, region=None, empty=(), where="snapshot"):
+def snapshot_view(snap, needs, sph, shape=None, matrix=None, region=None, empty=(),
+                  where="snapshot"):
     """The ``View`` of a snapshot (``pipeline.view.make_view``); for a non-periodic one without
-    a full region, its frame encloses the kernels (or points) of the types the scene shows."""
+    a full region, its frame encloses the kernels of the types in ``sph`` and the positions of
+    the other types in ``needs`` (ptype -> fields, e.g. ``Scene.needs()``)."""
     from .view import kernel_bounds, make_view
     periodic = is_periodic(snap)
     bounds = None
     if not periodic and (region is None or region.center is None or region.size is None):
         shown = []
-        sph = set(scene.raster_quantities())
-        for ptype in scene.needs():
-            if ptype in empty:
+        for ptype in needs:
+            if ptype in empty or not _count(snap, ptype):
                 continue
             pos = np.asarray(snap.read(ptype, "Coordinates"))
             h = np.asarray(snap.read(ptype, "SmoothingLength")) if ptype in sph else 0.0
@@ -122,6 +125,11 @@ def snapshot_view(snap, scene, shape, matrix=None, region=None, empty=(), where=
         bounds = kernel_bounds(shown)
     return make_view(float(snap.header["BoxSize"]), periodic=periodic, matrix=matrix,
                      region=region, bounds=bounds, shape=shape, where=where)
+
+
+def _count(snap, ptype: int) -> int:
+    counts = getattr(snap, "counts", None)
+    return int(counts[ptype]) if counts is not None else int(snap.header["NumPart_Total"][ptype])
 
 
 def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
@@ -139,9 +147,11 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
     snap = snapshot_mod.open(snapshot_path, box=box)
     hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
     with hush:
+        scene = scene.served(snap, where=str(snapshot_path))
         empty = frozenset(scene.check(snap, where=str(snapshot_path)))
-    view = snapshot_view(snap, scene, shape, matrix, region, empty, where=str(snapshot_path))
-    return Frame(snap, view, empty, tuple(shape))
+    view = snapshot_view(snap, scene.needs(), set(scene.raster_quantities()), shape, matrix, region,
+                         empty, where=str(snapshot_path))
+    return Frame(snap, view, empty, tuple(shape), scene)
 
 
 def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:

@@ -239,6 +239,10 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     if "extent" not in meta:
         raise InputError("no 'extent' key", where=f"{meta_path}")
     extent = tuple(float(v) for v in meta["extent"])
+    view = None
+    if meta.get("view"):             # periodic images and depth fractions (pipeline.view)
+        from .view import View
+        view = View.from_meta(meta["view"], where=str(meta_path))
     channels = {}
     counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
     for ptype, names in sorted(quantities.items()):
@@ -255,6 +259,10 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         h = _load(directory, ptype, "SmoothingLength")
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
+        if view is not None:
+            dep = view.deposits(pos, h)
+            pos, h, m = dep.position, dep.take(h), dep.masses(m)
+            fields = {name: dep.take(v) for name, v in fields.items()}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
                                 accuracy=accuracy, threads=threads)
         channels[f"PartType{ptype}.mass"] = mass

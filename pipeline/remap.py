@@ -458,6 +458,11 @@ def add_arguments(parser) -> None:
                         help="with --shape-aspect: slab thickness L3 / box (default 1/64)")
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z",
+                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
+                        help="the region's sides along the frame's axes (one length: a cube)")
+    parser.add_argument("--radius", default=None, metavar="R", help="instead of --size: a cube of side 2R")
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads (default: all cores)")
     parser.add_argument("--out", required=True, help="output directory {snap}.particles")
 
@@ -489,7 +494,8 @@ def _jsonable(value):
 
 def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     """Remap one type's Coordinates file by file into a memory-mapped .npy (memory: one file's
-    particles, not the snapshot's). Returns the particle count."""
+    particles, not the snapshot's). ``remap``: a ``Remap`` or a ``pipeline.view.View`` (the
+    frame's coordinates). Returns the particle count."""
     per_file = [int(h["NumPart_ThisFile"][ptype]) for h in snap.file_headers]
     total = sum(per_file)
     out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(total, 3))
@@ -534,10 +540,13 @@ def run(args) -> int:
     snap = snapshot_mod.open(args.snapshot, box=args.box)
     header = dict(snap.header)
     box = header.get("BoxSize")
-    if header.get("BoxSize_source") == "inferred" or not box or not float(box) > 0:
+    from .frame import is_periodic, snapshot_view
+    from .view import Region
+    region = Region.from_cli(args.center, args.size, args.radius)
+    periodic = is_periodic(snap)
+    if periodic and (header.get("BoxSize_source") == "inferred" or not box or not float(box) > 0):
         raise InputError(f"the header's BoxSize is 0 (a guess from the coordinates is {box}); the remap "
                          "needs the true periodic box: give --box", where=f"{args.snapshot}: BoxSize")
-    remap = Remap(matrix, box)
     if scene is not None:                    # names the layer that needs a missing field
         scene.check(snap, where=str(args.snapshot))
     for ptype, fields in needs.items():      # refuse before any heavy work
@@ -546,21 +555,38 @@ def run(args) -> int:
         if missing:
             raise InputError(f"the scene needs {missing}, the snapshot has (or can derive) only {have}",
                              where=f"{args.snapshot}: PartType{ptype}")
+    sph = {p for p, fields in needs.items() if "SmoothingLength" in fields}
+    view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(args.snapshot))
+    remap = view.remap
 
     counts = {}
     with atomic_dir(args.out) as tmp:
         for ptype, fields in needs.items():
             folder = Path(tmp) / f"PartType{ptype}"
             folder.mkdir()
-            counts[str(ptype)] = _remap_coordinates(snap, ptype, remap, folder / "Coordinates.npy",
-                                                    args.threads)
+            coords = folder / "Coordinates.npy"
+            counts[str(ptype)] = _remap_coordinates(snap, ptype, view, coords, args.threads)
+            keep = None
+            if ptype not in sph and counts[str(ptype)]:   # points: those inside the frame box
+                pos = np.load(coords)
+                keep = view.inside(pos)
+                if keep.all():
+                    keep = None
+                else:
+                    np.save(coords, pos[keep])
+                    counts[str(ptype)] = int(keep.sum())
+                del pos
             for name in fields[1:]:
-                np.save(folder / f"{name}.npy", np.asarray(snap.read(ptype, name)))
-        meta = {"snapshot": str(args.snapshot), "box": remap.box, "matrix": remap.matrix.tolist(),
-                "sides": list(remap.sides), "extent": list(remap.extent),
+                values = np.asarray(snap.read(ptype, name))
+                np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+        sides = [b - a for a, b in view.frame]
+        meta = {"snapshot": str(args.snapshot), "box": remap.box if remap else 0.0,
+                "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
+                "sides": sides, "extent": list(view.extent),
                 "redshift": _jsonable(header.get("Redshift")), "time": _jsonable(header.get("Time")),
-                "header": _jsonable(header), "counts": counts, "remap": remap.meta()}
+                "header": _jsonable(header), "counts": counts,
+                "remap": remap.meta() if remap else None, "view": _jsonable(view.meta())}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
-    print(f"{args.out}: {sum(counts.values())} particles in the cuboid "
-          f"{' x '.join(f'{s:.6g}' for s in remap.sides)}")
+    print(f"{args.out}: {sum(counts.values())} particles in the frame "
+          f"{' x '.join(f'{s:.6g}' for s in sides)}{'' if remap else ' (not periodic)'}")
     return 0

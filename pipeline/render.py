@@ -39,6 +39,7 @@ def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=
           region=None):
     """Everything up to the raster maps: (particles, maps, frame)."""
     fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region)
+    scene = fr.scene                      # without the optional layers this snapshot cannot show
     L1, L2, L3 = fr.sides
     ny, nx = shape
     if abs((L1 / nx) / (L2 / ny) - 1) > 0.01:
@@ -60,6 +61,7 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
     progress = progress or (lambda message: None)
     _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
                         region)
+    scene = fr.scene
     mass, means = split_maps(maps)
     geometry = fr.geometry
     return {layer.name: compute_limits(layer, mass[layer.species], means[layer.species],
@@ -80,6 +82,7 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress,
                                 box, region)
+    scene = fr.scene
     mass, means = split_maps(maps)
     lims = frame_limits(scene, mass, means, fr.geometry, limits, where="--limits")
     del mass, means

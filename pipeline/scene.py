@@ -74,6 +74,7 @@ class SphLayer:
     limits: Limits = dc_field(default_factory=Limits)
     intensity: Intensity = dc_field(default_factory=Intensity)
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "sph"
 
     @property
@@ -90,6 +91,7 @@ class PointsLayer:
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     size: float = 1.0
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "points"
 
     @property
@@ -115,6 +117,7 @@ class CirclesLayer:
     rmin: float = 2.0
     rmax: float = 256.0
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "circles"
 
     @property
@@ -157,6 +160,33 @@ class Scene:
     def reference_layers(self) -> list[SphLayer]:
         """The sph layers whose limits come from a reference snapshot (``limits.reference``)."""
         return [layer for layer in self.sph_layers if layer.limits.reference]
+
+    def missing(self, layer, have) -> list[str]:
+        """The fields ``layer`` needs that ``have`` (a set of field names of its species) lacks."""
+        return [name for name in layer.needs if name not in have]
+
+    def without(self, names) -> "Scene":
+        """This scene without the layers named in ``names``."""
+        names = set(names or ())
+        return Scene(name=self.name, layers=tuple(l for l in self.layers if l.name not in names),
+                     description=self.description, path=self.path)
+
+    def served(self, snapshot, where: str | None = None) -> "Scene":
+        """This scene without its optional layers (``optional: true``) that need a field the
+        snapshot neither stores nor derives; one line on stderr names each layer skipped and
+        the missing field. Required layers are left to ``check``, which refuses them."""
+        where = where or str(getattr(snapshot, "path", "snapshot"))
+        skipped = []
+        for layer in self.layers:
+            if not layer.optional or _count(snapshot, layer.species) == 0:
+                continue
+            lacking = self.missing(layer, set(snapshot.fields(layer.species)))
+            if lacking:
+                skipped.append(layer.name)
+                print(f"note: {where}: optional layer {layer.name!r} skipped: the snapshot has no "
+                      f"{', '.join(map(repr, lacking))} for {SPECIES_NAME[layer.species]} "
+                      f"(type {layer.species})", file=sys.stderr)
+        return self.without(skipped) if skipped else self
 
     def check(self, snapshot, where: str | None = None) -> list[int]:
         """Refuse (InputError) a scene the snapshot cannot serve, before any heavy work.
@@ -282,7 +312,7 @@ def from_dict(doc, where: str = "scene") -> Scene:
 
 def _layer(spec: dict, at: str):
     common = dict(name=spec["name"], species=SPECIES[spec["species"]],
-                  opacity=float(spec.get("opacity", 1.0)))
+                  opacity=float(spec.get("opacity", 1.0)), optional=bool(spec.get("optional", False)))
     if spec["kind"] == "sph":
         return _sph_layer(spec, at, common)
     color = _color(spec.get("color", "white" if spec["kind"] == "points" else "lime"), f"{at}.color")

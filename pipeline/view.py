@@ -252,26 +252,30 @@ class View:
         return bool(np.all(np.abs(n - np.round(n)) < 1e-9))
 
     # -- positions ---------------------------------------------------------------------------
-    def apply(self, positions, threads=None) -> np.ndarray:
-        """Snapshot positions (N, 3) -> frame coordinates (N, 3) float64."""
+    def apply(self, positions, threads=None, out=None) -> np.ndarray:
+        """Snapshot positions (N, 3) -> frame coordinates (N, 3) float64 (into ``out``, a
+        C-contiguous (N, 3) float64 array, when given)."""
         if not self.periodic:
             pos = np.asarray(positions)
             if pos.ndim != 2 or pos.shape[1] != 3:
                 raise InputError("positions must be an (N, 3) array", where="positions",
                                  value=list(pos.shape))
-            out = np.array(pos, dtype=np.float64)
-            bad = ~np.all(np.isfinite(out), axis=1)
+            pos = np.array(pos, dtype=np.float64)
+            bad = ~np.all(np.isfinite(pos), axis=1)
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 raise InputError("position is not finite", where=f"positions[{i}]",
-                                 value=out[i].tolist())
-            return out
+                                 value=pos[i].tolist())
+            if out is not None:
+                out[:] = pos
+                return out
+            return pos
         if self.shift is None:
-            return self.remap.apply(positions, threads=threads)
+            return self.remap.apply(positions, threads=threads, out=out)
         pos = np.asarray(positions, dtype=np.float64) + self.shift     # shift in [0, box)
         box = self.remap.box
         pos = np.where(pos >= box, pos - box, pos)     # keeps what apply accepts, [-box, 2 box)
-        return self.remap.apply(pos, threads=threads)
+        return self.remap.apply(pos, threads=threads, out=out)
 
     def inside(self, pos) -> np.ndarray:
         """Mask of frame positions inside F (points and circles layers draw those)."""

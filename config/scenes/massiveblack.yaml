@@ -16,6 +16,7 @@ layers:
     kind: sph
     species: gas
     field: StarFormationRate
+    optional: true         # skipped, with a note, on files without star formation rates
     # transparent where no star forms, opaque dark blue where it forms fastest
     colormap: [[0.0, 0.0, 0.30, 0.0], [0.0, 0.0, 0.35, 0.1], [0.0, 0.05, 0.55, 0.75]]
     limits: {method: percentile, percentiles: [10, 99.9]}

@@ -30,6 +30,11 @@ properties:
           type: number
           minimum: 0
           maximum: 1
+        optional:
+          description: >-
+            skip the layer (one line on stderr) where the snapshot lacks a field it needs,
+            instead of refusing the snapshot
+          type: boolean
       allOf:
         - if: {properties: {kind: {const: sph}}}
           then:
@@ -39,6 +44,7 @@ properties:
               kind: true
               species: true
               opacity: true
+              optional: true
               field:
                 enum: [density, Temperature, NeutralHydrogenAbundance, ElectronAbundance,
                        StarFormationRate, Metallicity, InternalEnergy, Density,
@@ -66,6 +72,7 @@ properties:
               kind: true
               species: true
               opacity: true
+              optional: true
               color:
                 $ref: "#/$defs/color"
               size:
@@ -80,6 +87,7 @@ properties:
               kind: true
               species: true
               opacity: true
+              optional: true
               color:
                 $ref: "#/$defs/color"
               width:

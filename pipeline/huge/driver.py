@@ -196,7 +196,7 @@ def setup(args, rank: int, ranks: int) -> Job:
     """Every rank: check the arguments, load the scene, open the snapshot (``frame.open_frame``)
     and plan the tiles and the limits — all before any heavy work."""
     from ..colormap import read_limits
-    from ..frame import open_frame, parse_shape
+    from ..frame import open_frame, parse_shape, region_of
     from ..scene import load
     from . import decompose, limits, read
     _check_arguments(args)
@@ -206,7 +206,9 @@ def setup(args, rank: int, ranks: int) -> Job:
     shape = parse_shape(args.shape)
     reference = read_limits(args.limits) if args.limits else None
     # the scene's warnings once, from rank 0
-    frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0)
+    frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0,
+                       region=region_of(args))
+    scene = frame.scene                   # without the optional layers this snapshot cannot show
     layout = _layout(args, shape, ranks)
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),
                              note=rank == 0)
@@ -225,7 +227,8 @@ def _run(args, comm, scratch: Scratch) -> int:
     with stages("read"):
         data = read.read(fr.snap, job.needs, job.files)
     with stages("remap"):
-        parts = read.remap(data, fr.snap, job.needs, fr.remap, threads=args.threads)
+        parts = read.remap(data, fr.snap, job.needs, fr.view, threads=args.threads,
+                           sph=set(job.scene.raster_quantities()))
     del data
     records = read.unify(comm, parts, job.needs)
     del parts

@@ -2,8 +2,9 @@
 positions and packs every particle into a record that carries its global index.
 
 A record is ``(index, x, y, fields...)``: ``index`` the particle's place in the concatenated
-snapshot (from the files' headers), ``x, y`` its image-plane position in the cuboid frame
-(x → columns, y → rows), then the scene's other fields of its type. Records are what
+snapshot (from the files' headers; for the deposits of sph types ``slot · total + index``, slot 0
+the particle itself, 1, 2, ... its periodic images: ``pipeline.view``), ``x, y`` its image-plane
+position in the frame (x → columns, y → rows), then the scene's other fields of its type. Records are what
 ``decompose.exchange_records`` sends; sorting them by index restores the global order.
 """
 from __future__ import annotations
@@ -61,9 +62,16 @@ def _checked(where: str, call, *args, **kwargs):
         raise InputError(err.message, where=f"{where}/{err.where}", value=err.value) from None
 
 
-def remap(data: dict, snap, needs: dict, remapper, threads=None) -> dict:
+def remap(data: dict, snap, needs: dict, view, threads=None, sph=()) -> dict:
     """ptype -> list of record arrays, one per file read. Refuses, naming the file, field and
-    index, what the remap or the raster would refuse (``raster``'s particle checks)."""
+    index, what the remap or the raster would refuse (``raster``'s particle checks).
+
+    ``view`` (``pipeline.view.View``) maps positions into the frame; the types in ``sph`` (those
+    an sph layer shows) become their deposits (``View.deposits``: periodic images, mass
+    fractions inside the frame's depth; ``Masses`` in float64), keyed ``slot · total + index``
+    so that sorting by the key gives ``render``'s order; the other types keep the particles
+    inside the frame box. Images exist before the exchange, so each goes to the ranks its own
+    kernel touches."""
     from ..raster import _check_particles
     out = {}
     for ptype, parts in data.items():
@@ -73,7 +81,7 @@ def remap(data: dict, snap, needs: dict, remapper, threads=None) -> dict:
         for i, fields in parts:
             where = f"{snap.files[i]}: PartType{ptype}"
             n = len(fields["Coordinates"])
-            pos = _checked(where, remapper.apply, fields["Coordinates"], threads=threads)
+            pos = _checked(where, view.apply, fields["Coordinates"], threads=threads)
             for name in names:
                 if len(fields[name]) != n:
                     raise InputError(f"{len(fields[name])} values for {n} particles",
@@ -81,12 +89,25 @@ def remap(data: dict, snap, needs: dict, remapper, threads=None) -> dict:
             if "SmoothingLength" in fields and "Masses" in fields:
                 _checked(where, _check_particles, pos[:, 0], pos[:, 1],
                          np.asarray(fields["SmoothingLength"]), np.asarray(fields["Masses"]))
-            rec = np.empty(n, np.dtype(RECORD_HEAD + [(name, np.asarray(fields[name]).dtype)
-                                                      for name in names]))
-            rec["index"] = offsets[i] + np.arange(n, dtype=np.int64)
+            index = offsets[i] + np.arange(n, dtype=np.int64)
+            values = {name: np.asarray(fields[name]) for name in names}
+            if ptype in sph and hasattr(view, "deposits"):
+                dep = view.deposits(pos, values["SmoothingLength"], index=index,
+                                    total=int(offsets[-1]))
+                index, pos = dep.key, dep.position
+                values = {name: (dep.masses(v) if name == "Masses" else dep.take(v))
+                          for name, v in values.items()}
+            elif hasattr(view, "inside"):
+                keep = view.inside(pos)
+                if not keep.all():
+                    index, pos = index[keep], pos[keep]
+                    values = {name: v[keep] for name, v in values.items()}
+            rec = np.empty(len(index), np.dtype(RECORD_HEAD + [(name, values[name].dtype)
+                                                               for name in names]))
+            rec["index"] = index
             rec["x"], rec["y"] = pos[:, 0], pos[:, 1]
             for name in names:
-                rec[name] = fields[name]
+                rec[name] = values[name]
             chunks.append(rec)
         out[ptype] = chunks
     return out
