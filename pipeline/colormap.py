@@ -30,7 +30,7 @@ from . import _core
 from .errors import InputError
 
 TABLE_SIZE = 1024
-PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot")  # maps -> layers file
+PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot", "skipped_layers")  # maps -> layers file
 
 # The paper's fiducial gas map: black -> dark red -> yellow -> blue (positions, RGB).
 GAEPSI_GAS = ((0.00, (0.00, 0.00, 0.00)),
@@ -261,10 +261,11 @@ def read_limits(path) -> dict:
 def _envelope(all_limits: list[dict]) -> dict:
     """Several snapshots' limits -> one set covering all (min of minima, max of maxima)."""
     out = {}
-    for name in all_limits[0]:
+    for name in dict.fromkeys(n for lim in all_limits for n in lim):  # optional layers may lack
         merged = {}
         for key, pick in (("vmin", min), ("vmax", max), ("mmin", min), ("mmax", max)):
-            vals = [lim[name][key] for lim in all_limits if lim[name][key] is not None]
+            vals = [lim[name][key] for lim in all_limits
+                    if name in lim and lim[name][key] is not None]
             merged[key] = pick(vals) if vals else None
         out[name] = merged
     return out
@@ -284,17 +285,18 @@ def run_limits(args) -> int:
     """Each sph layer's limits, by its own rule, on the reference maps (several maps: the
     envelope, min of minima and max of maxima)."""
     from .atomic import write_text
-    from .scene import load
+    from .scene import load, skipped_layers
     scene = load(args.scene)
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer to take limits of", where=str(args.scene))
     per_file = []
     for path in args.maps:
-        mass, means, geometry = read_raster_maps(path, scene)
+        served = scene.without(skipped_layers(path))      # optional layers its snapshot lacks
+        mass, means, geometry = read_raster_maps(path, served)
         per_file.append({layer.name: compute_limits(layer, mass[layer.species],
                                                     means[layer.species],
                                                     geometry["pixel_area"], geometry["depth"])
-                         for layer in scene.sph_layers})
+                         for layer in served.sph_layers})
     write_text(args.out, json.dumps(_envelope(per_file), indent=2) + "\n")
     return 0
 
@@ -310,7 +312,8 @@ def add_arguments_colormap(parser) -> None:
 def run_colormap(args) -> int:
     from .images import write_maps
     from .scene import load
-    scene = load(args.scene)
+    from .scene import skipped_layers
+    scene = load(args.scene).without(skipped_layers(args.maps))   # optional layers it lacks
     reference = read_limits(args.limits) if args.limits else None
     mass, means, geometry = read_raster_maps(args.maps, scene)
     limits = frame_limits(scene, mass, means, geometry, reference, where=str(args.limits))

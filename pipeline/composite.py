@@ -151,8 +151,8 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from .colormap import _attr
     from .images import image_size, read_maps, write_image
-    from .scene import load
-    scene = load(args.scene)
+    from .scene import load, skipped_layers
+    scene = load(args.scene).without(skipped_layers(args.layers))   # optional layers it lacks
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer; a frame takes its size from one",
                          where=str(args.scene))

@@ -271,7 +271,8 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
-                  "time": json.dumps(meta.get("time"))}
+                  "time": json.dumps(meta.get("time")),
+                  "skipped_layers": json.dumps(meta.get("skipped_layers") or [])}
     return channels, attributes
 
 
@@ -293,7 +294,8 @@ def run(args) -> int:
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:
         from . import scene as scene_mod
-        quantities = scene_mod.load(args.scene).raster_quantities()
+        scene = scene_mod.load(args.scene).without(scene_mod.skipped_layers(args.particles))
+        quantities = scene.raster_quantities()
     else:
         quantities = parse_fields(args.fields)
     channels, attributes = raster_particles_dir(args.particles, quantities, parse_shape(args.shape),

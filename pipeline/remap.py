@@ -547,8 +547,13 @@ def run(args) -> int:
     if periodic and (header.get("BoxSize_source") == "inferred" or not box or not float(box) > 0):
         raise InputError(f"the header's BoxSize is 0 (a guess from the coordinates is {box}); the remap "
                          "needs the true periodic box: give --box", where=f"{args.snapshot}: BoxSize")
+    skipped = []
     if scene is not None:                    # names the layer that needs a missing field
-        scene.check(snap, where=str(args.snapshot))
+        served = scene.served(snap, where=str(args.snapshot))
+        skipped = [l.name for l in scene.layers if l not in served.layers]
+        served.check(snap, where=str(args.snapshot))
+        needs = {int(t): (["Coordinates"] + [f for f in fields if f != "Coordinates"])
+                 for t, fields in served.needs().items()}
     for ptype, fields in needs.items():      # refuse before any heavy work
         have = snap.fields(ptype) if snap.counts[ptype] else fields
         missing = [f for f in fields if f not in have]
@@ -585,7 +590,8 @@ def run(args) -> int:
                 "sides": sides, "extent": list(view.extent),
                 "redshift": _jsonable(header.get("Redshift")), "time": _jsonable(header.get("Time")),
                 "header": _jsonable(header), "counts": counts,
-                "remap": remap.meta() if remap else None, "view": _jsonable(view.meta())}
+                "remap": remap.meta() if remap else None, "view": _jsonable(view.meta()),
+                "skipped_layers": skipped}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
           f"{' x '.join(f'{s:.6g}' for s in sides)}{'' if remap else ' (not periodic)'}")

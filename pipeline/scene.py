@@ -218,6 +218,28 @@ class Scene:
         return empty
 
 
+def skipped_layers(path) -> list[str]:
+    """The optional layers the remap stage skipped for a snapshot (``Scene.served``), as its
+    ``{snap}.particles/meta.json`` records them and the raster and colormap stages pass on in
+    their EXR attributes (``skipped_layers``): ``path`` is either."""
+    import json
+    path = Path(path)
+    if path.is_dir():
+        try:
+            return list(json.loads((path / "meta.json").read_text()).get("skipped_layers") or [])
+        except (FileNotFoundError, ValueError):
+            return []
+    from .images import _spec
+    for attr in _spec(path).extra_attribs:
+        if attr.name == "skipped_layers":
+            try:
+                return list(json.loads(attr.value))
+            except ValueError:
+                raise InputError("attribute skipped_layers is not a JSON list", where=str(path),
+                                 value=attr.value) from None
+    return []
+
+
 def _count(snapshot, ptype: int) -> int:
     if hasattr(snapshot, "count"):
         return int(snapshot.count(ptype))

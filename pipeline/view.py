@@ -51,8 +51,8 @@ CDF_NODES = 4096          # intervals of the marginal-cdf table on [-1, 1]
 @functools.lru_cache(maxsize=1)
 def _cdf_table() -> tuple[np.ndarray, np.ndarray]:
     """Nodes u in [-1, 1] and F(u), the fraction of the kernel with (z − z_i)/h < u, from the
-    core's kernel (core/kernel.h, kernel_marginal_cdf): exactly 0 at −1, ½ at 0, 1 at 1, and
-    F(−u) = 1 − F(u) to the last bit."""
+    core's kernel (core/kernel.h, kernel_marginal_cdf): exactly 0 at −1, ½ at 0, 1 at 1, the
+    nodes of u < 0 mirrored (F(−u) = 1 − F(u)), non-decreasing."""
     from . import _core
     lib = _core.lib()
     half = CDF_NODES // 2

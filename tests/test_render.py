@@ -103,7 +103,10 @@ def test_render_end_to_end(tmp_path, capsys):
 def test_render_refuses_bad_input_before_work(tmp_path, capsys):
     snap = write_snapshot(tmp_path / "snap_000", sfr=False)
     out = tmp_path / "x.png"
-    assert pipeline("render", snap, "--scene", "massiveblack", "--shape", "60x80", "--out", out) == 2
+    required = tmp_path / "sfr.yaml"         # massiveblack's sfr layer is optional; this one is not
+    required.write_text("name: sfr\nlayers:\n  - {name: sfr, kind: sph, species: gas, "
+                        "field: StarFormationRate}\n")
+    assert pipeline("render", snap, "--scene", required, "--shape", "60x80", "--out", out) == 2
     assert "no field 'StarFormationRate'" in capsys.readouterr().err
     assert pipeline("render", snap, "--scene", "e5", "--shape", "60by80", "--out", out) == 2
     assert "shape must be NYxNX" in capsys.readouterr().err
@@ -145,9 +148,17 @@ def test_render_real_gadget_ics(shared_data, tmp_path, capsys):
     assert "layer 'bh' shows bh (type 5)" in err
     img = images.read_image(out)
     assert img.shape == (48, 48, 3) and img.max() > 100
-    # a field the ICs lack is refused before any heavy work
+    # massiveblack's sfr layer is optional: skipped with one line on files without SFR
     assert pipeline("render", shared_data / "lcdm_gas_littleendian.dat", "--scene", "massiveblack",
-                    "--shape", "48x48", "--box", "50000", "--out", tmp_path / "x.png") == 2
+                    "--shape", "48x48", "--box", "50000", "--out", tmp_path / "x.png") == 0
+    err = capsys.readouterr().err
+    assert err.count("optional layer 'sfr' skipped: the snapshot has no 'StarFormationRate'") == 1
+    # a field a required layer needs is refused before any heavy work
+    required = tmp_path / "sfr.yaml"
+    required.write_text("name: sfr\nlayers:\n  - {name: sfr, kind: sph, species: gas, "
+                        "field: StarFormationRate}\n")
+    assert pipeline("render", shared_data / "lcdm_gas_littleendian.dat", "--scene", required,
+                    "--shape", "48x48", "--box", "50000", "--out", tmp_path / "y.png") == 2
     assert "no field 'StarFormationRate' for particle type 0" in capsys.readouterr().err
 
 

@@ -144,3 +144,39 @@ def test_check_refuses_missing_field_and_warns_on_absent_type(tmp_path, capsys):
     s = scene.load("demo")
     assert s.check(snap, where="snap_000") == [4]
     assert "layer 'stars' shows stars (type 4) but the snapshot has none" in capsys.readouterr().err
+
+
+def test_optional_layers_are_skipped_with_one_line(tmp_path, capsys):
+    """``optional: true``: a layer whose field the snapshot lacks is dropped (one line on stderr
+    naming layer and field); a required layer keeps check()'s refusal; the stages pass the
+    skipped layers on (remap's meta.json, the maps' and layers' attributes)."""
+    path = write_snapshot(tmp_path / "snap_000", stars=False, sfr=False)
+    snap = snapshot.open(path)
+    mb = scene.load("massiveblack")
+    assert [l.name for l in mb.layers if l.optional] == ["sfr"]
+    served = mb.served(snap, where="snap_000")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["note: snap_000: optional layer 'sfr' skipped: the snapshot has no "
+                   "'StarFormationRate' for gas (type 0)"]
+    assert [l.name for l in served.layers] == ["gas", "stars", "bh"]
+    assert 0 not in served.raster_quantities() or served.raster_quantities()[0] == []
+    assert served.check(snap, where="snap_000") == [4]
+    capsys.readouterr()
+    full = snapshot.open(write_snapshot(tmp_path / "full" / "snap_000"))
+    assert mb.served(full) is mb and capsys.readouterr().err == ""
+    bad({"name": "t", "layers": [sph(optional="yes")]}, r"layers\[0\]\.optional")
+    # through the stages: remap records the skipped layer, raster/colormap/composite honour it
+    from pipeline import cli, images
+    parts, maps = tmp_path / "p.particles", tmp_path / "p.maps.exr"
+    args = ["--scene", "massiveblack"]
+    assert cli.main(["remap", str(path), *args, "--matrix", "1,0,0;0,1,0;0,0,1", "--out", str(parts)]) == 0
+    assert scene.skipped_layers(parts) == ["sfr"]
+    assert cli.main(["raster", str(parts), *args, "--shape", "16x16", "--out", str(maps)]) == 0
+    assert scene.skipped_layers(maps) == ["sfr"]
+    layers = tmp_path / "p.layers.exr"
+    assert cli.main(["colormap", str(maps), *args, "--out", str(layers)]) == 0
+    assert scene.skipped_layers(layers) == ["sfr"]
+    png = tmp_path / "p.png"
+    assert cli.main(["composite", str(layers), "--particles", str(parts), *args,
+                     "--out", str(png)]) == 0
+    assert images.read_image(png).max() > 0
