@@ -221,24 +221,30 @@ class Scene:
 
 def skipped_layers(path) -> list[str]:
     """The optional layers the remap stage skipped for a snapshot (``Scene.served``), as its
-    ``{snap}.particles/meta.json`` records them and the raster and colormap stages pass on in
-    their EXR attributes (``skipped_layers``): ``path`` is either."""
+    ``{snap}.particles/meta.json`` records them and the raster and colormap stages pass them on
+    (the attribute ``skipped_layers`` of the maps' EXR and of the ``{snap}.layers/meta.json``):
+    ``path`` is any of these."""
     import json
     path = Path(path)
     if path.is_dir():
         try:
-            return list(json.loads((path / "meta.json").read_text()).get("skipped_layers") or [])
+            meta = json.loads((path / "meta.json").read_text())
         except (FileNotFoundError, ValueError):
-            return []
-    from .images import _spec
-    for attr in _spec(path).extra_attribs:
-        if attr.name == "skipped_layers":
-            try:
-                return list(json.loads(attr.value))
-            except ValueError:
-                raise InputError("attribute skipped_layers is not a JSON list", where=str(path),
-                                 value=attr.value) from None
-    return []
+            return []       # the stage reading the folder reports what is wrong with it
+        value = meta.get("skipped_layers", (meta.get("attributes") or {}).get("skipped_layers"))
+    else:
+        from .images import _spec
+        value = next((a.value for a in _spec(path).extra_attribs if a.name == "skipped_layers"),
+                     None)
+    if value is None:
+        return []
+    try:
+        names = json.loads(value) if isinstance(value, str) else value
+    except ValueError:
+        names = None
+    if not isinstance(names, list):
+        raise InputError("skipped_layers is not a list of layer names", where=str(path), value=value)
+    return [str(n) for n in names]
 
 
 def _count(snapshot, ptype: int) -> int:

@@ -122,3 +122,30 @@ def test_non_periodic_snapshot_is_framed_around_its_particles(tmp_path, capsys):
     assert "a remap needs a periodic box" in capsys.readouterr().err
     assert cli.main(["render", str(path), "--scene", "demo", "--shape", "32x32", "--quiet",
                      "--out", str(tmp_path / "iso.png")]) == 0
+
+
+def test_workflow_region_reaches_remap_and_the_frame_shape(tmp_path):
+    """config region: the remap jobs get --center/--size, the frame's aspect is the region's; a
+    bad region is refused before any job, naming the key; a run makes the region's maps."""
+    import yaml
+    from test_workflow_util import small_config, snakemake, started_jobs
+    config = yaml.safe_load(small_config(tmp_path, snapshots=1, width=200).read_text())
+    config["region"] = {"center": [0.0, 0.0, 0.0], "size": [20000.0, 10000.0, 2000.0]}
+    configfile = tmp_path / "region.yaml"
+    configfile.write_text(yaml.safe_dump(config))
+    proc = snakemake(tmp_path, configfile, "-n")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    assert "--center 0.0,0.0,0.0 --size 20000.0,10000.0,2000.0" in proc.stdout
+    assert "--shape 100x200" in proc.stdout
+    run = snakemake(tmp_path, configfile, "out/work/snap_000.maps.exr")
+    assert run.returncode == 0, run.stdout[-3000:]
+    meta = json.loads((tmp_path / "out" / "work" / "snap_000.particles" / "meta.json").read_text())
+    assert meta["sides"] == pytest.approx([20000.0, 10000.0, 2000.0])
+    assert meta["view"]["region"]["center"] == [0.0, 0.0, 0.0]
+    mass = images.read_maps(tmp_path / "out" / "work" / "snap_000.maps.exr",
+                            ["PartType0.mass"])[0]["PartType0.mass"]
+    assert mass.shape == (100, 200) and mass.min() > 0
+    config["region"] = {"center": [0.0, 0.0, 0.0], "size": [1.0, -1.0, 1.0]}
+    configfile.write_text(yaml.safe_dump(config))
+    bad = snakemake(tmp_path, configfile, "-n")
+    assert bad.returncode != 0 and "region" in bad.stdout and not started_jobs(bad.stdout)

@@ -79,6 +79,27 @@ properties:
       - required: [matrix]
       - required: [shape]
     default: {matrix: "1,0,0;0,1,0;0,0,1"}
+  region:
+    description: >-
+      render a region instead of the whole cuboid (docs/remap.md, Regions): a centre in the
+      snapshot's coordinates and the sides along the frame's axes (x columns, y rows, z line of
+      sight; at most the cuboid's), or a radius (a cube of side 2r). With only a centre the whole
+      cuboid is recentred there (a zoom run centred on 0: center [0, 0, 0]).
+    type: object
+    additionalProperties: false
+    properties:
+      center:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {type: number}
+      size:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {type: number, exclusiveMinimum: 0}
+      radius: {type: number, exclusiveMinimum: 0}
+    not: {required: [size, radius]}
   resolution:
     description: >-
       the frame size: width in pixels (height from the cuboid's aspect L2/L1), an explicit

@@ -176,20 +176,33 @@ def _matrix():
                          value=remap[key]) from None
 
 
+def _region():
+    """config region (docs/remap.md, Regions) -> (pipeline.view.Region or None, its CLI options)."""
+    from pipeline.view import Region
+
+    region = Region.parse(config.get("region"), where="config: region")
+    if region is None:
+        return None, ""
+    opts = [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else []
+    opts += [f"--size {','.join(repr(v) for v in region.size)}"] if region.size else []
+    return region, " ".join(opts)
+
+
 def _frame_shape(matrix, box):
-    """(height, width) of every frame, from config['resolution'] and the cuboid's sides."""
+    """(height, width) of every frame, from config['resolution'] and the frame's sides (the
+    cuboid's, or the region's)."""
     res = config["resolution"]
     if "shape" in res:
         return tuple(res["shape"])
     from pipeline.remap import Remap
 
     if "width" in res:
-        l1, l2, _ = Remap(matrix, 1.0).sides
+        l1, l2 = REGION.size[:2] if REGION and REGION.size else Remap(matrix, 1.0).sides[:2]
         return max(1, round(res["width"] * l2 / l1)), res["width"]
     if box is None:
         raise InputError("a pixel size needs the box size: give plan.header.BoxSize",
                          where="config: resolution.pixel_size")
-    l1, l2, _ = Remap(matrix, box).sides
+    l1, l2 = REGION.size[:2] if REGION and REGION.size else Remap(matrix, box).sides[:2]
     return max(1, math.ceil(l2 / res["pixel_size"])), max(1, math.ceil(l1 / res["pixel_size"]))
 
 
@@ -197,6 +210,7 @@ SCENE_SPEC = scene_mod.load(SCENE)
 BOX = _box_size()
 MATRIX = _matrix()
 MATRIX_TEXT = ";".join(",".join(str(int(v)) for v in row) for row in MATRIX)
+REGION, REGION_ARGS = _region()
 HEIGHT, WIDTH = _frame_shape(MATRIX, BOX)
 SHAPE = f"{HEIGHT}x{WIDTH}"
 
@@ -276,12 +290,13 @@ def frame_meta_json(path, target):
 
     from pipeline import snapshot
     from pipeline.atomic import write_text
-    from pipeline.remap import Remap
+    from pipeline.view import make_view
 
     header = snapshot.open(path, box=BOX_OVERRIDE).header
-    remap = Remap(MATRIX, header["BoxSize"])
+    view = make_view(header["BoxSize"], matrix=MATRIX, region=REGION)
+    remap = view.remap
     meta = {"snapshot": path, "box": remap.box, "matrix": remap.matrix.tolist(),
-            "sides": list(remap.sides), "extent": list(remap.extent),
+            "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
             "redshift": header.get("Redshift"), "time": header.get("Time"), "header": header}
     write_text(target, json.dumps(meta, indent=1, default=str) + "\n")
 
@@ -315,6 +330,7 @@ def tm_row(level="{level}", row="{row}"):
 HUGE_RANKS = config["huge"]["ranks"]
 HUGE_MEM_PER_RANK = config["huge"]["mem_mb_per_rank"]
 HUGE_OPTIONS = " ".join([
-    f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", f"--accuracy {q(config['accuracy'])}",
+    f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", REGION_ARGS,
+    f"--accuracy {q(config['accuracy'])}",
     f"--tile-size {PYR['tile_size']}", f"--overlap {PYR['overlap']}", f"--format {PYR['format']}",
     f"--threads {THREADS}", f"--balance {config['huge']['balance']}"])
