@@ -12,7 +12,7 @@ rule remap:
         path=lambda wc: SNAPSHOTS[wc.snap],
         matrix=MATRIX_TEXT,
         box=f"--box {BOX_OVERRIDE}" if BOX_OVERRIDE else "",
-        region=REGION_ARGS,
+        region=f" {REGION_ARGS}" if REGION_ARGS else "",
     conda:
         ENV
     log:
@@ -23,4 +23,4 @@ rule remap:
         mem_mb=lambda wc, input: 500 + 3 * input.size_mb,
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
-        " {params.box} {params.region} --out {output:q} > {log:q} 2>&1"
+        " {params.box}{params.region} --out {output:q} > {log:q} 2>&1"
