@@ -58,21 +58,25 @@ def region_of(args):
     from .view import Region
     return Region.from_cli(getattr(args, "center", None), getattr(args, "size", None),
                            getattr(args, "radius", None))
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
 
 
 @dataclass(frozen=True)
 class Frame:
     """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
     the snapshot has none of (nothing is read for them); ``scene``: the scene as this snapshot
-    serves it (``Scene.served``: without optional layers it lacks a field for); ``view``: what the frame looks at
-    (``pipeline.view.View``: the cuboid or a region of it, periodic images); ``remap``: its
-    ``Remap`` (None for a non-periodic snapshot); ``sides``: the frame box's sides (the cuboid's
-    L1, L2, L3 when there is no region)."""
+    serves it (``Scene.served``: without optional layers it lacks a field for); ``view``: what
+    the frame looks at (``pipeline.view.View``: the cuboid or a region of it, periodic images);
+    ``remap``: its ``Remap`` (None for a non-periodic snapshot); ``sides``: the frame box's sides
+    (the cuboid's L1, L2, L3 when there is no region); ``kernel``: the SPH kernel the raster uses
+    (pipeline.kernel.of_snapshot)."""
     snap: object
     view: object
     empty: frozenset
     shape: tuple
     scene: object = None
+    kernel: str = "cubic"
 
     @property
     def remap(self):
@@ -133,12 +137,14 @@ def _count(snap, ptype: int) -> int:
 
 
 def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
-               region=None) -> Frame:
+               region=None, kernel=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
     ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
-    run) is framed around its particles or the region's centre."""
+    run) is framed around its particles or the region's centre. ``kernel``: the SPH kernel,
+    overriding the snapshot's own (pipeline.kernel.of_snapshot)."""
+    from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
     from .remap import check_matrix, parse_matrix
 
@@ -151,7 +157,7 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
         empty = frozenset(scene.check(snap, where=str(snapshot_path)))
     view = snapshot_view(snap, scene.needs(), set(scene.raster_quantities()), shape, matrix, region,
                          empty, where=str(snapshot_path))
-    return Frame(snap, view, empty, tuple(shape), scene)
+    return Frame(snap, view, empty, tuple(shape), scene, of_snapshot(snap, kernel))
 
 
 def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:
@@ -180,9 +186,9 @@ def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> 
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None, view=None):
-    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows. With a
-    ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
+                progress=None, view=None, kernel="cubic"):
+    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows, with the SPH
+    kernel ``kernel`` (a name of pipeline.kernel.NAMES). With a ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
     fraction inside the frame's depth); without one (huge mode, whose records already hold the
     deposits) the particles as they are."""
     from .raster import rasterize
@@ -198,13 +204,13 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
         values = {n: fields[n] for n in names}
         images = 0
         if view is not None:
-            dep = view.deposits(pos, h)
+            dep = view.deposits(pos, h, kernel=kernel)
             pos, h, m = dep.position, dep.take(h), dep.masses(m)
             values = {n: dep.take(v) for n, v in values.items()}
             images = dep.images
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent,
                                 fields=values or None, accuracy=accuracy, threads=threads,
-                                rows=rows)
+                                rows=rows, kernel=kernel)
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(pos)} particles of type {ptype}"

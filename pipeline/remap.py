@@ -33,6 +33,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .kernel import of_snapshot
 
 
 # ----------------------------------------------------------------------------------------------
@@ -591,7 +592,7 @@ def run(args) -> int:
                 "redshift": _jsonable(header.get("Redshift")), "time": _jsonable(header.get("Time")),
                 "header": _jsonable(header), "counts": counts,
                 "remap": remap.meta() if remap else None, "view": _jsonable(view.meta()),
-                "skipped_layers": skipped}
+                "skipped_layers": skipped, "kernel": of_snapshot(snap)}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
           f"{' x '.join(f'{s:.6g}' for s in sides)}{'' if remap else ' (not periodic)'}")

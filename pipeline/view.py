@@ -41,45 +41,44 @@ import numpy as np
 
 from .errors import InputError
 
-CDF_NODES = 4096          # intervals of the marginal-cdf table on [-1, 1]
+CDF_NODES = 2048          # table intervals of the marginal's cumulative on [0, 1] (and [-1, 0])
 
 
 # ----------------------------------------------------------------------------------------------
 # The kernel's fraction beyond a plane
 # ----------------------------------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=1)
-def _cdf_table() -> tuple[np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=8)
+def _cdf_table(kernel: str = "cubic") -> tuple[np.ndarray, np.ndarray]:
     """Nodes u in [-1, 1] and F(u), the fraction of the kernel with (z − z_i)/h < u, from the
-    core's kernel (core/kernel.h, kernel_marginal_cdf): exactly 0 at −1, ½ at 0, 1 at 1, the
-    nodes of u < 0 mirrored (F(−u) = 1 − F(u)), non-decreasing."""
+    core's kernel (core/kernel.h, ``gaepsi_kernel_marginal_cdf_of``): exactly 0 at −1, ½ at 0, 1
+    at 1, the nodes of u < 0 mirrored (F(−u) = 1 − F(u)), non-decreasing."""
     from . import _core
-    lib = _core.lib()
-    half = CDF_NODES // 2
-    u = np.linspace(-1.0, 1.0, CDF_NODES + 1)
-    f = np.empty(CDF_NODES + 1)
-    for k in range(half, CDF_NODES + 1):
-        f[k] = lib.gaepsi_kernel_marginal_cdf(float(u[k]))
-    f[half], f[CDF_NODES] = 0.5, 1.0
-    # A cumulative must not decrease (the core's quadrature wobbles by rounding near u = 1).
-    f[half:] = np.minimum(np.maximum.accumulate(f[half:]), 1.0)
-    f[:half] = 1.0 - f[CDF_NODES:half:-1]
-    return u, f
+    from .kernel import kernel_id
+    lib, k = _core.lib(), kernel_id(kernel)
+    right = np.array([lib.gaepsi_kernel_marginal_cdf_of(k, float(u))
+                      for u in np.linspace(0.0, 1.0, CDF_NODES + 1)])
+    right[0], right[-1] = 0.5, 1.0
+    # A cumulative must not decrease (the core's quadrature may wobble by rounding near u = 1).
+    right = np.minimum(np.maximum.accumulate(right), 1.0)
+    u = np.linspace(-1.0, 1.0, 2 * CDF_NODES + 1)
+    return u, np.concatenate([1.0 - right[:0:-1], right])
 
 
-def kernel_cdf(u) -> np.ndarray:
+def kernel_cdf(u, kernel: str = "cubic") -> np.ndarray:
     """F(u): the fraction of a particle's kernel mass on the side z − z_i < u·h of a plane
-    (0 for u ≤ −1, 1 for u ≥ 1; a table of the core's exact cumulative, linearly interpolated,
-    which is itself the exact cumulative of a kernel, so fractions still add up to 1)."""
-    nodes, values = _cdf_table()
+    (0 for u ≤ −1, 1 for u ≥ 1; a table, linearly interpolated, which is itself the exact
+    cumulative of a kernel, so fractions still add up to 1). ``kernel``: a name of
+    ``pipeline.kernel.NAMES``."""
+    nodes, values = _cdf_table(kernel)
     return np.interp(np.asarray(u, dtype=np.float64), nodes, values)
 
 
-def depth_fraction(z, h, z0: float, z1: float) -> np.ndarray:
+def depth_fraction(z, h, z0: float, z1: float, kernel: str = "cubic") -> np.ndarray:
     """The fraction of each kernel (centre z, support h) between the planes z0 < z1."""
     z = np.asarray(z, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
-    return kernel_cdf((z1 - z) / h) - kernel_cdf((z0 - z) / h)
+    return kernel_cdf((z1 - z) / h, kernel) - kernel_cdf((z0 - z) / h, kernel)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -286,11 +285,12 @@ class View:
         return m
 
     # -- deposits ----------------------------------------------------------------------------
-    def deposits(self, pos, h, index=None, total=None) -> Deposits:
+    def deposits(self, pos, h, index=None, total=None, kernel: str = "cubic") -> Deposits:
         """What particles at frame positions ``pos`` (N, 3) with support radii ``h`` (N,)
         deposit: themselves (weighted by their depth fraction inside F) and their periodic
         images (docs/remap.md). ``index`` (N,) int64: their places in the snapshot (default
         0..N−1), ``total``: the snapshot's particle count (default N); they fix the order.
+        ``kernel``: the SPH kernel (``pipeline.kernel.NAMES``) whose depth fractions are taken.
         Particles with non-finite or non-positive h are kept whole and get no images (the
         raster refuses them, naming the index)."""
         pos = np.asarray(pos, dtype=np.float64)
@@ -313,8 +313,8 @@ class View:
             weight = np.ones(len(src))
         else:
             with np.errstate(invalid="ignore", divide="ignore"):
-                weight = np.where(gs, depth_fraction(position[:, 2], np.where(gs, hs, 1.0), z0, z1),
-                                  1.0)
+                weight = np.where(gs, depth_fraction(position[:, 2], np.where(gs, hs, 1.0), z0, z1,
+                                                     kernel), 1.0)
             keep = weight > 0
         # In-plane: drop what cannot reach the extent (the raster would clip it anyway).
         reach = np.where(gs, hs, 0.0)

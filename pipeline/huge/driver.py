@@ -207,7 +207,7 @@ def setup(args, rank: int, ranks: int) -> Job:
     reference = read_limits(args.limits) if args.limits else None
     # the scene's warnings once, from rank 0
     frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0,
-                       region=region_of(args))
+                       region=region_of(args), kernel=args.kernel)
     scene = frame.scene                   # without the optional layers this snapshot cannot show
     layout = _layout(args, shape, ranks)
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),
@@ -228,7 +228,7 @@ def _run(args, comm, scratch: Scratch) -> int:
         data = read.read(fr.snap, job.needs, job.files)
     with stages("remap"):
         parts = read.remap(data, fr.snap, job.needs, fr.view, threads=args.threads,
-                           sph=set(job.scene.raster_quantities()))
+                           sph=set(job.scene.raster_quantities()), kernel=fr.kernel)
     del data
     records = read.unify(comm, parts, job.needs)
     del parts

@@ -62,14 +62,15 @@ def _checked(where: str, call, *args, **kwargs):
         raise InputError(err.message, where=f"{where}/{err.where}", value=err.value) from None
 
 
-def remap(data: dict, snap, needs: dict, view, threads=None, sph=()) -> dict:
+def remap(data: dict, snap, needs: dict, view, threads=None, sph=(), kernel="cubic") -> dict:
     """ptype -> list of record arrays, one per file read. Refuses, naming the file, field and
     index, what the remap or the raster would refuse (``raster``'s particle checks).
 
     ``view`` (``pipeline.view.View``) maps positions into the frame; the types in ``sph`` (those
     an sph layer shows) become their deposits (``View.deposits``: periodic images, mass
     fractions inside the frame's depth; ``Masses`` in float64), keyed ``slot · total + index``
-    so that sorting by the key gives ``render``'s order; the other types keep the particles
+    so that sorting by the key gives ``render``'s order (depth fractions of the SPH ``kernel``);
+    the other types keep the particles
     inside the frame box. Images exist before the exchange, so each goes to the ranks its own
     kernel touches."""
     from ..raster import _check_particles
@@ -93,7 +94,7 @@ def remap(data: dict, snap, needs: dict, view, threads=None, sph=()) -> dict:
             values = {name: np.asarray(fields[name]) for name in names}
             if ptype in sph and hasattr(view, "deposits"):
                 dep = view.deposits(pos, values["SmoothingLength"], index=index,
-                                    total=int(offsets[-1]))
+                                    total=int(offsets[-1]), kernel=kernel)
                 index, pos = dep.key, dep.position
                 values = {name: (dep.masses(v) if name == "Masses" else dep.take(v))
                           for name, v in values.items()}
