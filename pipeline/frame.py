@@ -51,6 +51,8 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R",
                         help="instead of --size: a cube of side 2R")
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
 
 
 def region_of(args):
@@ -58,8 +60,6 @@ def region_of(args):
     from .view import Region
     return Region.from_cli(getattr(args, "center", None), getattr(args, "size", None),
                            getattr(args, "radius", None))
-    parser.add_argument("--kernel", default=None,
-                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
 
 
 @dataclass(frozen=True)

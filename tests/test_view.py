@@ -31,11 +31,12 @@ def frame_shape(view, nx=160):
     return max(8, int(round(nx * (y1 - y0) / (x1 - x0)))), nx
 
 
-def mass_map(view, pos, h, m, shape, images=True, accuracy="default"):
+def mass_map(view, pos, h, m, shape, images=True, accuracy="default", kernel="cubic"):
     if images:
-        d = view.deposits(pos, h)
+        d = view.deposits(pos, h, kernel=kernel)
         pos, h, m = d.position, d.take(h), d.masses(m)
-    return rasterize(pos[:, 0], pos[:, 1], h, m, shape, view.extent, accuracy=accuracy)[0]
+    return rasterize(pos[:, 0], pos[:, 1], h, m, shape, view.extent, accuracy=accuracy,
+                     kernel=kernel)[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -98,6 +99,17 @@ def test_images_conserve_mass_exactly_for_any_lattice(matrix):
     without = mass_map(view, pos, h, m, shape, images=False).sum() / m.sum() - 1
     assert abs(with_images) < 1e-9
     assert abs(without) > 1e-3          # the test can fail: kernels do cross the faces
+
+
+@pytest.mark.parametrize("kernel", ["quintic", "wendland2"])
+def test_other_kernels_conserve_mass_on_a_slab(kernel):
+    """The depth fractions are the frame's kernel's (core/kernel.h, kernel_marginal_cdf_of)."""
+    view = make_view(100.0, matrix="3,1,0;2,1,0;0,2,1")
+    pos, h, m = particles(1000, 100.0, 0.1, seed=11)
+    pos = view.apply(pos)
+    mm = mass_map(view, pos, h, m, frame_shape(view), kernel=kernel)
+    assert abs(mm.sum() / m.sum() - 1) < 1e-9
+    assert not np.allclose(kernel_cdf(np.linspace(-1, 1, 9), kernel), kernel_cdf(np.linspace(-1, 1, 9)))
 
 
 def test_identity_images_are_in_plane_and_whole_columns():
