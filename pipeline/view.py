@@ -70,8 +70,12 @@ def kernel_cdf(u, kernel: str = "cubic") -> np.ndarray:
     (0 for u ≤ −1, 1 for u ≥ 1; a table, linearly interpolated, which is itself the exact
     cumulative of a kernel, so fractions still add up to 1). ``kernel``: a name of
     ``pipeline.kernel.NAMES``."""
-    nodes, values = _cdf_table(kernel)
-    return np.interp(np.asarray(u, dtype=np.float64), nodes, values)
+    _, values = _cdf_table(kernel)
+    # np.interp on the uniform nodes, without its search: t in node units, clipped to [-1, 1]
+    t = (np.clip(np.asarray(u, dtype=np.float64), -1.0, 1.0) + 1.0) * CDF_NODES
+    i = np.minimum(t.astype(np.int64), 2 * CDF_NODES - 1)
+    lo = values[i]
+    return lo + (t - i) * (values[i + 1] - lo)
 
 
 def depth_fraction(z, h, z0: float, z1: float, kernel: str = "cubic") -> np.ndarray:
@@ -358,7 +362,8 @@ class View:
             rep = np.repeat(np.arange(len(src)), count)
             starts = np.cumsum(count) - count
             step = lo[rep] + (np.arange(len(rep)) - starts[rep])
-            c = c[rep] + np.outer(step, S[:, axis])
+            c = c[rep]
+            c += step[:, None] * S[:, axis]
             ns = ns[rep]
             ns[:, axis] = step
             src, hc = src[rep], hc[rep]
@@ -373,7 +378,9 @@ class View:
         src = np.concatenate([far, src])
         ns = np.concatenate([np.zeros((len(far), 3), np.int64), ns])
         position = np.concatenate([pos[far], position])
-        order = np.lexsort((ns[:, 0], ns[:, 1], ns[:, 2], src))
+        # Each particle's rows are already in (n3, n2, n1) order (every expansion above keeps
+        # the rows' order and adds its shifts ascending): a stable sort by particle suffices.
+        order = np.argsort(src, kind="stable")
         return src[order], ns[order], position[order]
 
     def meta(self) -> dict:
