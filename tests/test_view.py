@@ -321,3 +321,58 @@ def test_real_gadget_format2_centred_box(shared_data):
     centred, corners = maps[(0.0, 0.0, 0.0)], maps[(10.0, 10.0, 0.0)]
     assert centred[56:72, 56:72].mean() > 5 * centred[:8, :8].mean()      # the disc is whole
     assert np.max(np.abs(np.roll(corners, (64, 64), axis=(0, 1)) - centred)) < 1e-3 * centred.mean()
+
+
+def _open_or_skip(path):
+    """The snapshot, or a skip naming the reader that has not landed yet (issue 12, items 1-2:
+    SWIFT and AREPO layouts belong to the readers' work)."""
+    from pipeline import snapshot
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return snapshot.open(path)
+        except InputError as err:
+            pytest.skip(f"this checkout's reader does not open {path.name} yet ({err})")
+
+
+@pytest.mark.parametrize("matrix", [None, "3,1,0;2,1,0;0,2,1"])
+def test_real_arepo_zoom_whole_box_and_halo_region(shared_data, matrix):
+    """arepo_auriga_cosmo.hdf5: a zoom whose gas cells sit within 0.3 Mpc/h of one point of a
+    67.77 Mpc/h box. The whole box and a region around the halo keep the gas mass to 1e-6."""
+    from pipeline.frame import open_frame, raster_maps, read_particles
+    from pipeline.scene import from_dict
+    path = shared_data / "arepo_auriga_cosmo.hdf5"
+    _open_or_skip(path)
+    scene = from_dict({"name": "gas", "layers": [{"name": "gas", "kind": "sph", "species": "gas"}]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for region in (None, Region(center=(32.99, 32.77, 35.98), size=(0.6, 0.6, 0.6))):
+            fr = open_frame(path, scene, (128, 128), matrix, region=region)
+            gas = read_particles(fr.snap, scene, fr.view, fr.empty)
+            mm = raster_maps(scene, gas, (128, 128), fr.extent, view=fr.view, kernel=fr.kernel)[0][0]
+            total = np.asarray(gas[0]["Masses"], np.float64).sum()
+            assert mm.sum() == pytest.approx(total, rel=1e-6)
+            if region is not None:      # the halo fills the region's middle
+                assert mm[48:80, 48:80].sum() > 0.5 * total
+
+
+def test_real_swift_isolated_galaxy_is_framed_around_its_particles(shared_data, tmp_path, capsys):
+    """swift_mw_galaxy.hdf5: an isolated galaxy (BoxSize 1500 but not periodic): no images, the
+    frame encloses every gas kernel, the mass is whole; massiveblack renders it (no SFR: its
+    optional layer is skipped; no black holes: drawn empty)."""
+    from pipeline import cli
+    from pipeline.frame import open_frame, raster_maps, read_particles
+    from pipeline.scene import from_dict
+    path = shared_data / "swift_mw_galaxy.hdf5"
+    snap = _open_or_skip(path)
+    if getattr(snap, "periodic", None) is not False:
+        pytest.skip("this checkout's reader does not say the SWIFT galaxy is not periodic yet")
+    scene = from_dict({"name": "gas", "layers": [{"name": "gas", "kind": "sph", "species": "gas"}]})
+    fr = open_frame(path, scene, (128, 128))
+    assert not fr.view.periodic
+    gas = read_particles(fr.snap, scene, fr.view, fr.empty)
+    mm = raster_maps(scene, gas, (128, 128), fr.extent, view=fr.view, kernel=fr.kernel)[0][0]
+    assert mm.sum() == pytest.approx(np.asarray(gas[0]["Masses"], np.float64).sum(), rel=1e-9)
+    assert cli.main(["render", str(path), "--scene", "massiveblack", "--shape", "64x64",
+                     "--out", str(tmp_path / "mw.png")]) == 0
+    assert "optional layer 'sfr' skipped" in capsys.readouterr().err
