@@ -160,8 +160,8 @@ def run(args) -> int:
     into the same rows, quantised (8 bits: dithered) and appended to the frame file."""
     from .colormap import _attr, read_layers
     from .images import FrameWriter
-    from .scene import load
-    scene = load(args.scene)
+    from .scene import load, skipped_layers
+    scene = load(args.scene).without(skipped_layers(args.layers))   # optional layers it lacks
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer; a frame takes its size from one",
                          where=str(args.scene))

@@ -244,6 +244,10 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     if "extent" not in meta:
         raise InputError("no 'extent' key", where=f"{meta_path}")
     extent = tuple(float(v) for v in meta["extent"])
+    view = None
+    if meta.get("view"):             # periodic images and depth fractions (pipeline.view)
+        from .view import View
+        view = View.from_meta(meta["view"], where=str(meta_path))
     kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
                          "--kernel" if kernel is not None else f"{meta_path}: kernel")
     channels = {}
@@ -263,6 +267,10 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         h = _load(directory, ptype, "SmoothingLength")
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
+        if view is not None:
+            dep = view.deposits(pos, h, kernel=kernel)
+            pos, h, m = dep.position, dep.take(h), dep.masses(m)
+            fields = {name: dep.take(v) for name, v in fields.items()}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
                                 accuracy=accuracy, threads=threads, rows=rows, kernel=kernel)
         channels[f"PartType{ptype}.mass"] = mass
@@ -271,7 +279,8 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
-                  "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel)}
+                  "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel),
+                  "skipped_layers": json.dumps(meta.get("skipped_layers") or [])}
     return channels, attributes
 
 
@@ -301,7 +310,8 @@ def run(args) -> int:
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:
         from . import scene as scene_mod
-        quantities = scene_mod.load(args.scene).raster_quantities()
+        scene = scene_mod.load(args.scene).without(scene_mod.skipped_layers(args.particles))
+        quantities = scene.raster_quantities()
     else:
         quantities = parse_fields(args.fields)
     shape = parse_shape(args.shape)

@@ -6,7 +6,8 @@
 # the normalisation limits every other frame's job then uses.
 
 HUGE_OPTIONS = " ".join([
-    f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", f"--accuracy {q(config['accuracy'])}",
+    f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", REGION_ARGS,
+    f"--accuracy {q(config['accuracy'])}",
     f"--tile-size {PYR['tile_size']}", f"--overlap {PYR['overlap']}", f"--format {PYR['format']}",
     f"--threads {THREADS}", f"--balance {config['huge']['balance']}", KERNEL_OPTION])
 

@@ -49,5 +49,5 @@ rule frame_meta:
     run:
         from pipeline.plan import write_frame_meta
 
-        write_frame_meta(params.path, MATRIX, output[0], box=BOX_OVERRIDE)
+        write_frame_meta(params.path, MATRIX, output[0], box=BOX_OVERRIDE, region=REGION)
         shell("echo {output} > {log:q}")
