@@ -108,8 +108,8 @@ def test_the_output_layout_of_both_modes():
     huge = Plan(_config(huge={"enabled": True}, **keys))
     assert staged.work("maps.exr", "snap_000") == "out/work/snap_000.maps.exr"
     assert staged.pyramid() == "out/pyramids/{snap}.dzi" and staged.frame("s") == "out/frames/s.png"
-    assert staged.meta("s") == "out/work/s.particles/meta.json"   # inside remap's output
-    assert staged.meta_input("s") == "out/work/s.particles"
+    # frame_meta's own small file in both modes (remap's particles folder is temp())
+    assert staged.meta("s") == staged.meta_input("s") == "out/work/s.meta.json"
     assert huge.meta("s") == huge.meta_input("s") == "out/work/s.meta.json"
     assert staged.tm_row(1, 2) == f"out/timemachine/{staged.dataset}/1/2"
     assert (staged.log("raster"), staged.bench("video", "L0_R1")) == \

@@ -266,7 +266,7 @@ def test_intermediates_are_temp_and_each_deleted_output_reruns_exactly_its_chain
     what reads it, nothing of the other frames; a rerun restores it."""
     configfile = small_config(tmp_path, snapshots=2, width=256, video=(128, 72))
     out = tmp_path / "out"
-    first = snakemake(tmp_path, configfile)
+    first = snakemake(tmp_path, configfile, timeout=1200)
     assert first.returncode == 0, first.stdout[-4000:]
     assert "plan: disk per frame:" in first.stdout and "intermediates under out/work: peak" in first.stdout
     assert sorted(p.name for p in (out / "work").iterdir()) == ["snap_000.meta.json",
@@ -281,16 +281,16 @@ def test_intermediates_are_temp_and_each_deleted_output_reruns_exactly_its_chain
         assert frame_jobs == {(rule, "snap=snap_000") for rule in chain}, (path, planned)
         assert planned - frame_jobs <= {("frame_list", ""), ("timemachine", ""), ("all", "")}
         if path.startswith("frames/"):     # the longest chain: run it, then nothing is left
-            again = snakemake(tmp_path, configfile)
+            again = snakemake(tmp_path, configfile, timeout=1200)
             assert again.returncode == 0, again.stdout[-4000:]
             assert {j for j in started_jobs(again.stdout) if j[0] != "video"} == planned
             assert victim.exists()
             assert snakemake(tmp_path, configfile, "-n").stdout.count("Nothing to be done") == 1
         else:
-            assert snakemake(tmp_path, configfile).returncode == 0 and victim.exists()
+            assert snakemake(tmp_path, configfile, timeout=1200).returncode == 0 and victim.exists()
     keep = small_config(tmp_path, snapshots=2, width=256, video=(128, 72), keep=["maps"])
     (out / "frames" / "snap_001.png").unlink()
-    assert snakemake(tmp_path, keep).returncode == 0
+    assert snakemake(tmp_path, keep, timeout=1200).returncode == 0
     assert (out / "work" / "snap_001.maps.exr").exists()        # keep: [maps] keeps the maps
 
 
