@@ -137,7 +137,7 @@ def test_workflow_region_reaches_remap_and_the_frame_shape(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert "--center 0.0,0.0,0.0 --size 20000.0,10000.0,2000.0" in proc.stdout
     assert "--shape 100x200" in proc.stdout
-    run = snakemake(tmp_path, configfile, "out/work/snap_000.maps.exr")
+    run = snakemake(tmp_path, configfile, "out/work/snap_000.maps.exr", "--notemp")  # keep the particles
     assert run.returncode == 0, run.stdout[-3000:]
     meta = json.loads((tmp_path / "out" / "work" / "snap_000.particles" / "meta.json").read_text())
     assert meta["sides"] == pytest.approx([20000.0, 10000.0, 2000.0])
