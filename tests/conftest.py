@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = ROOT.parent / "shared" / "data"
+# GAEPSI_SHARED_DATA names the folder where a checkout does not sit beside it (e.g. a worktree)
+SHARED_DATA = Path(os.environ.get("GAEPSI_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
 @pytest.fixture(scope="session")

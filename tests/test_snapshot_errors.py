@@ -57,15 +57,34 @@ def test_truncated_header(tmp_path):
         snapshot.open(path)
 
 
-def test_format1_may_end_after_any_block(tmp_path):
-    """ICs end after U (or earlier): a file cut at a block boundary reads what it has."""
-    path = good(tmp_path)[0]
-    vel = GadgetFile(path).index()["VEL"]
-    path.write_bytes(path.read_bytes()[:vel.offset + vel.length + 4])
-    snap = snapshot.open(path)
-    assert snap.fields(0)[:2] == ["Coordinates", "Velocities"] and "ParticleIDs" not in snap.fields(0)
-    with pytest.raises(InputError, match="PartType0 has no ParticleIDs"):
-        snap.read(0, "ParticleIDs")
+@pytest.mark.parametrize("fmt", ["gadget1", "gadget2"])
+def test_cut_at_a_record_boundary_is_refused_unless_the_format_allows_it(tmp_path, fmt):
+    """Initial conditions end after POS VEL ID [MASS] U; a file cut exactly at an earlier record
+    boundary (format 2: right after its header too) is an error, never a shorter snapshot."""
+    path = good(tmp_path, fmt)[0]
+    index = GadgetFile(path).index()
+    whole = path.read_bytes()
+    ends = {"HEAD": GadgetFile(path).data_start, **{tag: e.offset + e.length + 4 for tag, e in index.items()}}
+    for tag, end in ends.items():
+        path.write_bytes(whole[:end])
+        if tag == "U":
+            read_all(path)    # the whole file: every block of initial conditions
+            continue
+        if fmt == "gadget2" and tag not in ("HEAD", "POS"):
+            continue          # format 2 names its blocks: a file without VEL or ID is a file without them
+        with pytest.raises(InputError, match=r"the file ends after block \w+ at byte \d+.*truncated"):
+            read_all(path)
+
+
+def test_rho_without_hsml_is_a_truncated_format1_snapshot(tmp_path):
+    """``head -c`` just before HSML: the stored HSML went missing, so none is derived in its place."""
+    p = parts()
+    p[0]["Density"], p[0]["SmoothingLength"] = np.ones(40), np.ones(40)
+    path = snapshot.write(tmp_path / "s", p, HEADER, format="gadget1")[0]
+    rho = GadgetFile(path).index()["RHO"]
+    path.write_bytes(path.read_bytes()[:rho.offset + rho.length + 4])
+    with pytest.raises(InputError, match=r"block HSML: the file ends after block RHO.*RHO without HSML"):
+        snapshot.open(path).read(0, "SmoothingLength")
 
 
 @pytest.mark.parametrize("byteorder", ["<", ">"])

@@ -139,7 +139,8 @@ def test_format1_only_blocks_asked_are_read(tmp_path):
     path.write_bytes(bytes(raw))
     snap = snapshot.open(path)
     assert np.array_equal(snap.read(4, "Coordinates"), particles()[4]["Coordinates"].astype(np.float32))
-    assert np.isnan(snap.read(0, "Velocities")).all()
+    with pytest.raises(InputError, match=r"block VEL\[0\]: Velocities of PartType0 must be finite"):
+        snap.read(0, "Velocities")   # the damaged block itself is refused when read, naming the particle
 
 
 def test_record_longer_than_4_gib(tmp_path):

@@ -1,22 +1,32 @@
-"""Snapshots in and out: GADGET format 1, format 2 and HDF5 (GADGET-2/3 and GADGET-4 layouts).
+"""Snapshots in and out: GADGET format 1, format 2 and HDF5 (GADGET-2/3, GADGET-4, SWIFT, AREPO
+and IllustrisTNG, GIZMO).
 
     snap = pipeline.snapshot.open("output/snap_007")    # a file, or the prefix of snap_007.0 ... .N
+    snap.code, snap.units, snap.kernel, snap.periodic    # which code wrote it, and its conventions
     snap.header["BoxSize"], snap.header["NumPart_Total"]
     pos = snap.read(0, "Coordinates")                    # all files, concatenated
+    h = snap.read(0, "SmoothingLength")                  # kernel support radius, whatever the code
     t = snap.read(0, "Temperature")                      # derived when not stored
     part = snap.read_file(3, 1, "Coordinates")           # one file of a multi-file snapshot
+    one = pipeline.snapshot.open("snapdir_099/snap_099.3.hdf5", chunk=True)   # that chunk alone
 
     pipeline.snapshot.write("out/snap_000", {0: {"Coordinates": x, ...}, 1: {...}},
                             {"BoxSize": 50000.0, "Time": 0.5, ...}, format="gadget2", nfiles=4)
 
-Field names follow the HDF5 convention (blocks.BLOCKS maps GADGET block names to them). The
-format and the byte order are detected per file; docs/formats.md documents the formats, the
-detection rules and every header quirk handled here. Also the ``pipeline inspect`` command.
+Field names follow the HDF5 convention (blocks.BLOCKS maps GADGET block names to them, and
+codes.ALIASES every code's own names). The format, the byte order and the code are detected per
+file; docs/formats.md documents the formats, the detection rules and every header quirk handled
+here. Every field the stages use is checked as it is read (finite, in range); every problem a
+file can provoke is an ``InputError`` naming file, block or dataset and index. Also the
+``pipeline inspect`` command.
 """
 from __future__ import annotations
 
 import builtins
+import contextlib
+import functools
 import json
+import math
 import re
 import sys
 import warnings
@@ -25,14 +35,63 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from . import derived, gadget, hdf5
+from . import codes, derived, gadget, hdf5
 from .blocks import BLOCKS, GAS, NTYPES, lookup
 
 __all__ = ["open", "write", "Snapshot", "FORMATS"]
 FORMATS = ("gadget1", "gadget2", "hdf5")
 # Header keys that every file of one snapshot must agree on.
 _SHARED_KEYS = ("NumPart_Total", "MassTable", "Time", "BoxSize", "NumFilesPerSnapshot",
-                "Omega0", "OmegaLambda", "HubbleParam", "format")
+                "Omega0", "OmegaLambda", "HubbleParam", "format", "Code")
+# Fields the stages use, checked as they are read: (lowest allowed value, whether it may equal it).
+CHECKED = {"Coordinates": (None, True), "Velocities": (None, True), "Masses": (0.0, True),
+           "SmoothingLength": (0.0, False), "Density": (0.0, True), "InternalEnergy": (0.0, True),
+           "Temperature": (0.0, True)}
+# What a damaged file can make numpy, h5py or scipy raise; each becomes an InputError (_guard).
+_FILE_ERRORS = (OSError, ValueError, TypeError, KeyError, IndexError, AttributeError, RuntimeError,
+                OverflowError, UnicodeError, ZeroDivisionError, FloatingPointError, MemoryError, EOFError)
+
+
+@contextlib.contextmanager
+def _guard(where):
+    """The one error path: whatever a file's content provokes below leaves as an InputError."""
+    try:
+        yield
+    except InputError:
+        raise
+    except _FILE_ERRORS as err:
+        raise InputError(f"cannot read the snapshot ({type(err).__name__}: {err})", where=str(where)) from None
+
+
+def _guarded(method):
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with _guard(self.files[0] if self.files else "snapshot"):
+            return method(self, *args, **kwargs)
+    return wrapper
+
+
+def _check_header(head: dict, path) -> None:
+    """Header values the stages use: finite and in range, named by file and key."""
+    def bad(key, message):
+        raise InputError(message, where=f"{path}: header {key}", value=head[key])
+    for key in ("Time", "Redshift", "BoxSize", "Omega0", "OmegaLambda", "HubbleParam"):
+        value = head[key]
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            bad(key, "must be a finite number")
+    for key in ("Time", "BoxSize", "Omega0", "OmegaLambda", "HubbleParam"):
+        if head[key] < 0:
+            bad(key, "must be >= 0")
+    if head["Redshift"] <= -1:
+        bad("Redshift", "must be > -1")
+    if not all(math.isfinite(m) and m >= 0 for m in head["MassTable"]):
+        bad("MassTable", "entries must be finite and >= 0")
+    if not 0 <= int(head["NumFilesPerSnapshot"]) <= hdf5.MAX_FILES:
+        bad("NumFilesPerSnapshot", f"must be 0..{hdf5.MAX_FILES}")
+    for key in ("NumPart_ThisFile", "NumPart_Total"):
+        if any(n < 0 or n >= 1 << 48 for n in head[key]):
+            bad(key, "counts must be 0..2^48")
+
 _MEMBER = re.compile(r"^(?P<stem>.*)\.(?P<i>\d+)(?P<ext>\.hdf5)?$")
 
 
@@ -50,11 +109,14 @@ def _open_file(path, format1_blocks):
                      "(format 1) or 8 (format 2) in either byte order", where=f"{path}: byte 0", value=head)
 
 
-def _member_names(first: Path, nfiles: int) -> list[Path]:
+def _member_names(first: Path, nfiles: int, quiet: bool = False) -> list[Path] | None:
     m = _MEMBER.match(first.name)
     if m is None:
+        if quiet:
+            return None
         raise InputError(f"the header says the snapshot has {nfiles} files, but the file name does not "
-                         f"end in .<i> or .<i>.hdf5, so its siblings cannot be named", where=str(first))
+                         f"end in .<i> or .<i>.hdf5, so its siblings cannot be named (open it with chunk=True, "
+                         f"CLI --chunk, to read this file alone)", where=str(first))
     return [first.with_name(f"{m['stem']}.{i}{m['ext'] or ''}") for i in range(nfiles)]
 
 
@@ -77,44 +139,101 @@ def _resolve(path) -> Path:
 
 
 def open(path, box: float | None = None, format1_blocks=None, n_ngb: float = derived.N_NGB,  # noqa: A001
-         ionisation: str = "ionised") -> "Snapshot":
+         ionisation: str = "ionised", chunk: bool = False) -> "Snapshot":
     """Open a snapshot: a file, or the prefix of a multi-file snapshot (``snap_007`` names
     ``snap_007.0 … snap_007.N-1`` or ``snap_007.0.hdf5 …``). Any member file names the whole
     snapshot. ``box`` overrides (or supplies, when the header has 0) the periodic box size;
     ``format1_blocks`` is the block order of format-1 files (default blocks.DEFAULT_FORMAT1_ORDER);
     ``n_ngb`` the neighbour number of derived smoothing lengths; ``ionisation`` ("ionised" or
-    "neutral") the state assumed for Temperature when there is no ElectronAbundance."""
-    first = _open_file(_resolve(path), format1_blocks)
-    nfiles = max(1, int(first.header["NumFilesPerSnapshot"]))
-    readers = [first]
-    if nfiles > 1:
-        names = _member_names(first.path, nfiles)
+    "neutral") the state assumed for Temperature when there is no ElectronAbundance.
+    ``chunk``: read the named file alone even if it is one of several (``header["Chunk"]``
+    then says which, ``header["NumPart_Total_Snapshot"]`` holds the header's totals).
+    A file whose header names siblings that do not exist, but which itself holds every particle
+    its ``NumPart_Total`` counts (such as ../shared/data/arepo_auriga_cosmo.hdf5), is read alone
+    too, with a warning: nothing is missing."""
+    with _guard(path):
+        first = _open_file(_resolve(path), format1_blocks)
+        _check_header(first.header, first.path)
+        nfiles = max(1, int(first.header["NumFilesPerSnapshot"]))
+        if nfiles == 1 or chunk:
+            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, chunk=nfiles > 1)
+        whole = any(first.header["NumPart_Total"]) and \
+            list(first.header["NumPart_ThisFile"]) == list(first.header["NumPart_Total"])
+        names = _member_names(first.path, nfiles, quiet=whole)
+        if whole and (names is None or not all(n.is_file() for n in names)):
+            warnings.warn(f"{first.path}: the header says {nfiles} files, but this one holds every particle "
+                          "NumPart_Total counts and its siblings are absent: read alone", stacklevel=2)
+            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, chunk=True)
         readers = [first if name == first.path else _open_file(name, format1_blocks) for name in names]
-    return Snapshot(readers, box=box, n_ngb=n_ngb, ionisation=ionisation)
+        for r in readers[1:]:
+            _check_header(r.header, r.path)
+        return Snapshot(readers, box=box, n_ngb=n_ngb, ionisation=ionisation)
 
 
 class Snapshot:
     """One snapshot: its files' readers, a merged header and field access (stored or derived)."""
 
-    def __init__(self, readers, box=None, n_ngb=derived.N_NGB, ionisation="ionised"):
+    def __init__(self, readers, box=None, n_ngb=derived.N_NGB, ionisation="ionised", chunk=False):
         self._readers = list(readers)
         self.files = [r.path for r in self._readers]
         self.n_ngb = n_ngb
         self.ionisation = ionisation
         self.file_headers = [r.header for r in self._readers]
-        self.header = self._merge_headers()
+        first = self._readers[0]
+        #: which code wrote the snapshot ("gadget", "swift", "arepo", "gizmo") and the evidence
+        self.code, self.code_evidence = first.code, first.code_evidence
+        #: cgs values of the file's length, mass, velocity and time units; ``source``; ``little_h``
+        self.units = dict(first.units)
+        #: the simulation's SPH kernel (a name of codes.KERNELS) and where that came from
+        self.kernel, self.kernel_source = first.kernel, first.kernel_source
+        self.header = self._merge_headers(chunk)
         self.counts = list(self.header["NumPart_Total"])
         # start of each file's particles of each type within the concatenated arrays
         per_file = np.array([h["NumPart_ThisFile"] for h in self.file_headers], dtype=np.int64)
         self._offsets = np.vstack([np.zeros(per_file.shape[1], np.int64), np.cumsum(per_file, axis=0)])
         self._cache: dict = {}
         self._set_box(box)
+        stated, self.periodic_source = first.periodic, first.periodic_source
+        if self.header["BoxSize_source"] == "argument":
+            stated, self.periodic_source = True, "box argument"
+        #: whether the box is periodic (renderers wrap kernels at its faces only then)
+        self.periodic = bool(self.header["BoxSize"] > 0 and (stated is None or stated))
+        if stated is None and self.header["BoxSize_source"] != "header":
+            self.periodic_source = f"BoxSize ({self.header['BoxSize_source']})"
+        self.header.update(periodic=self.periodic, kernel=self.kernel)
+
+    def field_units(self, ptype: int, name: str) -> dict:
+        """The unit attributes a file stores with a dataset (SWIFT: conversion factors to cgs and
+        the exponents of U_L, U_M, U_t, a and h); {} where the file has none."""
+        return dict(self._readers[0].field_units.get((self._check_type(ptype), self._name(name)), {}))
+
+    def length_unit_cm(self, physical: bool = True) -> float:
+        """One length unit of the coordinates in cm: physical (× a for comoving coordinates of a
+        cosmological run, ÷ h where the units carry 1/h) or, ``physical=False``, as the unit
+        system states it. For a scale bar."""
+        cm = self.units["length_cm"]
+        if not physical:
+            return cm
+        if self.header.get("Cosmological") or (self.code == "gadget" and self.header["OmegaLambda"] > 0):
+            cm *= self.header["Time"] if self.header["Time"] > 0 else 1.0
+        if self.units.get("little_h") and self.header["HubbleParam"] > 0:
+            cm /= self.header["HubbleParam"]
+        return cm
 
     # -- header ---------------------------------------------------------------------------
-    def _merge_headers(self) -> dict:
+    def _merge_headers(self, chunk=False) -> dict:
         head = dict(self.file_headers[0])
         nfiles = len(self._readers)
         if head["NumFilesPerSnapshot"] == 0:   # real ICs write 0: one file
+            head["NumFilesPerSnapshot"] = 1
+        if chunk:   # one file of several: what read() returns is this file's; the header's totals kept
+            m = _MEMBER.match(self.files[0].name)
+            head["Chunk"] = {"file": int(m["i"]) if m else None, "of": head["NumFilesPerSnapshot"],
+                             "complete": list(head["NumPart_ThisFile"]) == list(head["NumPart_Total"])}
+            head["NumPart_Total_Snapshot"] = list(head["NumPart_Total"])
+            head["NumFilesPerSnapshot_Snapshot"] = head["NumFilesPerSnapshot"]
+            head["NumPart_Total"] = list(head["NumPart_ThisFile"])
+            head["NumPart_Total_HighWord"] = [x >> 32 for x in head["NumPart_Total"]]
             head["NumFilesPerSnapshot"] = 1
         summed = [sum(h["NumPart_ThisFile"][t] for h in self.file_headers) for t in range(len(head["MassTable"]))]
         if not any(head["NumPart_Total"]) and any(summed):   # ICs with npartTotal 0: count npart
@@ -140,6 +259,9 @@ class Snapshot:
 
     def _set_box(self, box):
         stored = float(self.header["BoxSize"])
+        if box is not None and not (isinstance(box, (int, float, np.floating, np.integer))
+                                    and math.isfinite(box) and box > 0):
+            raise InputError("box must be a finite length > 0", where="box", value=box)
         if box is not None:
             if stored and not np.isclose(stored, box):
                 warnings.warn(f"{self.files[0]}: box={box} overrides the header BoxSize {stored}", stacklevel=4)
@@ -182,6 +304,7 @@ class Snapshot:
                              "this one", where=f"{lacking.path}: PartType{ptype}/{name}")
         return common
 
+    @_guarded
     def fields(self, ptype: int) -> list[str]:
         """Names ``read(ptype, ...)`` accepts: stored ones, then derivable ones (none for a type
         without particles, for which every ``read`` returns an empty array)."""
@@ -204,22 +327,55 @@ class Snapshot:
             can.update(("SmoothingLength", "Density"))
         return can
 
+    def _cells(self, ptype, stored) -> bool:
+        """AREPO gas cells: h from the cell volume (codes.cell_smoothing_length), not neighbours."""
+        return self.code == "arepo" and ptype == GAS and ("Volume" in stored or "Density" in stored)
+
+    def _check(self, reader, ptype, name, arr, start=0):
+        """A checked field (CHECKED) read from ``reader``: finite and in range, or an InputError
+        naming the file, the block (GADGET) or dataset (HDF5) and the particle's index there.
+        ``start``: index of ``arr[0]`` within that file's particles of ``ptype``."""
+        if name not in CHECKED or arr.dtype.kind != "f" or not arr.size:
+            return arr
+        low, equal = CHECKED[name]
+        flat = arr.reshape(len(arr), -1)
+        with np.errstate(invalid="ignore"):
+            good = np.isfinite(flat).all(axis=1)
+            if low is not None:
+                good &= ((flat >= low) if equal else (flat > low)).all(axis=1)
+        if good.all():
+            return arr
+        i = int(np.argmin(good))
+        block = lookup(name)
+        place = (f"block {block.tag}" if getattr(reader, "format", "") != "hdf5" and block else
+                 f"/PartType{ptype}/{reader.stored_name(ptype, name) if hasattr(reader, 'stored_name') else name}")
+        need = "finite" if low is None else f"finite and {'>=' if equal else '>'} {low:g}"
+        raise InputError(f"{name} of PartType{ptype} must be {need}",
+                         where=f"{reader.path}: {place}[{start + i}]",
+                         value=flat[i].tolist() if flat.shape[1] > 1 else float(flat[i, 0]))
+
+    @_guarded
     def read(self, ptype: int, name: str) -> np.ndarray:
-        """The ``name`` array of type ``ptype`` over all files (stored or derived)."""
+        """The ``name`` array of type ``ptype`` over all files (stored or derived). Fields the
+        stages use (CHECKED) are checked: finite and in range."""
         ptype, name = self._check_type(ptype), self._name(name)
         if name not in self._stored(ptype):
             return self._derive(ptype, name, None)
         files = [r for r in self._readers if r.counts[ptype]]
         layouts = [r.layout(ptype, name) for r in files]
         if any(lay[0] != layouts[0][0] or lay[1][1:] != layouts[0][1][1:] for lay in layouts):
-            return np.concatenate([r.read(ptype, name) for r in files])   # files disagree on dtype
+            # files disagree on dtype
+            return np.concatenate([self._check(r, ptype, name, r.read(ptype, name)) for r in files])
         out = np.empty((self.counts[ptype],) + layouts[0][1][1:], layouts[0][0])
         start = 0
         for reader, (_, shape) in zip(files, layouts):   # each file straight into its slice
-            reader.read(ptype, name, out=out[start:start + shape[0]])
+            part = out[start:start + shape[0]]
+            reader.read(ptype, name, out=part)
+            self._check(reader, ptype, name, part)
             start += shape[0]
         return out
 
+    @_guarded
     def read_file(self, i: int, ptype: int, name: str) -> np.ndarray:
         """The ``name`` array of type ``ptype`` in file ``i`` only. Stored fields, Masses and
         Temperature need that file alone; a derived SmoothingLength/Density needs neighbours from
@@ -231,13 +387,16 @@ class Snapshot:
         if not reader.counts[ptype]:
             return self._empty(ptype, name)
         data = reader.read(ptype, name)
-        return data if data is not None else self._derive(ptype, name, i)
+        return self._check(reader, ptype, name, data) if data is not None else self._derive(ptype, name, i)
 
     @staticmethod
     def _name(name: str) -> str:
-        """HDF5 name of a field; GADGET block tags (``"HSML"``, ``"BHMASS"``) are accepted too."""
+        """Pipeline name of a field; GADGET block tags (``"HSML"``, ``"BHMASS"``) and each code's
+        own names (``"SmoothingLengths"``, ``"GFM_Metallicity"``: codes.ALIASES) are accepted too."""
+        if not isinstance(name, str):
+            raise InputError("a field name must be a string", where="name", value=name)
         block = lookup(name) if name.strip().upper() == name.strip() else None
-        return block.name if block else name
+        return block.name if block else codes.ALIASES.get(name, name)
 
     def _check_type(self, ptype):
         if not isinstance(ptype, (int, np.integer)) or not 0 <= ptype < len(self.counts):
@@ -266,8 +425,11 @@ class Snapshot:
             return np.full(n, self.header["MassTable"][ptype], dtype=np.float64)
         if name == "Temperature":
             ne = get("ElectronAbundance") if "ElectronAbundance" in stored else None
-            unit = self.header.get("UnitVelocity_in_cm_per_s", derived.UNIT_VELOCITY_CM_S)
-            return derived.temperature(self._internal_energy(get), ne, self.ionisation, unit_velocity=unit)
+            u = self._internal_energy(get)
+            a_exp = self.field_units(ptype, "InternalEnergy").get("a-scale exponent", 0)
+            if a_exp and self.header.get("Cosmological") and self.header["Time"] > 0:
+                u = u * self.header["Time"] ** float(a_exp)   # SWIFT: comoving u -> physical
+            return derived.temperature(u, ne, self.ionisation, unit_velocity=self.units["velocity_cm_s"])
         whole = self._whole(ptype, name, stored if i is None else self._stored(ptype))
         if i is None:
             return whole
@@ -285,8 +447,11 @@ class Snapshot:
         key = (ptype, name)
         if key in self._cache:
             return self._cache[key]
+        if name == "SmoothingLength" and self._cells(ptype, stored):
+            self._cache[key] = value = self._cell_h(ptype, stored)
+            return value
         pos, mass = self.read(ptype, "Coordinates"), self.read(ptype, "Masses")
-        box = self.header["BoxSize"] or None
+        box = self.header["BoxSize"] if self.periodic else None
         try:
             if name == "SmoothingLength":
                 value = derived.smoothing_length(pos, mass, box, self.n_ngb)
@@ -302,22 +467,49 @@ class Snapshot:
         self._cache[key] = value
         return value
 
+    def _cell_h(self, ptype, stored):
+        mass = self.read(ptype, "Masses")
+        if "Volume" in stored:
+            volume = self.read(ptype, "Volume")
+            bad = ~(np.isfinite(volume) & (volume > 0))
+            what = "Volume"
+        else:
+            density = self.read(ptype, "Density")
+            bad = ~(density > 0)
+            what, volume = "Density", None
+        if bad.any() or not np.all(mass > 0):
+            i = int(np.argmax(bad)) if bad.any() else int(np.argmin(mass > 0))
+            what = what if bad.any() else "Masses"
+            raise InputError(f"an AREPO cell's h needs Masses and {what} > 0 (its volume m/rho)",
+                             where=f"{self.files[0]}: PartType{ptype}/{what}[{i}]")
+        return codes.cell_smoothing_length(mass, None if volume is not None else density, volume)
+
     def unidentified(self) -> list[tuple]:
         """(file, tag, bytes) of GADGET records this package cannot name (format-2 blocks of
         unknown name, format-1 records beyond the block order): walked and checked, never read."""
         return [(r.path, e.tag, e.length) for r in self._readers if hasattr(r, "index")
                 for e in r.index().values() if e.dtype is None]
 
+    @_guarded
     def describe(self) -> dict[int, dict[str, str]]:
-        """Per type with particles: field -> dtype of the stored ones, 'derived' for the others."""
+        """Per type with particles: field -> dtype of the stored ones, 'derived' for the others
+        (with the stored name where the code calls it otherwise, and how h is made)."""
         out = {}
         for t in range(len(self.counts)):
             if self.counts[t]:
                 first = next(r for r in self._readers if r.counts[t])
                 kinds = first.describe(t)
                 out[t] = {n: kinds.get(n, "derived") for n in self.fields(t)}
+                for n in kinds:
+                    stored = first.stored_name(t, n) if hasattr(first, "stored_name") else n
+                    if stored != n:
+                        out[t][n] += f" (stored as {stored})"
                 if "Masses" in out[t] and "Masses" not in kinds:
                     out[t]["Masses"] = f"mass table {self.header['MassTable'][t]:g}"
+                if out[t].get("SmoothingLength") == "derived" and self._cells(t, set(kinds)):
+                    out[t]["SmoothingLength"] = f"derived ({codes.CELL_H_FACTOR:g} × cell radius (3m/4πρ)^(1/3))"
+                elif "SmoothingLength" in kinds and getattr(first, "_h_factor", 1.0) != 1.0:
+                    out[t]["SmoothingLength"] += f" × γ = {first._h_factor:g} (support radius)"
         return out
 
 
@@ -425,6 +617,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--format1-blocks", default=None,
                         help="format-1 block order, comma separated (default: POS,VEL,ID,MASS,U,RHO,HSML,"
                              "NE,NH,SFR,AGE,Z,BHMA)")
+    parser.add_argument("--chunk", action="store_true",
+                        help="read the named file alone, even if its header says the snapshot has several")
     parser.add_argument("--json", action="store_true", help="print files, header and fields as JSON")
 
 
@@ -432,12 +626,15 @@ def run(args) -> int:
     blocks = args.format1_blocks.split(",") if args.format1_blocks else None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        snap = open(args.snapshot, box=args.box, format1_blocks=blocks)
+        snap = open(args.snapshot, box=args.box, format1_blocks=blocks, chunk=args.chunk)
         info = snap.describe()
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr if args.json else sys.stdout)
     if args.json:
-        print(json.dumps({"files": [str(p) for p in snap.files], "header": snap.header,
+        print(json.dumps({"files": [str(p) for p in snap.files], "code": snap.code,
+                          "code_evidence": snap.code_evidence, "units": snap.units, "kernel": snap.kernel,
+                          "kernel_source": snap.kernel_source, "periodic": snap.periodic,
+                          "periodic_source": snap.periodic_source, "header": snap.header,
                           "fields": {str(t): f for t, f in info.items()}}, indent=1))
         return 0
     h = snap.header
@@ -445,9 +642,22 @@ def run(args) -> int:
     fmt = h["format"] + (f" {h['hdf5_layout']}" if "hdf5_layout" in h else "") + \
         (f" {'little' if h.get('byteorder') == '<' else 'big'}-endian" if "byteorder" in h else "")
     print(f"{'format':<12}{fmt}")
+    print(f"{'code':<12}{snap.code.upper() if snap.code != 'gadget' else 'GADGET'} ({snap.code_evidence})")
+    u = snap.units
+    print(f"{'units':<12}length {u['length_cm']:.6g} cm, mass {u['mass_g']:.6g} g, velocity "
+          f"{u['velocity_cm_s']:.6g} cm/s{' (× 1/h)' if u['little_h'] else ''} ({u['source']})")
+    print(f"{'kernel':<12}{snap.kernel} ({snap.kernel_source})")
     for key in ("Time", "Redshift", "BoxSize", "Omega0", "OmegaLambda", "HubbleParam"):
-        extra = f" ({h['BoxSize_source']})" if key == "BoxSize" else ""
+        extra = f" ({h['BoxSize_source']})" if key == "BoxSize" else \
+            f" ({h['Time_source']})" if key == "Time" and h.get("Time_source", "header") != "header" else ""
         print(f"{key:<12}{h[key]:g}{extra}")
+    print(f"{'periodic':<12}{'yes' if snap.periodic else 'no'} ({snap.periodic_source})")
+    if "Chunk" in h:
+        which = f"file {h['Chunk']['file']}" if h["Chunk"]["file"] is not None else "this file"
+        what = ("it holds every particle of the header's totals" if h["Chunk"]["complete"] else
+                "counts below are this file's")
+        print(f"{'chunk':<12}{which} of {h['Chunk']['of']}: {what}; the header's totals for the whole "
+              f"snapshot are {h['NumPart_Total_Snapshot']}")
     print(f"{'NumFiles':<12}{h['NumFilesPerSnapshot']}")
     print(f"{'NumPart':<12}{h['NumPart_Total']}")
     print(f"{'MassTable':<12}{h['MassTable']}")

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, NTYPES, Block, lookup, types_with_block)
+from . import codes
+from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, GAS, NTYPES, Block, lookup, types_with_block)
 
 HEADER_BYTES = 256
 _HEADER = np.dtype([
@@ -94,6 +95,11 @@ class GadgetFile:
         self.header = self._header()
         self.counts = list(self.header["NumPart_ThisFile"])
         self._index: dict[str, Entry] | None = None
+        # GADGET binary files record no code, units, kernel or periodicity (docs/formats.md)
+        self.code, self.code_evidence = "gadget", f"GADGET {self.format[-1]} record markers"
+        self.units, self.field_units = codes.gadget_units(), {}
+        self.kernel, self.kernel_source = "cubic", "GADGET default"
+        self.periodic, self.periodic_source = None, "BoxSize"
 
     # -- header ---------------------------------------------------------------------------
     def _header(self) -> dict:
@@ -104,7 +110,8 @@ class GadgetFile:
                 "NumPart_Total_HighWord": high, "MassTable": [float(x) for x in r["mass"]]}
         for key, name in _SCALARS.items():
             head[name] = r[key].item()
-        head.update(format=self.format, byteorder=self.byteorder)
+        head.update(format=self.format, byteorder=self.byteorder, Code="gadget", Time_source="header",
+                    Cosmological=bool(head["Omega0"] > 0 or head["OmegaLambda"] > 0))
         if any(n < 0 for n in head["NumPart_ThisFile"]):
             raise InputError("negative particle count in the header", where=f"{self.path}: HEAD npart",
                              value=head["NumPart_ThisFile"])
@@ -205,7 +212,7 @@ class GadgetFile:
             while pos + 8 <= self.size and self._marker(f, pos, block.tag) == 0:
                 pos = self._close(f, pos, 0, 0, block.tag)   # an empty record (some IC writers' empty MASS)
             if pos == self.size:
-                break  # a file may end after any block (ICs: POS VEL ID [MASS] U)
+                break  # the file ends here: _check_complete says whether it may
             entry, marker = self._match(f, pos, block, [types])
             pos = self._close(f, pos, marker, entry.length, block.tag)
             index[block.tag] = entry
@@ -219,7 +226,32 @@ class GadgetFile:
         if extra:
             warnings.warn(f"{self.path}: {extra} record(s) after the format-1 block order "
                           f"{' '.join(self.order)} are not identified (pass format1_blocks)", stacklevel=3)
+        self._check_complete(index)
         return index
+
+    def _check_complete(self, index) -> None:
+        """A GADGET file may end early only where the format allows: initial conditions end
+        after POS VEL ID [MASS] U. Format 1 names no blocks, so a file cut exactly at a record
+        boundary looks complete; refused here: no POS (format 2 cut after its header), no MASS
+        for a type whose mass-table entry is 0, gas without U (format 1: U is in every IC and
+        snapshot with gas), gas with RHO but no HSML (format 1: GADGET writes both or neither).
+        Docs: docs/formats.md, "Truncated files"."""
+        present = {k for k, e in index.items() if e.dtype is not None}
+        last = max(index.values(), key=lambda e: e.offset).tag if index else "HEAD"
+        ends = f"the file ends after block {last} at byte {self.size}"
+        missing = [tag for tag in ("POS", "MASS") if tag not in present and
+                   types_with_block(lookup(tag), self.counts, self.header["MassTable"])]
+        gas = self.counts[GAS] > 0
+        if self.format == "gadget1" and gas and "U" not in present:
+            missing.append("U")
+        if missing:
+            raise InputError(f"{ends}, without {' '.join(missing)}: a GADGET file holds at least POS VEL ID "
+                             "[MASS] [U] (initial conditions); truncated at a record boundary?",
+                             where=f"{self.path}: block {missing[0]}")
+        if self.format == "gadget1" and gas and "RHO" in present and "HSML" not in present:
+            raise InputError(f"{ends}: RHO without HSML (a GADGET snapshot writes both); truncated at a "
+                             "record boundary? (pass format1_blocks if this file's order differs)",
+                             where=f"{self.path}: block HSML")
 
     def _walk_format2(self, f) -> dict[str, Entry]:
         index, pos = {}, self.data_start
@@ -236,6 +268,7 @@ class GadgetFile:
             else:
                 index[key], marker = self._match(f, pos, block, self._type_sets(block))
             pos = self._close(f, pos, marker, index[key].length, tag)
+        self._check_complete(index)
         return index
 
     # -- reading ----------------------------------------------------------------------------
