@@ -497,9 +497,9 @@ def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     for i, n in enumerate(per_file):
         if not n:
             continue
+        coords = snap.read_file(i, ptype, "Coordinates")   # the reader names its own bad values
         try:
-            remap.apply(snap.read_file(i, ptype, "Coordinates"), threads=threads,
-                        out=out[start:start + n])
+            remap.apply(coords, threads=threads, out=out[start:start + n])
         except InputError as err:
             index = int(err.where[len("positions["):-1])      # "positions[<i>]" in this file
             raise InputError(err.message, where=f"{snap.files[i]}: PartType{ptype}/Coordinates"

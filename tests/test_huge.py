@@ -183,8 +183,9 @@ def test_a_bad_particle_in_one_file_stops_every_rank(universe, tmp_path):
     res = huge(4, bad / "snap_000", "--scene", "demo", "--shape", SHAPE, "--out", out,
                "--tile-size", TILE, timeout=120)
     assert res.returncode != 0
-    assert "snap_000.3" in res.stderr and "positions[5]" in res.stderr, res.stderr
-    assert "stage remap" in res.stderr
+    # the reader checks Coordinates as it reads them (docs/formats.md, "Validation")
+    assert "snap_000.3" in res.stderr and "block POS[5]" in res.stderr, res.stderr
+    assert "stage read" in res.stderr
     assert res.stderr.count("error:") == 1          # reported once, by rank 0
     assert not out.exists() and not list(tmp_path.glob("*_files*")) and \
         not list(tmp_path.glob(".b_files*"))

@@ -80,7 +80,8 @@ def test_stage_refuses_bad_input_and_keeps_the_old_output(tmp_path, capsys):
     cases = [
         (["--matrix", "3,1,0;2,1,0;0,2,2"], "determinant"),
         (["--matrix", "3,1,0;2,1.5,0;0,2,1"], r"--matrix\[1\]\[1\]: matrix entries must be integers"),
-        (["--matrix", MATRIX], r"snap_001: PartType0/Coordinates\[123\].*: position is not finite"),
+        # the reader checks Coordinates as it reads them (docs/formats.md, "Validation")
+        (["--matrix", MATRIX], r"snap_001: block POS\[123\]: Coordinates of PartType0 must be finite"),
     ]
     for extra, message in cases:
         code = main(["remap", str(snap), "--needs", NEEDS, *extra, "--out", str(out)])
@@ -130,5 +131,5 @@ def test_stage_streams_a_multi_file_snapshot(tmp_path, capsys):
     assert main(["remap", str(tmp_path / "snap_005"), "--needs", "0:Coordinates", "--matrix", MATRIX,
                  "--out", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert re.search(r"snap_005\.2: PartType0/Coordinates\[1500\] \(particle 167 of this file\)", err), err
+    assert re.search(r"snap_005\.2: block POS\[167\]: Coordinates of PartType0 must be finite", err), err
     assert not bad.exists()

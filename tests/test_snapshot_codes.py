@@ -287,3 +287,14 @@ def test_structural_damage_is_an_input_error(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(InputError, match=r"t\.hdf5"):
         snapshot.open(path).read(0, "Coordinates")
+
+
+def test_a_box_far_smaller_than_its_particles_is_refused_fast(tmp_path):
+    """BoxSize 1e-300 in a header (a damaged file) is refused when the coordinates are read,
+    before any neighbour search could stall on it."""
+    path = write_swift(tmp_path / "s.hdf5")[0]
+    with h5py.File(path, "r+") as f:
+        f["Header"].attrs["BoxSize"] = np.array([1e-300] * 3)
+    snap = snapshot.open(path)
+    with pytest.raises(InputError, match=r"/PartType6/Coordinates\[0\]: .*far outside the periodic box"):
+        snap.read(6, "SmoothingLength")     # derived: the coordinates are read (and checked) first

@@ -150,7 +150,7 @@ def test_record_longer_than_4_gib(tmp_path):
     path = tmp_path / "huge"
     from pipeline.snapshot import gadget
     head = {"NumPart_Total": [0, n_dm, 0, 0, n_star, 0], "MassTable": [0, 1.0, 0, 0, 2.0, 0],
-            "Time": 1.0, "BoxSize": 1.0, "NumFilesPerSnapshot": 1}
+            "Time": 1.0, "BoxSize": 100.0, "NumFilesPerSnapshot": 1}
     counts = [0, n_dm, 0, 0, n_star, 0]
     stars = np.arange(15, dtype="<f4").reshape(5, 3)
     with open(path, "wb") as f:

@@ -343,16 +343,32 @@ class Snapshot:
             good = np.isfinite(flat).all(axis=1)
             if low is not None:
                 good &= ((flat >= low) if equal else (flat > low)).all(axis=1)
+        box = self.header["BoxSize"] if name == "Coordinates" and getattr(self, "periodic", False) and \
+            self.header["BoxSize_source"] == "header" else 0
+        if box and good.all():   # a file's periodic box holds its particles (GADGET wraps them into [0, L))
+            with np.errstate(invalid="ignore"):
+                inside = ((flat >= -box) & (flat <= 2 * box)).all(axis=1)
+            if not inside.all():
+                i = int(np.argmin(inside))
+                raise InputError(f"Coordinates of PartType{ptype} lie far outside the periodic box of side "
+                                 f"{box:g} (allowed: [-L, 2L]); is BoxSize wrong?",
+                                 where=f"{reader.path}: {self._place(reader, ptype, name)}[{start + i}]",
+                                 value=flat[i].tolist())
         if good.all():
             return arr
         i = int(np.argmin(good))
-        block = lookup(name)
-        place = (f"block {block.tag}" if getattr(reader, "format", "") != "hdf5" and block else
-                 f"/PartType{ptype}/{reader.stored_name(ptype, name) if hasattr(reader, 'stored_name') else name}")
         need = "finite" if low is None else f"finite and {'>=' if equal else '>'} {low:g}"
         raise InputError(f"{name} of PartType{ptype} must be {need}",
-                         where=f"{reader.path}: {place}[{start + i}]",
+                         where=f"{reader.path}: {self._place(reader, ptype, name)}[{start + i}]",
                          value=flat[i].tolist() if flat.shape[1] > 1 else float(flat[i, 0]))
+
+    @staticmethod
+    def _place(reader, ptype, name) -> str:
+        """A field's place in a file: GADGET block tag or HDF5 dataset path."""
+        block = lookup(name)
+        if getattr(reader, "format", "") != "hdf5" and block:
+            return f"block {block.tag}"
+        return f"/PartType{ptype}/{reader.stored_name(ptype, name) if hasattr(reader, 'stored_name') else name}"
 
     @_guarded
     def read(self, ptype: int, name: str) -> np.ndarray:

@@ -239,16 +239,12 @@ class GadgetFile:
         present = {k for k, e in index.items() if e.dtype is not None}
         last = max(index.values(), key=lambda e: e.offset).tag if index else "HEAD"
         ends = f"the file ends after block {last} at byte {self.size}"
-        missing = [tag for tag in ("POS", "MASS") if tag not in present and
-                   types_with_block(lookup(tag), self.counts, self.header["MassTable"])]
-        gas = self.counts[GAS] > 0
-        if self.format == "gadget1" and gas and "U" not in present:
-            missing.append("U")
+        missing, rho_only = incomplete(present, self.counts, self.header["MassTable"], self.format)
         if missing:
             raise InputError(f"{ends}, without {' '.join(missing)}: a GADGET file holds at least POS VEL ID "
                              "[MASS] [U] (initial conditions); truncated at a record boundary?",
                              where=f"{self.path}: block {missing[0]}")
-        if self.format == "gadget1" and gas and "RHO" in present and "HSML" not in present:
+        if rho_only:
             raise InputError(f"{ends}: RHO without HSML (a GADGET snapshot writes both); truncated at a "
                              "record boundary? (pass format1_blocks if this file's order differs)",
                              where=f"{self.path}: block HSML")
@@ -313,6 +309,17 @@ class GadgetFile:
         if not entry.dtype.isnative:
             out.byteswap(inplace=True)
         return out
+
+
+def incomplete(present, counts, mass_table, fmt) -> tuple[list[str], bool]:
+    """(blocks missing, RHO-without-HSML) of a file holding block tags ``present``: the rule of
+    where a GADGET file may end (GadgetFile._check_complete; the writer applies it too)."""
+    missing = [tag for tag in ("POS", "MASS") if tag not in present and
+               types_with_block(lookup(tag), counts, mass_table)]
+    gas = counts[GAS] > 0
+    if fmt == "gadget1" and gas and "U" not in present:
+        missing.append("U")
+    return missing, fmt == "gadget1" and gas and "RHO" in present and "HSML" not in present
 
 
 def _order(format1_blocks):
@@ -381,6 +388,10 @@ def write_file(path, particles: dict, header: dict, fmt: str, byteorder: str = "
             if counts[t] and (t, name) not in written:
                 raise InputError(f"{name} of type {t} has no GADGET block for that type",
                                  where=f"{path}: PartType{t}/{name}")
+    missing, rho_only = incomplete({block.tag for block, _ in records}, counts, mass_table, fmt)
+    if missing or rho_only:   # the reader would take such a file for a truncated one
+        raise InputError(f"a {fmt} file needs {' '.join(missing) or 'HSML beside RHO'} (docs/formats.md, "
+                         "'Truncated files')", where=f"{path}: block {(missing or ['HSML'])[0]}")
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         _write_record(f, byteorder, [header_record(header, counts, byteorder)], fmt == "gadget2", "HEAD")
         for block, arrays in records:
