@@ -264,15 +264,17 @@ def test_readers_survive_mutants(tmp_path, request):
     t0 = time.perf_counter()
     results, failure = run_worker(mutants, tmp_path / "listing.txt")
     elapsed = time.perf_counter() - t0
-    figures = {}
+    figures, by_kind = {}, {}
     for i, (category, kind, _) in enumerate(mutants):
         outcome = results.get(i, {}).get("outcome", "not run")
         figures.setdefault(category, Counter())[outcome] += 1
-    slowest = max(results.values(), key=lambda r: r["seconds"], default={"seconds": 0})
+        by_kind.setdefault(kind, Counter())[outcome] += 1
+    slowest = max(results.values(), key=lambda r: r["seconds"], default={"seconds": 0, "i": 0})
     report = {"seed": SEED, "tries": len(mutants), "seconds": round(elapsed, 1),
               "slowest_read_s": slowest["seconds"],
+              "slowest": list(mutants[slowest.get("i", 0)][:2]) if results else None,
               "categories": {c: dict(v) for c, v in figures.items()},
-              "mutations": dict(Counter(kind for _, kind, _ in mutants))}
+              "mutations": {k: dict(v) for k, v in by_kind.items()}}
     print(json.dumps(report, indent=1))
     if os.environ.get("GAEPSI_FUZZ_REPORT"):
         Path(os.environ["GAEPSI_FUZZ_REPORT"]).write_text(json.dumps(report, indent=1) + "\n")
