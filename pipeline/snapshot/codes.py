@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kernel import NAMES as KERNELS  # noqa: F401 - the stages' kernel names, defined once
+
 CODES = ("gadget", "swift", "arepo", "gizmo")
 
 # Stored name -> pipeline name, for every code (a name already in the vocabulary maps to itself).
@@ -35,8 +37,7 @@ ALIASES = {
     "GFM_Metallicity": "Metallicity", "GFM_StellarFormationTime": "StellarFormationTime",
 }
 
-# Pipeline kernel names (docs/conventions.md; the C core's kernel table) and SWIFT's names.
-KERNELS = ("cubic", "quartic", "quintic", "wendland2", "wendland4", "wendland6")
+# Pipeline kernel names: KERNELS = pipeline.kernel.NAMES (the C core's kernel table); SWIFT's names.
 SWIFT_KERNELS = {   # "Kernel function" attribute of /HydroScheme -> (name, γ = H/h in 3D)
     "cubic spline (m4)": ("cubic", 1.825742),
     "quartic spline (m5)": ("quartic", 2.018932),
