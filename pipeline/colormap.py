@@ -30,7 +30,7 @@ from .colortable import TABLE_SIZE, table  # noqa: F401  (colormap.table stays p
 from .errors import InputError
 from .scene import DENSITY
 
-PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot")  # maps -> layers file
+PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot", "skipped_layers")  # maps -> layers file
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,10 +328,11 @@ def read_limits(path) -> dict:
 def _envelope(all_limits: list[dict]) -> dict:
     """Several snapshots' limits -> one set covering all (min of minima, max of maxima)."""
     out = {}
-    for name in all_limits[0]:
+    for name in dict.fromkeys(n for lim in all_limits for n in lim):  # optional layers may lack
         merged = {}
         for key, pick in (("vmin", min), ("vmax", max), ("mmin", min), ("mmax", max)):
-            vals = [lim[name][key] for lim in all_limits if lim[name][key] is not None]
+            vals = [lim[name][key] for lim in all_limits
+                    if name in lim and lim[name][key] is not None]
             merged[key] = pick(vals) if vals else None
         out[name] = merged
     return out
@@ -351,15 +352,16 @@ def run_limits(args) -> int:
     """Each sph layer's limits, by its own rule, on the reference maps (several maps: the
     envelope, min of minima and max of maxima), read stripe by stripe."""
     from .atomic import write_text
-    from .scene import load
+    from .scene import load, skipped_layers
     scene = load(args.scene)
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer to take limits of", where=str(args.scene))
     per_file = []
     for path in args.maps:
-        maps = RasterMaps(path, scene)
+        served = scene.without(skipped_layers(path))      # optional layers its snapshot lacks
+        maps = RasterMaps(path, served)
         try:
-            per_file.append(stream_limits(maps, scene.sph_layers))
+            per_file.append(stream_limits(maps, served.sph_layers))
         finally:
             maps.close()
     write_text(args.out, json.dumps(_envelope(per_file), indent=2) + "\n")
@@ -448,8 +450,8 @@ def run_colormap(args) -> int:
     """Limits (a first pass over the maps, only for layers that compute their own), then each
     stripe of the maps shaded into the uint16 layers: memory is a few stripes, whatever the
     frame's size."""
-    from .scene import load
-    scene = load(args.scene)
+    from .scene import load, skipped_layers
+    scene = load(args.scene).without(skipped_layers(args.maps))   # optional layers it lacks
     if not scene.sph_layers:
         raise InputError("the scene has no sph layer to colour-map", where=str(args.scene))
     reference = read_limits(args.limits) if args.limits else None

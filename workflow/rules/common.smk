@@ -51,6 +51,7 @@ NAMES = PLAN.names
 BOX = PLAN.box
 MATRIX = PLAN.matrix
 MATRIX_TEXT = PLAN.matrix_text
+REGION, REGION_ARGS = PLAN.region, PLAN.region_args  # config region (docs/remap.md)
 HEIGHT, WIDTH = PLAN.height, PLAN.width
 SHAPE = PLAN.shape
 REFERENCE = PLAN.reference  # the snapshot the reference-normalised layers' limits come from
