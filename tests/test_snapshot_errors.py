@@ -76,6 +76,25 @@ def test_cut_at_a_record_boundary_is_refused_unless_the_format_allows_it(tmp_pat
             read_all(path)
 
 
+@pytest.mark.parametrize("fmt", ["gadget1", "gadget2"])
+def test_a_written_file_cut_where_its_format_allows_an_end_is_still_refused(tmp_path, fmt):
+    """The writer stamps each file's size into the header's unused fill: ``truncate -s`` of a
+    written snapshot just after MASS (format 2 could end there: HSML would then be derived) is
+    refused, naming what the writer recorded."""
+    p = parts()
+    p[0]["Density"], p[0]["SmoothingLength"] = np.ones(40), np.ones(40)
+    path = snapshot.write(tmp_path / "s", p, HEADER, format=fmt)[0]
+    assert path.stat().st_size == int.from_bytes(path.read_bytes()[GadgetFile(path).data_start - 4 - 48:][:8],
+                                                 "little")
+    index = GadgetFile(path).index()
+    cut = index["HSML"].offset - 4 - (16 if fmt == "gadget2" else 0)     # just before HSML
+    path.write_bytes(path.read_bytes()[:cut])
+    message = (r"block HSML: the file ends after block RHO.*RHO without HSML" if fmt == "gadget1" else
+               rf"header fill: the file ends after block RHO at byte {cut}, but its writer .* recorded")
+    with pytest.raises(InputError, match=message):
+        snapshot.open(path).read(0, "SmoothingLength")
+
+
 def test_rho_without_hsml_is_a_truncated_format1_snapshot(tmp_path):
     """``head -c`` just before HSML: the stored HSML went missing, so none is derived in its place."""
     p = parts()
@@ -204,6 +223,7 @@ def test_format1_empty_records_are_skipped(tmp_path):
     ids = GadgetFile(path).index()["ID"]
     end = ids.offset + ids.length + 4
     raw = path.read_bytes()
+    raw = raw[:204] + bytes(56) + raw[260:]     # another writer's file: no size stamp in the fill
     path.write_bytes(raw[:end] + bytes(8) + raw[end:])
     snap = snapshot.open(path)
     assert np.array_equal(snap.read(0, "InternalEnergy"), parts()[0]["InternalEnergy"].astype(np.float32))

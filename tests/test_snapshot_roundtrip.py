@@ -207,6 +207,8 @@ def test_inspect_multi_file_and_unknown_blocks(tmp_path, capsys):
     with open(names[1], "ab") as f:       # a block this package does not know (e.g. a code's extra)
         f.write(np.array([8], "<u4").tobytes() + b"XTRA" + np.array([24], "<u4").tobytes()
                 + np.array([8, 16], "<u4").tobytes() + bytes(16) + np.array([16], "<u4").tobytes())
+    raw = names[1].read_bytes()                 # as another writer would: no size stamp in the fill
+    names[1].write_bytes(raw[:220] + bytes(56) + raw[276:])
     assert main(["inspect", str(tmp_path / "s")]) == 0
     out = capsys.readouterr().out
     assert "(+1 files)" in out and "gadget2 little-endian" in out and "NumFiles    2" in out

@@ -42,6 +42,10 @@ _SCALARS = {"time": "Time", "redshift": "Redshift", "BoxSize": "BoxSize", "Omega
             "flag_stellarage": "Flag_StellarAge", "flag_metals": "Flag_Metals",
             "flag_entropy_instead_u": "Flag_Entropy_ICs", "flag_doubleprecision": "Flag_DoublePrecision"}
 _MOD = 1 << 32
+# pipeline.snapshot.write records the file's size in the header's unused fill bytes (GADGET
+# ignores them): this stamp, then the size as uint64 in the header's byte order. A stamped file of
+# another size was cut (or grown) after writing: refused even where its format lets a file end.
+_STAMP = b"gaepsi\0\0"
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,13 @@ class GadgetFile:
             raise InputError(f"{ends}: RHO without HSML (a GADGET snapshot writes both); truncated at a "
                              "record boundary? (pass format1_blocks if this file's order differs)",
                              where=f"{self.path}: block HSML")
+        fill = bytes(self.raw["fill"])
+        if fill.startswith(_STAMP):
+            recorded = int.from_bytes(fill[8:16], "little" if self.byteorder == "<" else "big")
+            if recorded != self.size:
+                raise InputError(f"{ends}, but its writer (pipeline.snapshot.write) recorded {recorded} bytes: "
+                                 "truncated at a record boundary (or grown) after writing",
+                                 where=f"{self.path}: header fill")
 
     def _walk_format2(self, f) -> dict[str, Entry]:
         index, pos = {}, self.data_start
@@ -337,9 +348,13 @@ def _order(format1_blocks):
 
 
 # -- writing ----------------------------------------------------------------------------------
-def header_record(header: dict, counts, byteorder: str) -> bytes:
-    """The 256-byte GADGET header for one file (``header`` in HDF5-convention keys)."""
+def header_record(header: dict, counts, byteorder: str, file_size: int | None = None) -> bytes:
+    """The 256-byte GADGET header for one file (``header`` in HDF5-convention keys);
+    ``file_size``: stamped into the fill bytes (``_STAMP``) for the reader to check."""
     rec = np.zeros((), _HEADER.newbyteorder(byteorder))
+    if file_size is not None:
+        order = "little" if byteorder == "<" else "big"
+        rec["fill"] = (_STAMP + int(file_size).to_bytes(8, order)).ljust(56, b"\0")
     total = [int(x) for x in header["NumPart_Total"]]
     rec["npart"] = counts
     rec["mass"] = header.get("MassTable", [0.0] * NTYPES)
@@ -392,8 +407,10 @@ def write_file(path, particles: dict, header: dict, fmt: str, byteorder: str = "
     if missing or rho_only:   # the reader would take such a file for a truncated one
         raise InputError(f"a {fmt} file needs {' '.join(missing) or 'HSML beside RHO'} (docs/formats.md, "
                          "'Truncated files')", where=f"{path}: block {(missing or ['HSML'])[0]}")
+    named = 16 if fmt == "gadget2" else 0   # a format-2 name record: marker, 4 chars, int32, marker
+    size = named + 8 + HEADER_BYTES + sum(named + 8 + sum(a.nbytes for a in arrays) for _, arrays in records)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        _write_record(f, byteorder, [header_record(header, counts, byteorder)], fmt == "gadget2", "HEAD")
+        _write_record(f, byteorder, [header_record(header, counts, byteorder, size)], fmt == "gadget2", "HEAD")
         for block, arrays in records:
             _write_record(f, byteorder, arrays, fmt == "gadget2", block.tag)
 
