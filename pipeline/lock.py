@@ -1,0 +1,82 @@
+"""The output-folder lock: one workflow run per output folder, whatever its working directory.
+
+Snakemake's own lock lives in the working directory's ``.snakemake/``, so two runs started from
+different directories with the same ``output`` both run and write the same frames. This lock lives
+in the output folder itself: ``OUTPUT/.pipeline.lock``, an ``flock`` held by the Snakemake process
+for as long as it runs (the Snakefile's ``onstart`` takes it; docs/reliability.md, "Workflow").
+
+* The second run stops at once with an InputError naming the folder and the holder (pid, host,
+  working directory, start time, read from the lock file).
+* The kernel drops an flock when its holder dies, however it dies, so a lock left by a dead
+  process is simply taken over (its file is rewritten with the new holder).
+* The descriptor is not inherited by jobs (close-on-exec): a stage that outlives Snakemake does
+  not keep the folder locked.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from .errors import InputError
+
+LOCK_NAME = ".pipeline.lock"
+_held: dict[str, int] = {}          # resolved folder -> descriptor held by this process
+
+
+def _holder(path: Path) -> str:
+    try:
+        info = json.loads(path.read_text())
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info["started"]))
+        return f"pid {info['pid']} on {info['host']} (working directory {info['cwd']}, started {started})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process (its lock file names no holder)"
+
+
+def acquire(folder) -> Path:
+    """Lock ``folder`` (created if missing) for this process; returns the lock file's path.
+    Re-entrant within one process. Raises InputError if another live process holds it."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the output folder: {err.strerror}", where=str(folder)) from None
+    key = os.path.realpath(folder)
+    path = Path(key) / LOCK_NAME
+    if key in _held:
+        return path
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise InputError(f"cannot create the lock file: {err.strerror}", where=str(path)) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        os.close(fd)
+        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise InputError(f"the output folder is in use by another run: {_holder(path)}; wait for it "
+                             f"to finish or choose another output", where=str(folder)) from None
+        raise InputError(f"cannot lock the output folder: {err.strerror}", where=str(folder)) from None
+    info = {"pid": os.getpid(), "host": socket.gethostname(), "cwd": os.getcwd(), "started": time.time()}
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+    _held[key] = fd
+    return path
+
+
+def release(folder) -> None:
+    """Give the lock up early (it also goes when the process ends)."""
+    fd = _held.pop(os.path.realpath(folder), None)
+    if fd is not None:
+        os.close(fd)
+
+
+def hold_for_workflow(workflow, folder) -> None:
+    """The Snakefile's onstart hook: lock ``folder`` in the main Snakemake process of a real run
+    (not in a dry run, and not in the Snakemake processes that run jobs)."""
+    if getattr(workflow, "is_main_process", True) and not getattr(workflow, "dryrun", False):
+        acquire(folder)
