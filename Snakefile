@@ -20,7 +20,17 @@ if not workflow.overwrite_configfiles:
 
 
 
+from pipeline.configcheck import check as check_config
+
+check_config(config)  # bounded, finite numbers, string keys: what the schema cannot say
 validate(config, "config/schema/config.schema.yaml")
+
+
+onstart:
+    # One run per output folder, from any working directory (pipeline/lock.py).
+    from pipeline.lock import hold_for_workflow
+
+    hold_for_workflow(workflow, config["output"])
 
 
 include: "workflow/rules/common.smk"

@@ -11,7 +11,10 @@ and is listed in ``COMMANDS`` below (module imported only when its command runs)
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
+import os
+import signal
 import sys
 
 from .errors import InputError
@@ -42,7 +45,32 @@ def _module_for(command: str):
     return add, run
 
 
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when its parent dies (Linux PR_SET_PDEATHSIG).
+
+    A workflow job is ``bash -c '... pipeline STAGE ...'`` under Snakemake (or under a Slurm job
+    step); if that wrapper is killed, Snakemake records the job as failed, and the stage must not
+    go on to write its output afterwards (docs/reliability.md, "Workflow"). Outputs are written
+    atomically (pipeline/atomic.py), so a stage killed here leaves no output that looks done.
+    A no-op where prctl does not exist."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):
+        return
+    parent = os.getppid()
+    if prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        return
+    if os.getppid() != parent:             # the parent died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:                       # the command itself (not a call from Python code)
+        die_with_parent()
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

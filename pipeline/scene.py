@@ -248,21 +248,31 @@ def _schema_error(err, path) -> InputError:
 def load(path) -> Scene:
     """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
     (``massiveblack``), looked up in config/scenes/."""
+    from .configcheck import check_text
     path = Path(path)
     if not path.exists() and not path.suffix and (SCENES / f"{path}.yaml").exists():
         path = SCENES / f"{path}.yaml"
     try:
-        doc = yaml.load(path.read_text(), Loader=_Loader)
+        text = path.read_text(encoding="utf-8")
+        check_text(text, str(path))
+        doc = yaml.load(text, Loader=_Loader)
     except FileNotFoundError:
         raise InputError("no such scene file", where=str(path)) from None
-    except yaml.YAMLError as err:
-        raise InputError(f"not valid YAML: {err}", where=str(path)) from None
+    except IsADirectoryError:
+        raise InputError("a folder, not a scene file", where=str(path)) from None
+    except UnicodeDecodeError as err:
+        raise InputError(f"not UTF-8 text (byte {err.start})", where=str(path)) from None
+    except (yaml.YAMLError, ValueError, RecursionError) as err:   # ValueError: an int of > 4300 digits
+        raise InputError(f"not valid YAML: {err}"[:500], where=str(path)) from None
     return from_dict(doc, where=str(path))
 
 
 def from_dict(doc, where: str = "scene") -> Scene:
     """Validate a scene given as a dict (the parsed YAML) -> ``Scene``."""
     import jsonschema
+
+    from .configcheck import check
+    check(doc, where)                      # bounded, string keys, finite numbers (before the schema)
     validator = jsonschema.Draft202012Validator(_schema())
     errors = sorted(validator.iter_errors(doc), key=lambda e: (len(e.absolute_path), e.path))
     if errors:

@@ -209,3 +209,51 @@ def test_time_machine_pans_and_zooms_smoothly(browser, site):
     state = wait_settled(page)
     assert set(state["visible"]) == expected_tiles(state, site["r"])[1]
     page.close()
+
+
+def test_time_machine_from_another_origin(browser, site, tmp_path):
+    """The viewer served from one loopback port opens the Time Machine served from another
+    (cross-origin: tm.json, r.json and the videos over CORS), plays it and draws the right pixels
+    into an untainted canvas; without CORS headers the same page cannot open it."""
+    viewer_dir = tmp_path / "viewer_site"
+    viewer_dir.mkdir()
+    shutil.copy(site["dir"] / "index.html", viewer_dir / "index.html")
+    shutil.copytree(site["dir"] / "viewer", viewer_dir / "viewer")
+    viewer = serve_in_thread(viewer_dir)
+    no_cors = serve_in_thread(site["dir"], cors=False)
+    try:
+        page = browser.new_page(viewport={"width": 256, "height": 192})
+        errors, answers = [], []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("response", answers.append)
+        page.goto(f"http://127.0.0.1:{viewer.server_port}/index.html?tm={site['url']}")
+        page.wait_for_function("window.timeMachine && (timeMachine.ready || timeMachine.error)", timeout=10000)
+        state = wait_settled(page)
+        assert state["error"] is None and not errors
+        cross = [(r.url, r.request.all_headers().get("origin"), r.all_headers().get("access-control-allow-origin"))
+                 for r in answers if r.url.startswith(site["url"])]
+        names = {u.rsplit("/", 1)[1] for u, _, _ in cross}
+        assert {"tm.json", "r.json"} <= names and any(n.endswith(".mp4") for n in names)
+        bad = [(u, o, a) for u, o, a in cross
+               if o != f"http://127.0.0.1:{viewer.server_port}" or a != "*"]
+        assert not bad, bad[:5]
+        page.evaluate("timeMachine.play()")
+        first = page.evaluate("timeMachine.state().shown")
+        page.wait_for_function(f"timeMachine.state().shown >= {first + 3}", timeout=10000)
+        page.evaluate("timeMachine.pause()")
+        page.wait_for_function("timeMachine.state().pending === null", timeout=10000)
+        state = wait_settled(page)
+        img = canvas_pixels(page, ".tm-canvas")                    # throws if the canvas were tainted
+        pyr = DeepZoom(site["dir"].parent / "frames" / f"snap_{state['shown']:03d}.dzi")
+        assert psnr(img, pyr.read_region(pyr.max_level - 1, 0, 256, 0, 192)) > 28
+        page.close()
+
+        page = browser.new_page(viewport={"width": 256, "height": 192})
+        page.goto(f"http://127.0.0.1:{viewer.server_port}/index.html?tm=http://127.0.0.1:{no_cors.server_port}")
+        page.wait_for_function("window.timeMachine && (timeMachine.ready || timeMachine.error)", timeout=10000)
+        assert page.evaluate("timeMachine.error") and page.is_visible(".tm-error")
+        page.close()
+    finally:
+        for srv in (viewer, no_cors):
+            srv.shutdown()
+            srv.server_close()

@@ -109,6 +109,7 @@ class TimeMachineViewer {
     tile.buffer.width = this.vw; tile.buffer.height = this.vh;
     const v = tile.video;
     v.muted = true; v.playsInline = true; v.preload = "auto"; v.disableRemotePlayback = true;
+    v.crossOrigin = "anonymous";   // a Time Machine on another origin (CORS) still draws untainted
     v.addEventListener("loadeddata", () => { tile.loaded = true; this._seekTile(tile, this.pending ?? this.shown); });
     v.addEventListener("seeked", () => this._onSeeked(tile));
     v.addEventListener("error", () => { tile.failed = true; this.dirty = true; });
