@@ -31,6 +31,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .frame import parse_shape
 
 
 @dataclass(frozen=True)
@@ -183,38 +184,29 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "exact": int(bool(acc.exact))})
+        "exact": int(bool(acc.exact)), "kernel": 0})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
                         or [ffi.NULL])
-    count = ffi.new("int64_t *")
-    code = lib.gaepsi_rasterize(
-        n, _core.ptr(xs, "double *"), _core.ptr(ys, "double *"), _core.ptr(hs, "double *"),
-        _core.ptr(ms, "double *"), len(field_arrays), ffi.cast("const double *const *", field_ptrs),
-        nx, ny, xmin, ymin, dx, dy, j0, j1, params, threads, _core.ptr(mass, "double *"),
-        mean_ptrs, count)
+    particles = ffi.new("gaepsi_particles *", {
+        "n": n, "x": _core.ptr(xs, "double *"), "y": _core.ptr(ys, "double *"),
+        "h": _core.ptr(hs, "double *"), "m": _core.ptr(ms, "double *"),
+        "nfields": len(field_arrays), "fields": ffi.cast("const double *const *", field_ptrs)})
+    plane = ffi.new("gaepsi_plane *", {"nx": nx, "ny": ny, "xmin": xmin, "ymin": ymin, "dx": dx,
+                                       "dy": dy, "j0": j0, "j1": j1})
+    maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
+    code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
     if code == _core.EINPUT:              # the core's prepass found a bad particle: name it
         _check_particles(xs, ys, hs, ms)
         raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
     _core.check(code, "gaepsi_rasterize")
     if stats is not None:
-        stats["contributions"] = int(count[0])
+        stats["contributions"] = int(maps.contributions)
     return mass, means
 
 
 # ------------------------------------------------------------------------------------ stage CLI
-def parse_shape(text: str) -> tuple[int, int]:
-    """'NYxNX' -> (ny, nx)."""
-    try:
-        ny, nx = (int(v) for v in str(text).lower().split("x"))
-    except ValueError:
-        raise InputError("shape must be NYxNX, e.g. 1080x1920", where="--shape", value=text) from None
-    if ny <= 0 or nx <= 0:
-        raise InputError("shape must be positive", where="--shape", value=text)
-    return ny, nx
-
-
 def parse_fields(text: str) -> dict[int, list[str]]:
     """'PartType0:Temperature,PartType0:Metallicity,PartType4' -> {0: [...], 4: []}."""
     out: dict[int, list[str]] = {}
@@ -236,9 +228,9 @@ def _load(directory: Path, ptype: int, name: str):
 
 
 def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None):
+                         threads=None, rows=None):
     """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md)."""
+    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -252,6 +244,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     for ptype, names in sorted(quantities.items()):
         if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
             ny, nx = shape
+            ny = ny if rows is None else rows[1] - rows[0]
             channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
             for name in names:
                 channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
@@ -264,7 +257,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads)
+                                accuracy=accuracy, threads=threads, rows=rows)
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]
@@ -287,8 +280,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
+BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each particle's set-up)
+
+
 def run(args) -> int:
-    from .images import write_maps
+    """The maps band by band (``rasterize(rows=...)``, bit-identical to a whole-frame render)
+    into one streamed file (pipeline.images.MapWriter): memory is one band, whatever the frame."""
+    from .images import MapWriter
     if (args.scene is None) == (args.fields is None):
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:
@@ -296,9 +294,24 @@ def run(args) -> int:
         quantities = scene_mod.load(args.scene).raster_quantities()
     else:
         quantities = parse_fields(args.fields)
-    channels, attributes = raster_particles_dir(args.particles, quantities, parse_shape(args.shape),
-                                                args.accuracy, args.threads)
-    if not channels:
+    shape = parse_shape(args.shape)
+    if not quantities:
         raise InputError("the scene has no sph layer: nothing to rasterise", where="--scene")
-    write_maps(args.out, channels, attributes)
+    ny, nx = shape
+    nch = sum(1 + len(f) for f in quantities.values())
+    band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
+    out = None
+    try:
+        for j0 in range(0, ny, band):
+            channels, attributes = raster_particles_dir(args.particles, quantities, shape,
+                                                        args.accuracy, args.threads,
+                                                        rows=(j0, min(ny, j0 + band)))
+            if out is None:
+                out = MapWriter(args.out, list(channels), shape, attributes)
+            out.write_rows(j0, channels)
+    except BaseException:
+        if out is not None:
+            out.abort()
+        raise
+    out.close()
     return 0
