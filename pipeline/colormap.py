@@ -28,6 +28,7 @@ import numpy as np
 from . import _core
 from .colortable import TABLE_SIZE, table  # noqa: F401  (colormap.table stays public)
 from .errors import InputError
+from .progress import Progress
 from .scene import DENSITY
 
 PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot")  # maps -> layers file
@@ -462,8 +463,11 @@ def run_colormap(args) -> int:
         attrs = {k: v for k, v in geometry["attributes"].items() if k in PASSED_ATTRIBUTES}
         writer = LayerWriter(args.out, [layer.name for layer in scene.sph_layers],
                              geometry["shape"], attrs, limits)
+        ny, nx = geometry["shape"]
+        progress = Progress(f"colormap {args.out}", ny * nx, "px")
         try:
-            for j0, _, mass, means in maps.stripes():
+            for j0, j1, mass, means in maps.stripes():
+                progress.update((j1 - j0) * nx)
                 for layer in scene.sph_layers:
                     writer.write(layer.name, j0, shade(
                         layer, mass[layer.species], means[layer.species], limits[layer.name],
@@ -473,6 +477,7 @@ def run_colormap(args) -> int:
             writer.abort()
             raise
         writer.close()
+        progress.done()
     finally:
         maps.close()
     return 0

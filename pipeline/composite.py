@@ -16,6 +16,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .progress import Progress
 
 
 def over(rgb: np.ndarray, rgba: np.ndarray, threads: int | None = None) -> np.ndarray:
@@ -179,9 +180,11 @@ def run(args) -> int:
     extent = [float(e) for e in _attr(meta["attributes"], "extent", args.layers)]
     rows = max(1, STRIPE_BYTES // (nx * (12 + 8 * len(scene.sph_layers) + 4)))
     out = FrameWriter(args.out, ny, nx, 3, bits=args.bits, threads=args.threads)
+    progress = Progress(f"composite {args.out}", ny * nx, "px")
     try:
         for j0 in range(0, ny, rows):
             j1 = min(ny, j0 + rows)
+            progress.update((j1 - j0) * nx)
             sph = {layer.name: planes[layer.name][j0:j1] for layer in scene.sph_layers}
             out.write_rows(frame(scene, sph, particles, extent, (ny, nx), rows=(j0, j1),
                                  threads=args.threads))
@@ -189,4 +192,5 @@ def run(args) -> int:
         out.abort()
         raise
     out.close()
+    progress.done()
     return 0

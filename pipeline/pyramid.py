@@ -34,6 +34,7 @@ import numpy as np
 from .atomic import write_text
 from .errors import InputError
 from .images import encode, image_size, iter_stripes, read_image
+from .progress import Progress
 
 DZI_NS = "http://schemas.microsoft.com/deepzoom/2008"
 FORMATS = ("png", "jpg")
@@ -406,9 +407,12 @@ def build(frame, dzi_path, tile_size: int = 254, overlap: int = 1, format: str =
         raise InputError(f"a frame has 1, 3 or 4 channels, not {channels}", where=str(frame))
     if stripe < 1:
         raise InputError("--stripe must be >= 1", where="--stripe", value=stripe)
+    progress = Progress(f"pyramid {dzi_path}", width * height, "px")
     with DeepZoomWriter(dzi_path, width, height, tile_size, overlap, format, quality, threads) as dz:
         for rows in iter_stripes(frame, stripe):
             dz.write_rows(to_uint8(rows))
+            progress.update(len(rows) * width)
+    progress.done()
     return dz
 
 

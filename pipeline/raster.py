@@ -32,6 +32,7 @@ import numpy as np
 from . import _core
 from .errors import InputError
 from .frame import parse_shape
+from .progress import Progress
 
 
 @dataclass(frozen=True)
@@ -301,6 +302,7 @@ def run(args) -> int:
     nch = sum(1 + len(f) for f in quantities.values())
     band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
     out = None
+    progress = Progress(f"raster {args.out}", ny * nx, "px")
     try:
         for j0 in range(0, ny, band):
             channels, attributes = raster_particles_dir(args.particles, quantities, shape,
@@ -309,9 +311,11 @@ def run(args) -> int:
             if out is None:
                 out = MapWriter(args.out, list(channels), shape, attributes)
             out.write_rows(j0, channels)
+            progress.update((min(ny, j0 + band) - j0) * nx)
     except BaseException:
         if out is not None:
             out.abort()
         raise
     out.close()
+    progress.done()
     return 0

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..progress import Progress
 from ..pyramid import LevelStream, TileQueue, level_size, max_level
 
 
@@ -223,8 +224,10 @@ class Stripe:
             stages.add(stage, now - clock[0])
             clock[0] = now
 
+        progress = Progress(f"huge stripe rows {s}-{e}", e - s, "rows", bar=True)
         try:
             for rows in self.chunks(s, a) + self.chunks(a, b) + self.chunks(b, e):
+                progress.update(rows[1] - rows[0])
                 maps = cache.pop(rows, None) or self.raster(rows, stages)
                 clock[0] = time.perf_counter()
                 rgb = colour_rows(self.scene, maps, limits, self.frame.geometry,
