@@ -119,20 +119,30 @@ def resolve_matrix(remap: dict):
                          value=remap[key]) from None
 
 
+MAX_FRAME_SIDE = 2 ** 22   # px per side (a 4-Mpx-wide frame is 17 Tpx); beyond it the plan itself blows up
+
+
 def frame_shape(resolution: dict, matrix, box) -> tuple[int, int]:
     """(height, width) of every frame, from config['resolution'] and the cuboid's sides."""
     from .remap import Remap
     if "shape" in resolution:
-        return tuple(resolution["shape"])
-    if "width" in resolution:
+        shape = tuple(resolution["shape"])
+    elif "width" in resolution:
         l1, l2, _ = Remap(matrix, 1.0).sides
-        return max(1, round(resolution["width"] * l2 / l1)), resolution["width"]
-    if box is None:
-        raise InputError("a pixel size needs the box size: give plan.header.BoxSize",
-                         where="config: resolution.pixel_size")
-    l1, l2, _ = Remap(matrix, box).sides
-    size = resolution["pixel_size"]
-    return max(1, math.ceil(l2 / size)), max(1, math.ceil(l1 / size))
+        shape = resolution["width"] * l2 / l1, resolution["width"]
+    else:
+        if box is None:
+            raise InputError("a pixel size needs the box size: give plan.header.BoxSize",
+                             where="config: resolution.pixel_size")
+        l1, l2, _ = Remap(matrix, box).sides
+        size = resolution["pixel_size"]
+        shape = l2 / size, l1 / size
+    if not max(shape) <= MAX_FRAME_SIDE:         # (also NaN and inf, before any int())
+        raise InputError(f"a frame of {shape[0]:.4g} x {shape[1]:.4g} px: more than {MAX_FRAME_SIDE} px "
+                         "per side", where=f"config: resolution ({resolution})")
+    if "width" in resolution:
+        return max(1, round(shape[0])), shape[1]
+    return tuple(max(1, math.ceil(s)) for s in shape) if "pixel_size" in resolution else shape
 
 
 def reference_snapshot(scene, scene_path, names: list):
@@ -222,8 +232,12 @@ class Plan:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""
         from .video import Layout, dataset_id
         tm = self.tm
-        lay = Layout(width=self.width, height=self.height, video_width=tm["video_width"],
-                     video_height=tm["video_height"], tile_stride=tm["tile_stride"])
+        try:
+            lay = Layout(width=self.width, height=self.height, video_width=tm["video_width"],
+                         video_height=tm["video_height"], tile_stride=tm["tile_stride"])
+        except InputError as err:                # name the config keys, not the CLI flags
+            raise InputError(err.message, where="config: timemachine.video_width, video_height, tile_stride",
+                             value=f"{tm['video_width']}x{tm['video_height']}, stride {tm['tile_stride']}") from None
         self.video_rows = [(level, row) for level in range(lay.nlevels)
                            for row in range(lay.level_info[level]["rows"])]
         self.dataset = dataset_id(tm["video_width"], tm["video_height"], tm["fps"], tm["crf"])

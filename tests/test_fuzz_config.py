@@ -285,6 +285,9 @@ WORKFLOW_CASES = [
     ({"synthetic": {"n": 16, "snapshots": 3, "box": float("inf")}}, "synthetic.box"),
     ({"timemachine": {"fps": float("nan")}}, "timemachine.fps"),
     ({"box": -float("inf")}, "config: box"),
+    ({"timemachine": {"video_width": 100, "video_height": 64, "tile_stride": 3}}, "tile_stride"),
+    ({"resolution": {"pixel_size": 1e-300}}, "config: resolution"),     # replaces the width
+    ({"resolution": {"width": 10 ** 12}}, "config: resolution"),
     ({"threads": 2 ** 70}, "config: threads"),
 ]
 
