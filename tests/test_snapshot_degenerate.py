@@ -9,6 +9,7 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.snapshot import derived
+from test_snapshot_derived import brute_neighbour_number as neighbour_number
 
 FAST = 5.0   # s of wall time for a few thousand particles (each case took 30 s before)
 
@@ -17,16 +18,6 @@ def lattice(side, per_point, box=1.0):
     g = (np.arange(side) + 0.25) * box / side
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     return np.repeat(pts, per_point, axis=0)
-
-
-def neighbour_number(x, m, h, i, box):
-    """(4π/3) h_i³ ρ_i / m_i by direct summation (minimum image), docs/conventions.md's kernel."""
-    d = x[i, None, :] - x[None, :, :]
-    if box:
-        d -= box * np.round(d / box)
-    q = np.sqrt((d ** 2).sum(-1)) / h[i, None]
-    w = np.where(q <= 0.5, 1 - 6 * q ** 2 + 6 * q ** 3, 2 * np.clip(1 - q, 0, None) ** 3)
-    return 32 / 3 * (m[None, :] * w).sum(1) / m[i]
 
 
 def timed(fn, *args, **kw):
