@@ -75,6 +75,7 @@ class SphLayer:
     limits: Limits = dc_field(default_factory=Limits)
     intensity: Intensity = dc_field(default_factory=Intensity)
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "sph"
 
     @property
@@ -91,6 +92,7 @@ class PointsLayer:
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     size: float = 1.0
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "points"
 
     @property
@@ -116,6 +118,7 @@ class CirclesLayer:
     rmin: float = 2.0
     rmax: float = 256.0
     opacity: float = 1.0
+    optional: bool = False
     kind: str = "circles"
 
     @property
@@ -159,6 +162,33 @@ class Scene:
         """The sph layers whose limits come from a reference snapshot (``limits.reference``)."""
         return [layer for layer in self.sph_layers if layer.limits.reference]
 
+    def missing(self, layer, have) -> list[str]:
+        """The fields ``layer`` needs that ``have`` (a set of field names of its species) lacks."""
+        return [name for name in layer.needs if name not in have]
+
+    def without(self, names) -> "Scene":
+        """This scene without the layers named in ``names``."""
+        names = set(names or ())
+        return Scene(name=self.name, layers=tuple(l for l in self.layers if l.name not in names),
+                     description=self.description, path=self.path)
+
+    def served(self, snapshot, where: str | None = None) -> "Scene":
+        """This scene without its optional layers (``optional: true``) that need a field the
+        snapshot neither stores nor derives; one line on stderr names each layer skipped and
+        the missing field. Required layers are left to ``check``, which refuses them."""
+        where = where or str(getattr(snapshot, "path", "snapshot"))
+        skipped = []
+        for layer in self.layers:
+            if not layer.optional or _count(snapshot, layer.species) == 0:
+                continue
+            lacking = self.missing(layer, set(snapshot.fields(layer.species)))
+            if lacking:
+                skipped.append(layer.name)
+                print(f"note: {where}: optional layer {layer.name!r} skipped: the snapshot has no "
+                      f"{', '.join(map(repr, lacking))} for {SPECIES_NAME[layer.species]} "
+                      f"(type {layer.species})", file=sys.stderr)
+        return self.without(skipped) if skipped else self
+
     def check(self, snapshot, where: str | None = None) -> list[int]:
         """Refuse (InputError) a scene the snapshot cannot serve, before any heavy work.
 
@@ -187,6 +217,34 @@ class Scene:
                         f"(needed by layer {layer.name!r}); it has {sorted(have)}",
                         where=f"{where}: layers[{k}]")
         return empty
+
+
+def skipped_layers(path) -> list[str]:
+    """The optional layers the remap stage skipped for a snapshot (``Scene.served``), as its
+    ``{snap}.particles/meta.json`` records them and the raster and colormap stages pass them on
+    (the attribute ``skipped_layers`` of the maps' EXR and of the ``{snap}.layers/meta.json``):
+    ``path`` is any of these."""
+    import json
+    path = Path(path)
+    if path.is_dir():
+        try:
+            meta = json.loads((path / "meta.json").read_text())
+        except (FileNotFoundError, ValueError):
+            return []       # the stage reading the folder reports what is wrong with it
+        value = meta.get("skipped_layers", (meta.get("attributes") or {}).get("skipped_layers"))
+    else:
+        from .images import _spec
+        value = next((a.value for a in _spec(path).extra_attribs if a.name == "skipped_layers"),
+                     None)
+    if value is None:
+        return []
+    try:
+        names = json.loads(value) if isinstance(value, str) else value
+    except ValueError:
+        names = None
+    if not isinstance(names, list):
+        raise InputError("skipped_layers is not a list of layer names", where=str(path), value=value)
+    return [str(n) for n in names]
 
 
 def _count(snapshot, ptype: int) -> int:
@@ -283,7 +341,7 @@ def from_dict(doc, where: str = "scene") -> Scene:
 
 def _layer(spec: dict, at: str):
     common = dict(name=spec["name"], species=SPECIES[spec["species"]],
-                  opacity=float(spec.get("opacity", 1.0)))
+                  opacity=float(spec.get("opacity", 1.0)), optional=bool(spec.get("optional", False)))
     if spec["kind"] == "sph":
         return _sph_layer(spec, at, common)
     color = _color(spec.get("color", "white" if spec["kind"] == "points" else "lime"), f"{at}.color")
