@@ -39,10 +39,11 @@ def offsets_for(hp: float) -> int:
 
 
 class ErrorCurve:
-    """One particle of support hp pixels at random sub-pixel offsets; exact maps cached."""
+    """One particle of support hp pixels at random sub-pixel offsets; exact maps cached.
+    ``kernel``: the SPH kernel (pipeline.kernel.NAMES)."""
 
-    def __init__(self, sizes=SIZES, seed=1, threads=None):
-        self.sizes, self.threads = list(sizes), threads
+    def __init__(self, sizes=SIZES, seed=1, threads=None, kernel="cubic"):
+        self.sizes, self.threads, self.kernel = list(sizes), threads, kernel
         rng = np.random.default_rng(seed)
         self.cases = {hp: [(rng.random(), rng.random()) for _ in range(offsets_for(hp))]
                       for hp in self.sizes}
@@ -57,7 +58,7 @@ class ErrorCurve:
         fx, fy = self.cases[hp][k]
         c = n // 2
         mass, _ = rasterize([c + fx], [c + fy], [hp], [1.0], (n, n), extent, accuracy=accuracy,
-                            threads=self.threads)
+                            threads=self.threads, kernel=self.kernel)
         return mass
 
     def exact(self, hp, k):
