@@ -119,18 +119,32 @@ def resolve_matrix(remap: dict):
                          value=remap[key]) from None
 
 
-def frame_shape(resolution: dict, matrix, box) -> tuple[int, int]:
-    """(height, width) of every frame, from config['resolution'] and the cuboid's sides."""
+def region_of(config: dict):
+    """config region (docs/remap.md, Regions) -> (pipeline.view.Region or None, its CLI options
+    for the remap and huge commands)."""
+    from .view import Region
+    region = Region.parse(config.get("region"), where="config: region")
+    if region is None:
+        return None, ""
+    opts = [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else []
+    opts += [f"--size {','.join(repr(v) for v in region.size)}"] if region.size else []
+    return region, " ".join(opts)
+
+
+def frame_shape(resolution: dict, matrix, box, region=None) -> tuple[int, int]:
+    """(height, width) of every frame, from config['resolution'] and the frame's sides (the
+    cuboid's, or the region's)."""
     from .remap import Remap
     if "shape" in resolution:
         return tuple(resolution["shape"])
+    sized = region is not None and region.size is not None
     if "width" in resolution:
-        l1, l2, _ = Remap(matrix, 1.0).sides
+        l1, l2 = region.size[:2] if sized else Remap(matrix, 1.0).sides[:2]
         return max(1, round(resolution["width"] * l2 / l1)), resolution["width"]
-    if box is None:
+    if box is None and not sized:
         raise InputError("a pixel size needs the box size: give plan.header.BoxSize",
                          where="config: resolution.pixel_size")
-    l1, l2, _ = Remap(matrix, box).sides
+    l1, l2 = region.size[:2] if sized else Remap(matrix, box).sides[:2]
     size = resolution["pixel_size"]
     return max(1, math.ceil(l2 / size)), max(1, math.ceil(l1 / size))
 
@@ -152,21 +166,23 @@ def reference_snapshot(scene, scene_path, names: list):
     return ref
 
 
-def frame_meta(path, matrix, box=None) -> dict:
+def frame_meta(path, matrix, box=None, region=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
     from . import snapshot
-    from .remap import Remap
+    from .view import make_view
     header = snapshot.open(path, box=box).header
-    remap = Remap(matrix, header["BoxSize"])
+    view = make_view(header["BoxSize"], matrix=matrix, region=region)
+    remap = view.remap
     return {"snapshot": path, "box": remap.box, "matrix": remap.matrix.tolist(),
-            "sides": list(remap.sides), "extent": list(remap.extent),
+            "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
             "redshift": header.get("Redshift"), "time": header.get("Time"), "header": header}
 
 
-def write_frame_meta(path, matrix, target, box=None) -> None:
+def write_frame_meta(path, matrix, target, box=None, region=None) -> None:
     """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
     from .atomic import write_text
-    write_text(target, json.dumps(frame_meta(path, matrix, box), indent=1, default=str) + "\n")
+    write_text(target, json.dumps(frame_meta(path, matrix, box, region), indent=1, default=str)
+               + "\n")
 
 
 class Plan:
@@ -200,7 +216,9 @@ class Plan:
         self.box = self._box(check_headers)
         self.matrix = resolve_matrix(config["remap"])
         self.matrix_text = ";".join(",".join(str(int(v)) for v in row) for row in self.matrix)
-        self.height, self.width = frame_shape(config["resolution"], self.matrix, self.box)
+        self.region, self.region_args = region_of(config)
+        self.height, self.width = frame_shape(config["resolution"], self.matrix, self.box,
+                                              self.region)
         self.shape = f"{self.height}x{self.width}"
         self.reference = reference_snapshot(self.scene, self.scene_path, self.names)
         self.limits = f"{self.out}/limits.json"
