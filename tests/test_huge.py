@@ -123,6 +123,18 @@ def test_bit_identical_to_render_for_1_2_4_ranks(universe, tmp_path, n):
     assert all(e % report["stripe_alignment"] == 0 for e in edges[:-1])
 
 
+def test_kernel_flag_is_bit_identical_to_render(universe, tmp_path):
+    """--kernel reaches every rank's raster: 2 ranks with Wendland C6 give render's still with
+    the same kernel, bit for bit, and not the cubic's."""
+    base, snap = universe
+    ref_png, ref_dzi = reference(base, snap, "demo", "demo-wendland6", "--kernel", "wendland6")
+    out, frame = tmp_path / "still.dzi", tmp_path / "still.png"
+    res = huge(2, snap, "--scene", "demo", "--shape", SHAPE, "--matrix", MATRIX, "--out", out,
+               "--frame-out", frame, "--tile-size", TILE, "--kernel", "wendland6")
+    check_identical(res, out, frame, ref_png, ref_dzi)
+    assert frame.read_bytes() != reference(base, snap, "demo", "demo")[0].read_bytes()
+
+
 def test_extremes_limits_equal_stripes_and_limits_file(universe, tmp_path):
     """Global min/max reductions, a mass-weighted field layer, fixed-size circles and points
     across stripe boundaries, --balance equal; then the limits written by --limits-out fed back
