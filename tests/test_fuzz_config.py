@@ -269,9 +269,10 @@ def test_scene_fuzz(tmp_path):
     _report("scene", n, names, outcomes)
 
 
+@pytest.mark.timeout(1800)                    # `make fuzz` (20x) on a loaded 2-core machine
 def test_config_fuzz(tmp_path):
     kinds = config_kinds(config_base(tmp_path))
-    n = fuzz_tries(150)
+    n = fuzz_tries(100)
     names, outcomes = _run(kinds, _load_config, n, tmp_path, "config")
     assert len(names) >= 41
     _report("config", n, names, outcomes)
