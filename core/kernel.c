@@ -42,8 +42,9 @@ typedef struct {
     double P[4];                 /* P(q) = sum P[k] q^k */
 } kpoly;
 
+/* Every id but the cubic's (kernel.h's closed forms serve it; the dispatchers never send it
+ * here, and its row stays empty). */
 static const kpoly KP[KERNEL_COUNT] = {
-    [KERNEL_CUBIC_SPLINE] = {16.0 / KERNEL_PI, 3, 2, {1.0, 0.5}, {1.0, -4.0}, 1, {1.0}},
     [KERNEL_QUINTIC_SPLINE] = {2187.0 / (40.0 * KERNEL_PI), 5, 3, {1.0, 2.0 / 3.0, 1.0 / 3.0},
                                {1.0, -6.0, 15.0}, 1, {1.0}},
     [KERNEL_WENDLAND_C2] = {21.0 / (2.0 * KERNEL_PI), 4, 1, {1.0}, {1.0}, 2, {1.0, 4.0}},
