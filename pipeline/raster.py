@@ -1,12 +1,14 @@
 """SPH rasterisation: the kernel-pixel overlap integrals of the C core (core/raster.c), and the
 ``pipeline raster`` stage.
 
-``rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None, rows=None)``
+``rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None, rows=None,
+kernel="cubic")``
 returns ``(mass, means)``: ``mass[j, i]`` = M(P) = Σ_i m_i ∫_P Σ(|X − X_i|, h_i) d²X, the mass pixel
 (i, j) receives (same units as m), and ``means[name][j, i]`` = Σ_i A_i M_i(P) / M(P), the
 mass-weighted mean of each field (NaN where M(P) = 0). Pixel (i, j) spans
 [xmin + i·dx, xmin + (i+1)·dx) × [ymin + j·dy, ymin + (j+1)·dy) (docs/conventions.md); h is the
-kernel support radius (GADGET cubic spline, core/kernel.h). ``rows=(j0, j1)`` renders only those
+kernel support radius (``kernel``: GADGET's cubic spline by default, or another of
+``pipeline.kernel.NAMES``; core/kernel.h). ``rows=(j0, j1)`` renders only those
 rows of the plane, bit-identical to the same rows of a full render, for any thread count.
 
 Accuracy presets (docs/accuracy.md has their measured errors and costs):
