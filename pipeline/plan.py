@@ -82,9 +82,11 @@ def by_name(paths) -> dict:
 
 
 def common_box(snapshots: dict, scene, box=None) -> float:
-    """Open every snapshot (header only): their one common box side, and the scene's fields
-    checked against the first. ``box``: config ``box`` (headers without a usable BoxSize)."""
+    """Open every snapshot (header only): their one common box side (0: none is periodic, an
+    isolated run; ``pipeline.frame.is_periodic``), and the scene's fields checked against the
+    first. ``box``: config ``box`` (headers without a usable BoxSize)."""
     from . import snapshot
+    from .frame import is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
@@ -94,18 +96,44 @@ def common_box(snapshots: dict, scene, box=None) -> float:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
             raise InputError(f"cannot read the snapshot: {err}", where=path) from err
-        boxes[name] = float(snap.header["BoxSize"])
-        if not boxes[name] > 0:
-            raise InputError("the header's BoxSize is 0 and no periodic box could be inferred; "
-                             "give the box side in the config key `box`", where=f"{path}: BoxSize")
+        boxes[name] = float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
+        if boxes[name] > 0 and box is None and snap.header.get("BoxSize_source") == "inferred":
+            raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {boxes[name]:g}); "
+                             "the remap needs the true periodic box: give the box side in the "
+                             "config key `box`", where=f"{path}: BoxSize")
         if name == first:
             scene.check(snap, where=path)
     for name, side in boxes.items():
         if not math.isclose(side, boxes[first], rel_tol=1e-9):
             raise InputError(f"BoxSize {side} differs from {boxes[first]} of {snapshots[first]}; "
-                             "all frames of one Time Machine must share one box",
+                             "all frames of one Time Machine must share one box (0: not periodic)",
                              where=f"{snapshots[name]}: BoxSize")
     return boxes[first]
+
+
+def check_non_periodic(box, matrix, region, huge: bool, where: str) -> None:
+    """A non-periodic snapshot (``box`` 0: an isolated run) in the workflow, refused at plan time
+    where a job would fail or the frame's shape would wait on the particles: its frame is the
+    config region, whose size fixes the frame's shape before any job (the particles' extent is
+    only known once the remap has read them; docs/remap.md, Regions); no remap."""
+    if box is None or box > 0:
+        return
+    import numpy as np
+    if not np.array_equal(matrix, np.eye(3, dtype=int)):
+        raise InputError("the snapshot is not periodic (BoxSize 0 or an isolated run), so it "
+                         "cannot be remapped: use the identity matrix, or give the periodic box "
+                         "side in the config key `box`", where=f"config: remap ({where})")
+    if region is None or region.size is None:
+        raise InputError("the snapshot is not periodic (BoxSize 0 or an isolated run): the "
+                         "frame's shape cannot be known before the remap reads its particles; "
+                         "add the config key `region` with a size in the snapshot's length unit, "
+                         "`region: {size: [lx, ly, lz]}` or `region: {radius: r}` (centred on "
+                         "the particles; add `center: [x, y, z]` to fix the centre)",
+                         where=f"config: region ({where})")
+    if huge and region.center is None:
+        raise InputError("huge mode frames a non-periodic snapshot by its region alone: add "
+                         "`center: [x, y, z]` to the config key `region`",
+                         where=f"config: region.center ({where})")
 
 
 def resolve_matrix(remap: dict):
@@ -168,12 +196,17 @@ def reference_snapshot(scene, scene_path, names: list):
 
 def frame_meta(path, matrix, box=None, region=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
+    import numpy as np
     from . import snapshot
+    from .frame import is_periodic
     from .view import make_view
-    header = snapshot.open(path, box=box).header
-    view = make_view(header["BoxSize"], matrix=matrix, region=region)
+    snap = snapshot.open(path, box=box)
+    header = snap.header
+    view = make_view(header["BoxSize"], periodic=is_periodic(snap), matrix=matrix, region=region,
+                     where=str(path))
     remap = view.remap
-    return {"snapshot": path, "box": remap.box, "matrix": remap.matrix.tolist(),
+    return {"snapshot": path, "box": remap.box if remap else 0.0,
+            "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
             "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
             "redshift": header.get("Redshift"), "time": header.get("Time"), "header": header}
 
@@ -217,6 +250,8 @@ class Plan:
         self.matrix = resolve_matrix(config["remap"])
         self.matrix_text = ";".join(",".join(str(int(v)) for v in row) for row in self.matrix)
         self.region, self.region_args = region_of(config)
+        check_non_periodic(self.box, self.matrix, self.region, self.huge,
+                           self.snapshots[self.names[0]] if self.names else "")
         self.height, self.width = frame_shape(config["resolution"], self.matrix, self.box,
                                               self.region)
         self.shape = f"{self.height}x{self.width}"
@@ -232,8 +267,9 @@ class Plan:
             return self.config["synthetic"]["box"]  # `pipeline synth --box`
         if not check_headers:
             from . import snapshot
-            return float(snapshot.open(self.snapshots[self.names[0]],
-                                       box=self.box_override).header["BoxSize"])
+            from .frame import is_periodic
+            snap = snapshot.open(self.snapshots[self.names[0]], box=self.box_override)
+            return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
         return common_box(self.snapshots, self.scene, self.box_override)
 
     def _timemachine(self) -> None:

@@ -149,3 +149,57 @@ def test_workflow_region_reaches_remap_and_the_frame_shape(tmp_path):
     configfile.write_text(yaml.safe_dump(config))
     bad = snakemake(tmp_path, configfile, "-n")
     assert bad.returncode != 0 and "region" in bad.stdout and not started_jobs(bad.stdout)
+
+
+def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_path):
+    """An isolated galaxy (BoxSize 0, coordinates around 0) in the real workflow: without a
+    region size the frame's shape is unknown before the remap reads the particles, so the config
+    is refused before any job, naming `region` and what to add; a remap matrix is refused too;
+    with `region: {size}` the shape is the region's and a run frames the galaxy, every gram in."""
+    import yaml
+    from test_workflow_util import SCENE, snakemake, started_jobs
+    rng = np.random.default_rng(7)
+    n = 1500
+    gas = {"Coordinates": rng.normal(0, 5.0, (n, 3)).astype(np.float32),
+           "Masses": np.ones(n, np.float32),
+           "SmoothingLength": rng.uniform(0.3, 1.5, n).astype(np.float32),
+           "InternalEnergy": np.full(n, 100.0, np.float32)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        path = snapshot.write(tmp_path / "iso", {0: gas}, {"BoxSize": 0.0, "Time": 1.0},
+                              format="hdf5")[0]
+    base = {"output": "out", "snapshots": [str(path)], "scene": SCENE,
+            "resolution": {"width": 120}, "threads": 1,
+            "timemachine": {"video_width": 64, "video_height": 64, "fps": 4, "encoders": 1}}
+
+    def run(name, config, *args):
+        configfile = tmp_path / f"{name}.yaml"
+        configfile.write_text(yaml.safe_dump(config))
+        return snakemake(tmp_path, configfile, *args)
+
+    for name, extra, needles in (
+            ("bare", {}, ("config: region", "not periodic", "region: {size: [lx, ly, lz]}")),
+            ("centre", {"region": {"center": [0.0, 0.0, 0.0]}}, ("config: region", "size")),
+            ("remapped", {"remap": {"matrix": MATRIX}, "region": {"radius": 20.0}},
+             ("config: remap", "not periodic"))):
+        proc = run(name, {**base, **extra}, "-n")
+        assert proc.returncode != 0, proc.stdout[-2000:]
+        for needle in needles:
+            assert needle in proc.stdout, (needle, proc.stdout[-2000:])
+        assert not started_jobs(proc.stdout)
+        assert "Traceback" not in proc.stdout
+    config = {**base, "region": {"size": [60.0, 30.0, 60.0]}}
+    proc = run("sized", config, "-n")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    assert "--shape 60x120" in proc.stdout and "--size 60.0,30.0,60.0" in proc.stdout
+    proc = run("sized", config, "out/work/iso.maps.exr")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    meta = json.loads((tmp_path / "out/work/iso.particles/meta.json").read_text())
+    assert not meta["view"]["periodic"]
+    assert meta["sides"] == pytest.approx([60.0, 30.0, 60.0])
+    mass = images.read_maps(tmp_path / "out/work/iso.maps.exr",
+                            ["PartType0.mass"])[0]["PartType0.mass"].astype(np.float64)
+    assert mass.shape == (60, 120)
+    # the few kernels beyond |y| = 15 (3 sigma) are clipped; the rest is in, centred
+    assert 0.97 * n < mass.sum() <= n * (1 + 1e-6)
+    assert mass[25:35, 55:65].mean() > 20 * mass[:5, :5].mean()
