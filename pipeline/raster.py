@@ -230,12 +230,11 @@ def _load(directory: Path, ptype: int, name: str):
     return np.load(path, mmap_mode="r")
 
 
-def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None, rows=None, kernel=None):
-    """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
-    ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
-    cubic spline where it names none)."""
+def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None) -> dict:
+    """What the raster of a ``{snap}.particles`` directory (docs/stages.md) deposits, read once
+    for all its bands: ``{"extent", "kernel", "attributes", "types": {ptype: (x, y, h, m,
+    fields) or None (no particles)}}``, each particle's periodic images and depth fractions
+    (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -250,15 +249,11 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         view = View.from_meta(meta["view"], where=str(meta_path))
     kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
                          "--kernel" if kernel is not None else f"{meta_path}: kernel")
-    channels = {}
+    types = {}
     counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
     for ptype, names in sorted(quantities.items()):
         if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
-            ny, nx = shape
-            ny = ny if rows is None else rows[1] - rows[0]
-            channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
-            for name in names:
-                channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
+            types[ptype] = None
             continue
         pos = _load(directory, ptype, "Coordinates")
         if pos.ndim != 2 or pos.shape[1] < 2:
@@ -271,17 +266,42 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
             dep = view.deposits(pos, h, kernel=kernel)
             pos, h, m = dep.position, dep.take(h), dep.masses(m)
             fields = {name: dep.take(v) for name, v in fields.items()}
-        mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads, rows=rows, kernel=kernel)
-        channels[f"PartType{ptype}.mass"] = mass
-        for name in names:
-            channels[f"PartType{ptype}.{name}"] = means[name]
+        types[ptype] = (pos[:, 0], pos[:, 1], h, m, fields)
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
                   "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel),
                   "skipped_layers": json.dumps(meta.get("skipped_layers") or [])}
-    return channels, attributes
+    return {"extent": extent, "kernel": kernel, "attributes": attributes, "types": types}
+
+
+def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
+                         threads=None, rows=None, kernel=None, loaded=None):
+    """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
+    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
+    ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
+    cubic spline where it names none). ``loaded``: ``load_particles_dir``'s result, so that
+    the bands of one frame read the particles and make their periodic images once."""
+    if loaded is None:
+        loaded = load_particles_dir(directory, quantities, kernel)
+    channels = {}
+    for ptype, names in sorted(quantities.items()):
+        particles = loaded["types"][ptype]
+        if particles is None:
+            ny, nx = shape
+            ny = ny if rows is None else rows[1] - rows[0]
+            channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
+            for name in names:
+                channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
+            continue
+        x, y, h, m, fields = particles
+        mass, means = rasterize(x, y, h, m, shape, loaded["extent"], fields=fields,
+                                accuracy=accuracy, threads=threads, rows=rows,
+                                kernel=loaded["kernel"])
+        channels[f"PartType{ptype}.mass"] = mass
+        for name in names:
+            channels[f"PartType{ptype}.{name}"] = means[name]
+    return channels, dict(loaded["attributes"])
 
 
 def add_arguments(parser) -> None:
@@ -321,12 +341,13 @@ def run(args) -> int:
     nch = sum(1 + len(f) for f in quantities.values())
     band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
     out = None
+    loaded = load_particles_dir(args.particles, quantities, args.kernel)   # once, for every band
     try:
         for j0 in range(0, ny, band):
             channels, attributes = raster_particles_dir(args.particles, quantities, shape,
                                                         args.accuracy, args.threads,
                                                         rows=(j0, min(ny, j0 + band)),
-                                                        kernel=args.kernel)
+                                                        loaded=loaded)
             if out is None:
                 out = MapWriter(args.out, list(channels), shape, attributes)
             out.write_rows(j0, channels)

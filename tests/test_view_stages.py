@@ -203,3 +203,33 @@ def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_pat
     # the few kernels beyond |y| = 15 (3 sigma) are clipped; the rest is in, centred
     assert 0.97 * n < mass.sum() <= n * (1 + 1e-6)
     assert mass[25:35, 55:65].mean() > 20 * mass[:5, :5].mean()
+
+
+def test_banded_raster_makes_the_periodic_images_once(universe, tmp_path, monkeypatch):
+    """The raster stage in several bands: the particles' periodic images are made once per job
+    (not once per band), and its maps are the whole-frame raster's, bit for bit."""
+    from pipeline import raster
+    from pipeline.view import View
+    snap, scene_path = universe / "snap_000", universe / "scene.yaml"
+    parts = tmp_path / "p.particles"
+    assert cli.main(["remap", str(snap), "--scene", str(scene_path), "--matrix", MATRIX,
+                     "--out", str(parts)]) == 0
+    calls = []
+    deposits = View.deposits
+    monkeypatch.setattr(View, "deposits", lambda self, *a, **k: calls.append(1) or
+                        deposits(self, *a, **k))
+    shape = (300, 160)
+    from pipeline.scene import load
+    quantities = load(scene_path).raster_quantities()
+    nch = sum(1 + len(f) for f in quantities.values())
+    whole, _ = raster.raster_particles_dir(parts, quantities, shape)
+    assert len(calls) == 1
+    monkeypatch.setattr(raster, "BAND_BYTES", 64 * 160 * 12 * nch)    # 64-row bands: 5 of them
+    calls.clear()
+    assert cli.main(["raster", str(parts), "--scene", str(scene_path),
+                     "--shape", "300x160", "--out", str(tmp_path / "b.exr")]) == 0
+    assert len(calls) == 1
+    banded = images.read_maps(tmp_path / "b.exr")[0]
+    assert whole["PartType0.mass"].max() > 0
+    for name, plane in whole.items():
+        np.testing.assert_array_equal(banded[name], plane.astype(np.float32))
