@@ -28,6 +28,7 @@
 
 #include "common.h"
 #include "kernel.h"
+#include "levels.h"
 #include "pool.h"
 #include "quadrature.h"
 #include "raster.h"
@@ -88,6 +89,7 @@ typedef struct {          /* a particle in pixel units of the plane */
     double hx, hy;        /* support radius in pixels along x and y */
     double ihx, ihy;      /* their inverses: offset (pixels) * ihx = offset in units of h */
     int64_t i0, i1, k0, k1;   /* inclusive pixel footprint, clipped to the plane */
+    double xe, ye;        /* the plane's edges, pixels (plane.xe, ye) */
     int scheme;
 } footprint;
 
@@ -100,6 +102,8 @@ typedef struct {
     int exact;
     int kernel;           /* kernel id (core/kernel.h) */
     const double *tau;    /* its tabulated Sigma(sqrt(tau)) (quadrature.h) */
+    double xe, ye;        /* the plane's right and top edges in its pixels: nx, ny, except on a
+                             coarse level (levels.h), whose last column / row the edge may cut */
 } plane;
 
 typedef struct { int64_t ra, rb, ca, cb; } rect;   /* pixel rows ra..rb, columns ca..cb (inclusive) */
@@ -122,13 +126,15 @@ static inline int footprint_at(const plane *P, double px, double py, double h, d
     f->hx = h * P->idx;
     f->hy = h * P->idy;
     double a = f->px - f->hx, b = f->px + f->hx, c = f->py - f->hy, d = f->py + f->hy;
-    if (!(b > 0.0 && a < (double)P->nx && d > 0.0 && c < (double)P->ny)) return 0;
+    if (!(b > 0.0 && a < P->xe && d > 0.0 && c < P->ye)) return 0;
     f->ihx = ih * P->dx;
     f->ihy = ih * P->dy;
     f->i0 = a > 0.0 ? (int64_t)a : 0;
-    f->i1 = b < (double)P->nx ? (int64_t)b : P->nx - 1;
+    f->i1 = b < P->xe ? (int64_t)b : P->nx - 1;
     f->k0 = c > 0.0 ? (int64_t)c : 0;
-    f->k1 = d < (double)P->ny ? (int64_t)d : P->ny - 1;
+    f->k1 = d < P->ye ? (int64_t)d : P->ny - 1;
+    f->xe = P->xe;
+    f->ye = P->ye;
     if (f->i1 > P->nx - 1) f->i1 = P->nx - 1;
     if (f->k1 > P->ny - 1) f->k1 = P->ny - 1;
     double hp = f->hx < f->hy ? f->hx : f->hy;
@@ -141,14 +147,25 @@ static inline int make_footprint(const plane *P, double x, double y, double h, f
     return footprint_at(P, (x - P->xmin) * P->idx, (y - P->ymin) * P->idy, h, 1.0 / h, f);
 }
 
-/* Gauss scheme: squared offsets (units of h) of the Gauss points of pixels i0..i1 of one axis. */
-static void gauss_offsets(int g, double c, double ih, int64_t i0, int64_t i1, double *out)
+/* The width of pixel i of an axis whose edge is at emax: 1, or less for a coarse level's last
+ * pixel, cut by the plane's edge. */
+static inline double cut_width(int64_t i, double emax)
 {
-    for (int64_t i = i0; i <= i1; i++)
+    return (double)i + 1.0 <= emax ? 1.0 : emax - (double)i;
+}
+
+/* Gauss scheme: squared offsets (units of h) of the Gauss points of pixels i0..i1 of one axis
+ * (over the part of each pixel before emax). */
+static void gauss_offsets(int g, double c, double ih, int64_t i0, int64_t i1, double emax,
+                          double *out)
+{
+    for (int64_t i = i0; i <= i1; i++) {
+        const double w = cut_width(i, emax);
         for (int a = 0; a < g; a++) {
-            double u = ((double)i + 0.5 + 0.5 * gl_x[g][a] - c) * ih;
+            double u = ((double)i + 0.5 * w + 0.5 * w * gl_x[g][a] - c) * ih;
             out[(i - i0) * g + a] = u * u;
         }
+    }
 }
 
 static inline double gauss_pixel(int g, const double *tau, const double *cu, const double *cv,
@@ -174,8 +191,10 @@ static double fraction_clipped(int kernel, double ua, double ub, double va, doub
 
 static inline double fraction_inside(int kernel, const footprint *f)
 {
-    double ua = ((double)f->i0 - f->px) * f->ihx, ub = ((double)f->i1 + 1.0 - f->px) * f->ihx;
-    double va = ((double)f->k0 - f->py) * f->ihy, vb = ((double)f->k1 + 1.0 - f->py) * f->ihy;
+    double xr = (double)f->i1 + 1.0 < f->xe ? (double)f->i1 + 1.0 : f->xe;
+    double yr = (double)f->k1 + 1.0 < f->ye ? (double)f->k1 + 1.0 : f->ye;
+    double ua = ((double)f->i0 - f->px) * f->ihx, ub = (xr - f->px) * f->ihx;
+    double va = ((double)f->k0 - f->py) * f->ihy, vb = (yr - f->py) * f->ihy;
     int cx = ua > -1.0 || ub < 1.0, cy = va > -1.0 || vb < 1.0;
     return !cx && !cy ? 1.0 : fraction_clipped(kernel, ua, ub, va, vb, cx, cy);
 }
@@ -206,14 +225,6 @@ static void scratch_free(scratch *s)
     free(s->A); free(s->B); free(s->Ec); free(s->w); free(s->cu); free(s->cv);
 }
 
-/* The Gauss sums of a whole kernel are 1 to < 3e-8 from these supports on (measured: the
- * midpoint/Gauss rule of a smooth compact function converges fast; the tau table is normalised),
- * so unclipped particles there need no prepass over their footprint. */
-static inline int gauss_sum_is_one(int g, double hp)
-{
-    return (g >= 2 && hp >= 16.0) || (g == 1 && hp >= 24.0);
-}
-
 /* Add ld's wm * w (and wa[k] * w to each field accumulator) on nrow rows of ncol pixels from
  * window row j, column c of out, the weights at w (row stride ldw). */
 static inline void deposit_rows(const target *out, int64_t j, int64_t c, const load *ld,
@@ -236,11 +247,11 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
 {
     int64_t ncol = r->cb - r->ca + 1, lda = (ncol + 3) & ~(int64_t)3;
     double S[4] = {0.0, 0.0, 0.0, 0.0};
-    sep_columns(T, RP, r->ca, ncol, f->px, f->ihx, s->A, lda, s->Ec);
+    sep_columns(T, RP, r->ca, ncol, f->xe, f->px, f->ihx, s->A, lda, s->Ec);
     for (int64_t jc = r->ra; jc <= r->rb; jc += ROW_CHUNK) {
         int64_t nrow = r->rb - jc + 1 < ROW_CHUNK ? r->rb - jc + 1 : ROW_CHUNK;
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
-        sep_rows(T, RP, jc, nrow, f->py, f->ihy, s->B, s->Ec);
+        sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
         sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S);
         if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol);
     }
@@ -261,11 +272,11 @@ table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
               int64_t nrow, int64_t ca, int64_t ncol, double *restrict w, double *restrict Ec)
 {
     __m256d A[4][4];                               /* [group][r]: 4 columns' factor r */
-    sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->px, f->ihx, Ec);
+    sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->xe, f->px, f->ihx, Ec);
     for (int64_t c = ncol + 1; c <= 4 * NG; c++)   /* padding columns: zero width */
         _mm256_storeu_pd(Ec + c * 4, _mm256_loadu_pd(Ec + ncol * 4));
     for (int g = 0; g < NG; g++) column_block(Ec + 16 * g, 4, A[g]);
-    sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->py, f->ihy, Ec);
+    sep_corners_k(T->E, T->size, 4, ra, nrow + 1, f->ye, f->py, f->ihy, Ec);
     const __m256d lam = _mm256_loadu_pd(T->lam), zero = _mm256_setzero_pd();
     __m256d s4 = zero, lo = _mm256_loadu_pd(Ec);
     for (int64_t j = 0; j < nrow; j++, w += 4 * NG) {
@@ -377,20 +388,23 @@ static double table_footprint(const sep_table *T, const footprint *f, scratch *s
 }
 
 
-/* Normalisation of a Gauss-scheme particle (prepass): fe / (sum of its weights over the plane). */
-static double gauss_scale(const plane *P, const footprint *f, scratch *s)
+/* Normalisation of a Gauss-scheme particle (prepass): fe / (sum of its weights over the plane),
+ * always summed (the coarse levels keep Gauss footprints small), so that its mass is exact. */
+static double gauss_scale_fe(const plane *P, const footprint *f, scratch *s, double fe)
 {
-    double fe = fraction_inside(P->kernel, f);
-    if (fe == 1.0 && gauss_sum_is_one(P->gpts, f->hx < f->hy ? f->hx : f->hy)) return 1.0;
     if (!(fe > 0.0)) return 0.0;
     double sum = 0.0;
     int g = P->gpts;
     double area = f->ihx * f->ihy;
-    gauss_offsets(g, f->px, f->ihx, f->i0, f->i1, s->cu);
+    gauss_offsets(g, f->px, f->ihx, f->i0, f->i1, f->xe, s->cu);
     for (int64_t j = f->k0; j <= f->k1; j++) {
-        gauss_offsets(g, f->py, f->ihy, j, j, s->cv);
-        for (int64_t i = f->i0; i <= f->i1; i++)
-            sum += gauss_pixel(g, P->tau, s->cu + (i - f->i0) * g, s->cv, area);
+        gauss_offsets(g, f->py, f->ihy, j, j, f->ye, s->cv);
+        const double wr = cut_width(j, f->ye);
+        for (int64_t i = f->i0; i <= f->i1; i++) {
+            double wc = cut_width(i, f->xe), v = gauss_pixel(g, P->tau, s->cu + (i - f->i0) * g,
+                                                             s->cv, area);
+            sum += wc * wr == 1.0 ? v : v * (wc * wr);
+        }
     }
     return sum > 0.0 ? fe / sum : 0.0;
 }
@@ -408,19 +422,26 @@ static void render_particle(const plane *P, const footprint *f, const load *ld, 
     } else if (f->scheme == SCHEME_GAUSS) {
         int g = P->gpts;
         double area = f->ihx * f->ihy;
-        gauss_offsets(g, f->px, f->ihx, ca, cb, s->cu);
+        gauss_offsets(g, f->px, f->ihx, ca, cb, f->xe, s->cu);
         for (int64_t j = r->ra; j <= r->rb; j++) {
-            gauss_offsets(g, f->py, f->ihy, j, j, s->cv);
-            for (int64_t c = 0; c < ncol; c++)
+            gauss_offsets(g, f->py, f->ihy, j, j, f->ye, s->cv);
+            const double wr = cut_width(j, f->ye);
+            for (int64_t c = 0; c < ncol; c++) {
+                double wc = cut_width(ca + c, f->xe);
                 w[c] = gauss_pixel(g, P->tau, s->cu + c * g, s->cv, area);
+                if (wc * wr != 1.0) w[c] *= wc * wr;
+            }
             deposit_rows(out, j, ca, ld, w, 0, 1, ncol);
         }
     } else {
         for (int64_t j = r->ra; j <= r->rb; j++) {
-            double v0 = ((double)j - f->py) * f->ihy, v1 = ((double)j + 1.0 - f->py) * f->ihy;
+            double v0 = ((double)j - f->py) * f->ihy;
+            double v1 = ((double)j + 1.0 < f->ye ? (double)j + 1.0 : f->ye) - f->py;
+            v1 *= f->ihy;
             for (int64_t c = 0; c < ncol; c++) {
                 double u0 = ((double)(ca + c) - f->px) * f->ihx;
-                double u1 = ((double)(ca + c) + 1.0 - f->px) * f->ihx;
+                double e1 = (double)(ca + c) + 1.0 < f->xe ? (double)(ca + c) + 1.0 : f->xe;
+                double u1 = (e1 - f->px) * f->ihx;
                 w[c] = quad_box(P->kernel, u0, u1, v0, v1);
             }
             deposit_rows(out, j, ca, ld, w, 0, 1, ncol);
@@ -437,6 +458,10 @@ typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/c
  * relative to the tile: 1 | (i0 - column0) << 1 | (k0 - row0) << 10 | (ncol - 1) << 17 |
  * (nrow - 1) << 21, so that the render needs neither footprint_at nor clipping. */
 typedef struct { double px, py, h, wm; uint32_t i, code; } entry;
+/* entry.code of a table particle whose weights inside the plane all clamp to 0 (the plane holds
+ * only its rim): it takes the Gauss scheme instead, or the exact one where that sums to 0 too */
+#define CODE_GAUSS 2u
+#define CODE_EXACT 4u
 
 /* The tiles of the window [j0, j1) that footprint f touches (0 when none). */
 static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span *t)
@@ -511,12 +536,20 @@ static inline void prepass_one(const job *J, int64_t i, int64_t *my, scratch *s,
     }
     if (m[i] > 0.0 && make_footprint(P, x[i], y[i], h[i], &f) && footprint_tiles(&f, j0, j1, &ts)) {
         if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
-        else if (f.scheme == SCHEME_GAUSS) wm[i] = m[i] * gauss_scale(P, &f, s);
+        else if (f.scheme == SCHEME_GAUSS)
+            wm[i] = m[i] * gauss_scale_fe(P, &f, s, fraction_inside(P->kernel, &f));
         else {                         /* one tile: normalised in the render */
             double fe = fraction_inside(P->kernel, &f);
-            if (fe > 0.0)
-                wm[i] = single_tile(&f, &ts, j0, j1) ? m[i] :
-                        m[i] * table_scale(fe, table_footprint(&P->T, &f, s, 0));
+            if (fe > 0.0) {
+                const int one = single_tile(&f, &ts, j0, j1);
+                const double S = one && fe == 1.0 ? 1.0 : table_footprint(&P->T, &f, s, 0);
+                if (!(S > 0.0)) {      /* the plane holds only its rim, where weights clamp to 0 */
+                    double g = gauss_scale_fe(P, &f, s, fe);
+                    wm[i] = g > 0.0 ? m[i] * g : m[i];
+                    code[i] = g > 0.0 ? CODE_GAUSS : CODE_EXACT;
+                } else
+                    wm[i] = one ? m[i] : m[i] * table_scale(fe, S);
+            }
         }
     }
     if (wm[i] == 0.0) return;
@@ -555,9 +588,9 @@ static inline int prepass4(const job *J, int64_t i, int64_t *my)
     const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0),
                   mone = _mm256_set1_pd(-1.0);
     __m256d ok = _mm256_and_pd(_mm256_cmp_pd(A, zero, _CMP_GT_OQ),
-                               _mm256_cmp_pd(B, _mm256_set1_pd((double)P->nx), _CMP_LT_OQ));
+                               _mm256_cmp_pd(B, _mm256_set1_pd(P->xe), _CMP_LT_OQ));
     ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(C, zero, _CMP_GT_OQ),
-                                         _mm256_cmp_pd(D, _mm256_set1_pd((double)P->ny),
+                                         _mm256_cmp_pd(D, _mm256_set1_pd(P->ye),
                                                        _CMP_LT_OQ)));
     ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(vm, zero, _CMP_GT_OQ),
                                          _mm256_cmp_pd(vh, zero, _CMP_GT_OQ)));
@@ -665,10 +698,10 @@ static void raster_bin(const job *J, int t)
     for (int64_t i = a; i < b; i++) {
         if (J->tile[i] >= 0) {             /* one tile: its position as make_footprint has it */
             entry q = {(in->x[i] - P->xmin) * P->idx, (in->y[i] - P->ymin) * P->idy, in->h[i],
-                       J->wm[i], (uint32_t)i, J->fast4 ? J->code[i] : 0u};
+                       J->wm[i], (uint32_t)i, J->code[i]};
             list[my[J->tile[i]]++] = q;
         } else if (J->tile[i] == -2 && particle_tiles(J, i, &f, &ts)) {
-            entry q = {f.px, f.py, in->h[i], J->wm[i], (uint32_t)i, 0u};
+            entry q = {f.px, f.py, in->h[i], J->wm[i], (uint32_t)i, J->code[i]};
             for (int64_t r = ts.r0; r <= ts.r1; r++)
                 for (int64_t c = ts.c0; c <= ts.c1; c++) list[my[r * J->ntc + c]++] = q;
         }
@@ -701,7 +734,7 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
         int64_t i = p->i;
         footprint f;
         rect r;
-        if (p->code) {                 /* unclipped, in this tile, of small_fits' size */
+        if (p->code & 1) {             /* unclipped, in this tile, of small_fits' size */
             const uint32_t c = p->code;
             const double ih = 1.0 / p->h;
             f.px = p->px;
@@ -712,9 +745,13 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
             f.k0 = r.ra = lo + (c >> 10 & (TILE_ROWS - 1));
             f.i1 = r.cb = f.i0 + (c >> 17 & 15);
             f.k1 = r.rb = f.k0 + (c >> 21 & (ROW_CHUNK - 1));
+            f.xe = P->xe;
+            f.ye = P->ye;
             f.scheme = SCHEME_TABLE;
         } else {
             if (!footprint_at(P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;
+            if (p->code == CODE_GAUSS) f.scheme = SCHEME_GAUSS;
+            if (p->code == CODE_EXACT) f.scheme = SCHEME_EXACT;
             r.ra = f.k0 > lo ? f.k0 : lo;      /* footprint_at never fails here */
             r.rb = f.k1 < hi - 1 ? f.k1 : hi - 1;
             r.ca = f.i0 > cl ? f.i0 : cl;
@@ -848,6 +885,147 @@ static int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, 
     return GAEPSI_OK;
 }
 
+/* The level (levels.h) of a particle of support h on plane P for coarse support S, of at most
+ * K: 0 unless its support in pixels hp is finite and >= 2 S, else floor(log2(hp / S)). */
+static inline int particle_level(const plane *P, double h, double S, int K)
+{
+    double hx = h * P->idx, hy = h * P->idy, hp = hx < hy ? hx : hy;
+    if (!(hp >= 2.0 * S) || !(hp <= DBL_MAX)) return 0;
+    int e;
+    frexp(hp / S, &e);
+    return e - 1 < K ? e - 1 : K;
+}
+
+/* Level k of plane P: its pixels merged 2^k x 2^k, its last column and row cut by the plane's
+ * edges, the table scheme up to large_support as on the plane. */
+static plane level_plane(const plane *P, int k)
+{
+    plane L = *P;
+    L.nx = level_size(P->nx, k);
+    L.ny = level_size(P->ny, k);
+    L.dx = ldexp(P->dx, k);
+    L.dy = ldexp(P->dy, k);
+    L.idx = ldexp(P->idx, -k);
+    L.idy = ldexp(P->idy, -k);
+    L.xe = ldexp((double)P->nx, -k);
+    L.ye = ldexp((double)P->ny, -k);
+    return L;
+}
+
+/* The particles of each level, in particle order: sub[k] views into one block of copies. */
+typedef struct {
+    gaepsi_particles sub[LEVEL_MAX + 1];
+    const double *fptr[LEVEL_MAX + 1][FIELDS_MAX];
+    double *block;
+} level_sets;
+
+static int level_sets_make(const gaepsi_particles *in, const uint8_t *lev, const int64_t *count,
+                           int top, level_sets *ls)
+{
+    const int nf = in->nfields, na = 4 + nf;
+    ls->block = pool_get(sizeof(double) * (size_t)na * (size_t)(in->n ? in->n : 1));
+    if (!ls->block) return 0;
+    int64_t base = 0, pos[LEVEL_MAX + 1];
+    double *arr[LEVEL_MAX + 1][4 + FIELDS_MAX];
+    for (int k = 0; k <= top; k++) {
+        for (int a = 0; a < na; a++) arr[k][a] = ls->block + (size_t)(base * na + count[k] * a);
+        gaepsi_particles *q = &ls->sub[k];
+        q->n = count[k];
+        q->x = arr[k][0]; q->y = arr[k][1]; q->h = arr[k][2]; q->m = arr[k][3];
+        q->nfields = nf;
+        for (int f = 0; f < nf; f++) ls->fptr[k][f] = arr[k][4 + f];
+        q->fields = ls->fptr[k];
+        base += count[k];
+        pos[k] = 0;
+    }
+    for (int64_t i = 0; i < in->n; i++) {
+        const int k = lev[i];
+        const int64_t p = pos[k]++;
+        arr[k][0][p] = in->x[i]; arr[k][1][p] = in->y[i];
+        arr[k][2][p] = in->h[i]; arr[k][3][p] = in->m[i];
+        for (int f = 0; f < nf; f++) arr[k][4 + f][p] = in->fields[f][i];
+    }
+    return 1;
+}
+
+/* A level's grid of rows [lo, hi) with its maps (one block; NULL maps when out of memory). */
+static level_grid grid_alloc(int64_t nx, int64_t ny, int64_t lo, int64_t hi, int nf,
+                             double **acc)
+{
+    level_grid g = {NULL, acc, nf, nx, ny, lo, hi, 1.0, 1.0};
+    size_t npix = (size_t)nx * (size_t)(hi - lo);
+    double *block = pool_get(sizeof(double) * npix * (size_t)(1 + nf));
+    if (!block) return g;
+    g.mass = block;
+    for (int k = 0; k < nf; k++) acc[k] = block + npix * (size_t)(1 + k);
+    return g;
+}
+
+/* Steps 1-3 with coarse levels (levels.h): each level's particles rasterised on its rows (those
+ * the plane's window [j0, j1) needs), coarsest first, each level prolonged into the next finer,
+ * the finest into out. */
+static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1,
+                         double S, int threads, const target *out, int64_t *contributions)
+{
+    const int K = S > 0.0 && !P->exact ? levels_max(P->nx, P->ny) : 0;
+    *contributions = 0;
+    if (K == 0) return raster_plane(P, in, j0, j1, threads, out, contributions);
+    const int64_t n = in->n;
+    uint8_t *lev = pool_get((size_t)(n ? n : 1));
+    if (!lev) return GAEPSI_ENOMEM;
+    int64_t count[LEVEL_MAX + 1] = {0};
+    #pragma omp parallel num_threads(threads)
+    {
+        int64_t my[LEVEL_MAX + 1] = {0};
+        #pragma omp for schedule(static)
+        for (int64_t i = 0; i < n; i++) my[lev[i] = (uint8_t)particle_level(P, in->h[i], S, K)]++;
+        #pragma omp critical
+        for (int k = 0; k <= K; k++) count[k] += my[k];
+    }
+    int top = K;
+    while (top > 0 && count[top] == 0) top--;
+    if (top == 0) {
+        pool_put(lev);
+        return raster_plane(P, in, j0, j1, threads, out, contributions);
+    }
+    level_sets ls;
+    int ok = level_sets_make(in, lev, count, top, &ls);
+    pool_put(lev);
+    if (!ok) return GAEPSI_ENOMEM;
+    int64_t lo[LEVEL_MAX + 1], hi[LEVEL_MAX + 1];
+    lo[0] = j0;
+    hi[0] = j1;
+    for (int k = 1; k <= top; k++)
+        levels_rows(level_size(P->ny, k), lo[k - 1], hi[k - 1], &lo[k], &hi[k]);
+    int code = GAEPSI_OK;
+    double *acc[2][FIELDS_MAX];
+    level_grid prev = {NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0};   /* level k + 1, once rendered */
+    for (int k = top; k >= 0 && code == GAEPSI_OK; k--) {
+        const plane L = k ? level_plane(P, k) : *P;
+        level_grid g = k ? grid_alloc(L.nx, L.ny, lo[k], hi[k], in->nfields, acc[k & 1]) :
+                           (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
+                                        1.0, 1.0};
+        g.wx = L.xe - (double)(L.nx - 1);
+        g.wy = L.ye - (double)(L.ny - 1);
+        if (!g.mass) {
+            pool_put(prev.mass);
+            code = GAEPSI_ENOMEM;
+            break;
+        }
+        const target t = {g.mass, g.acc, g.nx, g.lo, g.nfields};
+        int64_t c = 0;
+        code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, threads, &t, &c);
+        *contributions += c;
+        if (code == GAEPSI_OK && prev.mass && !prolong_add(&prev, &g, threads))
+            code = GAEPSI_ENOMEM;
+        pool_put(prev.mass);
+        prev = k ? g : (level_grid){NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0};
+        if (code != GAEPSI_OK && k) pool_put(g.mass);
+    }
+    pool_put(ls.block);
+    return code;
+}
+
 int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
                      const gaepsi_raster_params *params, int threads, gaepsi_maps *out)
 {
@@ -860,6 +1038,8 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
         params->table_size < 8 || params->table_size > 8192 || params->table_size % 2 ||
         params->rank < 1 || params->rank > RANK_MAX || params->large_points < 1 ||
         params->large_points > 8 || !(params->large_support >= 0.0) ||
+        !(params->coarse_support == 0.0 ||
+          (params->coarse_support >= 2.0 && params->coarse_support <= 1e6)) ||
         params->kernel < 0 || params->kernel >= KERNEL_COUNT)
         return GAEPSI_EINVAL;
     if (threads < 1) threads = 1;
@@ -867,12 +1047,13 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
 
     plane P = {nx, ny, pl->xmin, pl->ymin, pl->dx, pl->dy, 1.0 / pl->dx, 1.0 / pl->dy,
                {0, 0, 0, 0, NULL, NULL}, params->large_points, params->large_support,
-               params->exact != 0, params->kernel, tau_tab[params->kernel]};
+               params->exact != 0, params->kernel, tau_tab[params->kernel], (double)nx, (double)ny};
     int owned = 0;
     if (!P.exact && !table_get(P.kernel, params->table_size, params->rank, &P.T, &owned))
         return GAEPSI_ENOMEM;
     const target t = {out->mass, out->means, nx, j0, in->nfields};
-    int code = raster_plane(&P, in, j0, j1, threads, &t, &out->contributions);
+    int code = raster_levels(&P, in, j0, j1, params->coarse_support, threads, &t,
+                             &out->contributions);
     if (owned) table_free(&P.T);
     if (code == GAEPSI_OK) raster_means(&t, (j1 - j0) * nx, threads);   /* 4. */
     return code;

@@ -32,6 +32,8 @@ typedef struct {
     double large_support;  /* support in pixels above which the Gauss scheme is used */
     int large_points;      /* Gauss-Legendre points per axis per pixel there (1..8) */
     int exact;             /* 1: every pixel by quadrature (ignores the two above) */
+    double coarse_support; /* S: a support of 2 S pixels or more goes to the coarse level where it
+                              is S..2S pixels (core/levels.h); 0: no coarse levels; else 2..1e6 */
     int kernel;            /* kernel id (core/kernel.h; 0: the cubic spline) */
 } gaepsi_raster_params;
 

@@ -44,21 +44,22 @@ typedef struct { int kernel, size, rank, rp; double *E, *lam; } sep_table;
 GAEPSI_HIDDEN int table_get(int kernel, int N, int R, sep_table *out, int *owned);
 GAEPSI_HIDDEN void table_free(sep_table *T);
 
-/* E at the pixel edges first, first+1, ..., first+ncorner-1 of one axis (u = (edge - p) * ih in
- * units of h, clamped to [-1, 1], linear within its cell): Ec[c RP + r], for ncorner rounded up
+/* E at the pixel edges first, first+1, ..., first+ncorner-1 of one axis, each edge taken no
+ * further than emax (the plane's edge: a coarse level's last pixel may be cut by it; u = (edge -
+ * p) * ih in units of h, clamped to [-1, 1], linear within its cell): Ec[c RP + r], for ncorner rounded up
  * to 4 (the extra edges are valid; callers ignore them). An edge's values depend only on the
  * edge, never on the range asked for. RP is a constant in each instance (table_range below). */
 static inline __attribute__((always_inline)) void
 sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int64_t ncorner,
-              double p, double ih, double *restrict Ec)
+              double emax, double p, double ih, double *restrict Ec)
 {
 #if defined(__AVX2__)
     const __m256d one = _mm256_set1_pd(1.0), half = _mm256_set1_pd(0.5 * N),
                   top = _mm256_set1_pd((double)N), zero = _mm256_setzero_pd(),
                   step = _mm256_set_pd(3.0, 2.0, 1.0, 0.0), vp = _mm256_set1_pd(p),
-                  vi = _mm256_set1_pd(ih);
+                  vi = _mm256_set1_pd(ih), ve = _mm256_set1_pd(emax);
     for (int64_t c = 0; c < ncorner; c += 4) {
-        __m256d e = _mm256_add_pd(_mm256_set1_pd((double)(first + c)), step);
+        __m256d e = _mm256_min_pd(_mm256_add_pd(_mm256_set1_pd((double)(first + c)), step), ve);
         __m256d a = _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(e, vp), vi), one),
                                   half);
         a = _mm256_min_pd(_mm256_max_pd(a, zero), top);
@@ -80,7 +81,8 @@ sep_corners_k(const double *restrict E, int N, const int RP, int64_t first, int6
 #else
     int64_t padded = (ncorner + 3) & ~(int64_t)3;
     for (int64_t c = 0; c < padded; c++) {
-        double a = (((double)(first + c) - p) * ih + 1.0) * (0.5 * N);
+        double e = (double)(first + c) < emax ? (double)(first + c) : emax;
+        double a = ((e - p) * ih + 1.0) * (0.5 * N);
         a = a > 0.0 ? a : 0.0;
         a = a < (double)N ? a : (double)N;
         int k = (int)a;
@@ -114,10 +116,10 @@ column_block(const double *e, const int stride, __m256d out[4])
  * At[r lda + c] = E_r(right edge of c) - E_r(left edge of c), r < RP; columns ncol..lda-1 (lda =
  * ncol rounded up to 4) are 0. Ec: scratch of (lda + 1) RP. */
 static inline __attribute__((always_inline)) void
-sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double px, double ihx,
-            double *restrict At, int64_t lda, double *restrict Ec)
+sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double emax, double px,
+            double ihx, double *restrict At, int64_t lda, double *restrict Ec)
 {
-    sep_corners_k(T->E, T->size, RP, col0, ncol + 1, px, ihx, Ec);
+    sep_corners_k(T->E, T->size, RP, col0, ncol + 1, emax, px, ihx, Ec);
     for (int64_t c = ncol + 1; c <= lda; c++)       /* padding columns: zero width */
         memcpy(Ec + c * RP, Ec + ncol * RP, sizeof(double) * RP);
 #if defined(__AVX2__)
@@ -136,10 +138,10 @@ sep_columns(const sep_table *T, const int RP, int64_t col0, int64_t ncol, double
 /* Row factors of pixel rows row0 .. row0+nrow-1: B[j RP + r] = lam_r (E_r(v_{j+1}) - E_r(v_j)).
  * Ec: scratch of (nrow + 1) RP. */
 static inline __attribute__((always_inline)) void
-sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double py, double ihy,
-         double *restrict B, double *restrict Ec)
+sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double emax, double py,
+         double ihy, double *restrict B, double *restrict Ec)
 {
-    sep_corners_k(T->E, T->size, RP, row0, nrow + 1, py, ihy, Ec);
+    sep_corners_k(T->E, T->size, RP, row0, nrow + 1, emax, py, ihy, Ec);
 #if defined(__AVX2__)
     for (int r = 0; r < RP; r += 4) {
         const __m256d lam = _mm256_loadu_pd(T->lam + r);

@@ -42,20 +42,24 @@ class Accuracy:
     rank:          terms of the table's factored form (1…16; cost per pixel ∝ rank);
     large_support: support radius in pixels above which pixels take Gauss points of Σ;
     large_points:  Gauss–Legendre points per axis per pixel there (1 = centre value × area);
+    coarse_support: S: a support of 2S pixels or more is deposited on the coarse level where it
+                   spans S…2S pixels, then prolonged to the plane (core/levels.h); 0 = never;
     exact:         integrate every pixel by quadrature (ignores the others; the reference).
     """
     table_size: int = 512
     rank: int = 4
     large_support: float = 64.0
     large_points: int = 2
+    coarse_support: float = 10.0
     exact: bool = False
 
 
 PRESETS = {
-    "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1),
+    "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1,
+                     coarse_support=6.0),
     "default": Accuracy(),
-    "fine": Accuracy(rank=6, large_support=16.0),
-    "exact": Accuracy(exact=True),
+    "fine": Accuracy(rank=6, large_support=16.0, coarse_support=16.0),
+    "exact": Accuracy(exact=True, coarse_support=0.0),
 }
 
 
@@ -89,6 +93,10 @@ def resolve_accuracy(accuracy) -> Accuracy:
     if not (np.isfinite(acc.large_support) and acc.large_support >= 0):
         raise InputError("large_support must be finite and >= 0", where="accuracy.large_support",
                          value=acc.large_support)
+    if not (np.isfinite(acc.coarse_support) and (acc.coarse_support == 0
+                                                  or 2 <= acc.coarse_support <= 1e6)):
+        raise InputError("coarse_support must be 0 (no coarse levels) or in 2..1e6",
+                         where="accuracy.coarse_support", value=acc.coarse_support)
     if not (isinstance(acc.large_points, (int, np.integer)) and 1 <= acc.large_points <= 8):
         raise InputError("large_points must be an integer in 1..8", where="accuracy.large_points",
                          value=acc.large_points)
@@ -184,7 +192,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "exact": int(bool(acc.exact)), "kernel": 0})
+        "coarse_support": float(acc.coarse_support), "exact": int(bool(acc.exact)), "kernel": 0})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]

@@ -12,7 +12,7 @@ from scipy import integrate
 
 from pipeline import _core, cli
 from pipeline.errors import InputError
-from pipeline.raster import Accuracy, rasterize
+from pipeline.raster import PRESETS, Accuracy, rasterize
 
 LIB = _core.lib()
 PRESETS_TOL = {"fast": 1e-2, "default": 1e-3, "fine": 2e-4}
@@ -318,7 +318,12 @@ def test_particle_cut_by_tile_edges_deposits_as_inside_one_tile(preset):
             assert not rest.any()                   # nothing outside the footprint
             maps.append(box)
         assert np.array_equal(maps[0], maps[1]), hp
-        lo, hi = int(np.floor(fx - hp)) + 16, int(np.floor(fx + hp)) + 16
+        # on the plane, nothing outside the footprint; from a coarse level (support >= 2 S) the
+        # prolongation reaches a few of that level's pixels further (5 2^k plane pixels at most)
+        S = PRESETS[preset].coarse_support
+        k = int(np.floor(np.log2(hp / S))) if hp >= 2 * S else 0
+        grow = 5 * 2**k if k else 0
+        lo, hi = int(np.floor(fx - hp)) + 16 - grow, int(np.floor(fx + hp)) + 16 + grow
         assert maps[0][:, :max(lo, 0)].max(initial=0.0) == 0.0
         assert maps[0][:, hi + 1:].max(initial=0.0) == 0.0
 

@@ -1,0 +1,50 @@
+/* Coarse levels of the raster (docs/accuracy.md, "Coarse levels").
+ *
+ * A particle whose support is hp >= 2 S pixels of the plane (S = gaepsi_raster_params.
+ * coarse_support) is deposited, with the usual exact-fraction weights, on level k >= 1: the plane's
+ * pixels merged 2^k x 2^k, ceil(nx / 2^k) x ceil(ny / 2^k) of them, the last column and row cut by
+ * the plane's edge where 2^k does not divide nx or ny, with k the level where its support is S..2S
+ * pixels (or the coarsest level, which keeps at least LEVEL_MIN pixels per axis). Each level is
+ * then brought one level finer, down to the plane, by prolong_add: once per level and pixel.
+ *
+ * The prolongation splits each pixel's mass M between its two children along one axis, then the
+ * other: right child = clamp(M/2 + D, 0, M), left child = M - right child, with D the deviation
+ * of the quartic that has the five nearest pixels' masses as its cell integrals (a one-sided
+ * stencil at the plane's edges): fifth order for smooth maps, no mass created or lost, no pixel
+ * negative. A field's mass-weighted sum is split by the same stencil, then held between the least
+ * and the greatest mean of the stencil's pixels times the child's mass, so that a mean never leaves
+ * the range of the means it comes from. Every value depends only on the level's pixels, not on
+ * the window asked for or the threads. Not part of the cffi interface.
+ */
+#ifndef GAEPSI_LEVELS_H
+#define GAEPSI_LEVELS_H
+#include "common.h"
+
+#define LEVEL_MAX 40      /* levels 1..LEVEL_MAX at most */
+#define LEVEL_MIN 5       /* pixels per axis of a level at least (one stencil) */
+
+/* Rows [lo, hi) of an ny x nx level (row stride nx): its mass and nfields accumulators; wx, wy:
+ * the widths of its last column and row inside the plane (1 unless the plane's edge cuts them). */
+typedef struct {
+    double *mass;
+    double **acc;
+    int nfields;
+    int64_t nx, ny, lo, hi;
+    double wx, wy;
+} level_grid;
+
+/* The coarsest level a plane of nx x ny pixels may have (0: none). */
+GAEPSI_HIDDEN int levels_max(int64_t nx, int64_t ny);
+
+/* Pixels of level k along an axis of n plane pixels: ceil(n / 2^k). */
+static inline int64_t level_size(int64_t n, int k) { return ((n - 1) >> k) + 1; }
+
+/* The rows [*lo, *hi) of a level of ny_coarse rows that prolong_add needs to make the rows
+ * [flo, fhi) of the next finer level. */
+GAEPSI_HIDDEN void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo,
+                               int64_t *hi);
+
+/* Add to the rows of fine (the next finer level, or the plane) the prolongation of coarse, whose
+ * rows must be those levels_rows gives. Returns 0 when out of memory. */
+GAEPSI_HIDDEN int prolong_add(const level_grid *coarse, const level_grid *fine, int threads);
+#endif
