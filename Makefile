@@ -37,10 +37,12 @@ test-fast: venv core
 # (the raster's vector paths; skipped where the CPU lacks AVX2).
 test-asan: venv sanitize
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
-	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_colormap.py tests/test_composite.py tests/test_remap.py -p no:cacheprovider
+	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_colormap.py tests/test_composite.py tests/test_remap.py tests/test_fuzz_core.py -p no:cacheprovider
+	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
+	  $(VENV)/bin/pytest -q -ra tests/test_raster_levels.py -k "bit_identical or odd_plane or means" -p no:cacheprovider
 	if grep -qw avx2 /proc/cpuinfo; then \
 	  GAEPSI_CORE=asan-v3 ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
-	  $(VENV)/bin/pytest -q -ra tests/test_raster.py -p no:cacheprovider; \
+	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_fuzz_core.py -p no:cacheprovider; \
 	else echo "test-asan: no AVX2 on this CPU, the asan-v3 build is not run"; fi
 
 # The seeded fuzz suite at 20x its CI size (docs/reliability.md); the C core under ASan/UBSan too.

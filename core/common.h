@@ -1,4 +1,4 @@
-/* Shared definitions for the C core. Not part of the cffi interface (no CDEF block).
+/* Shared definitions for the C core (its CDEF block, the return codes, is in the cffi interface).
  *
  * Conventions (one place, see docs/conventions.md):
  *   - image rows j, columns i; pixel (i, j) spans [x0 + i*dx, x0 + (i+1)*dx) x [y0 + j*dy, y0 + (j+1)*dy);
@@ -11,10 +11,18 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define GAEPSI_OK        0
-#define GAEPSI_EINVAL   -1   /* bad argument (the Python side names it) */
-#define GAEPSI_ENOMEM   -2   /* allocation failed */
-#define GAEPSI_EINPUT   -3   /* an input array holds a value out of range (Python names it) */
+/* CDEF BEGIN */
+/* Return codes of every public function (pipeline/_core.py reads them through cffi), and the
+ * most OpenMP threads an entry accepts (EINVAL above; pipeline/_core.py refuses more than the
+ * machine's CPUs first: far more make libgomp exhaust the address space). */
+enum gaepsi_code {
+    GAEPSI_OK = 0,
+    GAEPSI_EINVAL = -1,    /* bad argument (the Python side names it) */
+    GAEPSI_ENOMEM = -2,    /* allocation failed */
+    GAEPSI_EINPUT = -3,    /* an input array holds a value out of range (Python names it) */
+    GAEPSI_THREADS_MAX = 1024
+};
+/* CDEF END */
 
 #if defined(__GNUC__)
 #define GAEPSI_RESTRICT __restrict__

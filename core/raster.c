@@ -116,6 +116,8 @@ typedef struct { double *mass; double **acc; int64_t nx, j0; int nfields; } targ
  * map and wa[k] = wm * A_k into field k's accumulator. */
 typedef struct { double wm; const double *wa; } load;
 
+#define IH_MAX 1e300     /* inverse support in pixels^-1 at most: 1 / h overflows for subnormal h */
+
 /* The footprint of a particle at (px, py) pixels from the plane origin with support h and ih =
  * 1 / h (0 when it misses the plane). */
 static inline int footprint_at(const plane *P, double px, double py, double h, double ih,
@@ -126,9 +128,16 @@ static inline int footprint_at(const plane *P, double px, double py, double h, d
     f->hx = h * P->idx;
     f->hy = h * P->idy;
     double a = f->px - f->hx, b = f->px + f->hx, c = f->py - f->hy, d = f->py + f->hy;
+    /* a support below the rounding of the position still reaches both sides of it */
+    if (!(a < px)) a = nextafter(px, -INFINITY);
+    if (!(b > px)) b = nextafter(px, INFINITY);
+    if (!(c < py)) c = nextafter(py, -INFINITY);
+    if (!(d > py)) d = nextafter(py, INFINITY);
     if (!(b > 0.0 && a < P->xe && d > 0.0 && c < P->ye)) return 0;
     f->ihx = ih * P->dx;
     f->ihy = ih * P->dy;
+    if (!(f->ihx <= IH_MAX)) f->ihx = IH_MAX;   /* (subnormal h) a point at any finer support */
+    if (!(f->ihy <= IH_MAX)) f->ihy = IH_MAX;
     f->i0 = a > 0.0 ? (int64_t)a : 0;
     f->i1 = b < P->xe ? (int64_t)b : P->nx - 1;
     f->k0 = c > 0.0 ? (int64_t)c : 0;
@@ -597,6 +606,8 @@ static inline int prepass4(const job *J, int64_t i, int64_t *my)
     ok = _mm256_and_pd(ok, _mm256_cmp_pd(vm, _mm256_set1_pd(DBL_MAX), _CMP_LE_OQ));   /* finite */
     ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_min_pd(hx, hy), _mm256_set1_pd(P->large),
                                          _CMP_LE_OQ));
+    ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(ihx, _mm256_set1_pd(IH_MAX), _CMP_LE_OQ),
+                                         _mm256_cmp_pd(ihy, _mm256_set1_pd(IH_MAX), _CMP_LE_OQ)));
     if (!_mm256_movemask_pd(ok)) return 0;
     const __m128i i0 = _mm256_cvttpd_epi32(A), i1 = _mm256_cvttpd_epi32(B);
     const __m128i k0 = _mm256_cvttpd_epi32(C), k1 = _mm256_cvttpd_epi32(D);
@@ -1040,7 +1051,7 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
         params->large_points > 8 || !(params->large_support >= 0.0) ||
         !(params->coarse_support == 0.0 ||
           (params->coarse_support >= 2.0 && params->coarse_support <= 1e6)) ||
-        params->kernel < 0 || params->kernel >= KERNEL_COUNT)
+        params->kernel < 0 || params->kernel >= KERNEL_COUNT || threads > GAEPSI_THREADS_MAX)
         return GAEPSI_EINVAL;
     if (threads < 1) threads = 1;
     quad_init();

@@ -56,15 +56,13 @@ def lib():
     return _lib
 
 
-EINPUT = -3   # GAEPSI_EINPUT (core/common.h): a value in the input arrays is out of range
-
-
 def check(code: int, what: str) -> None:
-    """Turn a negative core return code into an exception (argument errors are caught earlier)."""
-    if code == 0:
+    """Turn a negative core return code (enum gaepsi_code, core/common.h) into an exception
+    (argument errors are caught earlier)."""
+    if code == lib().GAEPSI_OK:
         return
     from .errors import CoreError
-    if code == -2:
+    if code == lib().GAEPSI_ENOMEM:
         raise MemoryError(f"{what}: the C core could not allocate memory")
     raise CoreError(f"{what}: the C core returned error {code}")
 
@@ -76,9 +74,12 @@ def ptr(array, ctype: str):
 
 def empty(shape) -> np.ndarray:
     """An uninitialised float64 array of ``shape`` for the core to fill, on memory that the
-    process reuses once the array and its views are gone (gaepsi_buffer_get in core/raster.h):
+    process reuses once the array and its views are gone (gaepsi_buffer_get in core/pool.h):
     the next frame's maps then cost no fresh pages, which the kernel would zero first."""
-    count = int(np.prod(shape, dtype=np.int64))
+    shape = check_shape(shape)
+    count = 1
+    for v in shape:
+        count *= v
     nbytes = max(count, 1) * 8
     raw = lib().gaepsi_buffer_get(nbytes)
     if raw == ffi.NULL:
@@ -87,9 +88,85 @@ def empty(shape) -> np.ndarray:
     return np.frombuffer(ffi.buffer(buf, nbytes), dtype=np.float64, count=count).reshape(shape)
 
 
+def cpus() -> int:
+    """The CPUs this process may run on (os.sched_getaffinity)."""
+    return len(os.sched_getaffinity(0))
+
+
+def max_threads() -> int:
+    """The most OpenMP threads an entry accepts: the machine's CPUs, and at least 8 (so that the
+    determinism tests' thread counts run on small machines too). Far above it libgomp exhausts
+    the address space and crashes the process (issue 16)."""
+    return min(max(cpus(), 8), lib().GAEPSI_THREADS_MAX)
+
+
 def default_threads() -> int:
-    """Threads to use when the caller does not say: $OMP_NUM_THREADS, else all cores."""
+    """Threads to use when the caller does not say: $OMP_NUM_THREADS, else all cores (at most
+    max_threads())."""
     env = os.environ.get("OMP_NUM_THREADS")
     if env and env.isdigit() and int(env) > 0:
-        return int(env)
-    return len(os.sched_getaffinity(0))
+        return min(int(env), max_threads())
+    return cpus()
+
+
+def threads(value, where: str = "threads") -> int:
+    """The one check of a thread count for every core entry: None -> default_threads(), else an
+    integer in 1..max_threads(), or an InputError naming ``where``."""
+    from .errors import InputError
+    if value is None:
+        return default_threads()
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InputError("threads must be an integer", where=where, value=value)
+    if not 1 <= value <= max_threads():
+        raise InputError(f"threads must be >= 1 and at most {max_threads()} (this machine has "
+                         f"{cpus()} CPUs)", where=where, value=int(value))
+    return int(value)
+
+
+def physical_memory() -> int:
+    """Bytes of memory of the machine (0 when unknown)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def as_int(value, where: str) -> int:
+    """An integer (an integral float too; never a bool, never a float rounded silently)."""
+    from .errors import InputError
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():
+        return int(value)
+    raise InputError("must be an integer", where=where, value=value)
+
+
+def check_shape(shape, where: str = "shape", maps: int = 1, itemsize: int = 8) -> tuple:
+    """The one size check before a core entry allocates: ``shape`` as a tuple of integers > 0
+    (no float rounded silently, no bool), its ``maps`` arrays of ``itemsize``-byte values
+    computed without overflow and within the machine's memory, else an InputError."""
+    from .errors import InputError
+    try:
+        dims = tuple(shape)
+    except TypeError:
+        raise InputError("must be a sequence of integers", where=where, value=shape) from None
+    out = []
+    for v in dims:
+        try:
+            v = as_int(v, where)
+        except InputError:
+            raise InputError("sizes must be integers", where=where, value=shape) from None
+        if v <= 0:
+            raise InputError("sizes must be > 0", where=where, value=shape)
+        out.append(v)
+    nbytes = itemsize * max(maps, 1)
+    for v in out:                        # Python integers: no overflow
+        nbytes *= v
+    if nbytes >= 2**62:
+        raise InputError(f"{nbytes:.3g} bytes of maps: the size overflows", where=where,
+                         value=tuple(out))
+    mem = physical_memory()
+    if mem and nbytes > mem:
+        raise InputError(f"needs {nbytes / 2**30:.3g} GiB of maps, more than this machine's "
+                         f"{mem / 2**30:.3g} GiB", where=where, value=tuple(out))
+    return tuple(out)

@@ -161,8 +161,8 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
         _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
         _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
         limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-        layer.opacity, _core.ptr(rgba, "float *"), threads or _core.default_threads())
-    if code == -1:
+        layer.opacity, _core.ptr(rgba, "float *"), _core.threads(threads))
+    if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
     _core.check(code, "gaepsi_colormap")

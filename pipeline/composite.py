@@ -28,7 +28,7 @@ def over(rgb: np.ndarray, rgba: np.ndarray, threads: int | None = None) -> np.nd
     if rgba.shape[:-1] != rgb.shape[:-1] or rgba.shape[-1] != 4:
         raise InputError(f"layer shape {rgba.shape} does not fit frame {rgb.shape}", where="over")
     code = _core.lib().gaepsi_over(_core.ptr(rgb, "float *"), _core.ptr(rgba, "float *"),
-                                   rgb.size // 3, threads or _core.default_threads())
+                                   rgb.size // 3, _core.threads(threads))
     _core.check(code, "gaepsi_over")
     return rgb
 
@@ -59,7 +59,7 @@ def draw_points(rgb: np.ndarray, layer, x, y, values, extent, shape, rows=None,
     px = np.ascontiguousarray((np.asarray(x, dtype=np.float64) - xmin) / ((xmax - xmin) / nx))
     py = np.ascontiguousarray((np.asarray(y, dtype=np.float64) - ymin) / ((ymax - ymin) / ny))
     color = np.asarray(layer.color, dtype=np.float32)
-    lib, threads = _core.lib(), threads or _core.default_threads()
+    lib, threads = _core.lib(), _core.threads(threads)
     out, n = _core.ptr(rgb, "float *"), len(px)
     if layer.kind == "points":
         code = lib.gaepsi_draw_points(out, j1 - j0, nx, j0, _core.ptr(px, "double *"),

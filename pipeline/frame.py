@@ -130,7 +130,8 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
         pos = fields["Coordinates"]
         mass, means = rasterize(pos[:, 0], pos[:, 1], fields["SmoothingLength"], fields["Masses"],
                                 shape, extent, fields={n: fields[n] for n in names} or None,
-                                accuracy=accuracy, threads=threads, rows=rows)
+                                accuracy=accuracy, threads=threads, rows=rows,
+                                source=f"PartType{ptype}")
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(pos)} particles of type {ptype} onto {nx}x{j1 - j0} pixels"

@@ -24,6 +24,7 @@ Accuracy presets (docs/accuracy.md has their measured errors and costs):
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, fields as dc_fields, replace
 from pathlib import Path
 
@@ -121,23 +122,27 @@ def _first_bad(name: str, arr, bad, message: str):
         raise InputError(message, where=f"{name}[{k}]", value=float(arr[k]))
 
 
-def _check_particles(xs, ys, hs, ms):
+def _check_particles(xs, ys, hs, ms, source=None):
     """The first bad particle value, as an InputError naming its array and index (run when the
     core reports one: its prepass reads every particle anyway, numpy passes would cost ~7 % of a
     4096² frame)."""
     for name, arr in (("x", xs), ("y", ys)):
-        _first_bad(name, arr, ~np.isfinite(arr), "position is not finite")
-    _first_bad("h", hs, ~(np.isfinite(hs) & (hs > 0)), "support radius h must be finite and > 0")
-    _first_bad("m", ms, ~(np.isfinite(ms) & (ms >= 0)), "mass must be finite and >= 0")
+        _first_bad(_named(source, name), arr, ~np.isfinite(arr), "position is not finite")
+    _first_bad(_named(source, "h"), hs, ~(np.isfinite(hs) & (hs > 0)),
+               "support radius h must be finite and > 0")
+    _first_bad(_named(source, "m"), ms, ~(np.isfinite(ms) & (ms >= 0)),
+               "mass must be finite and >= 0")
 
 
-def _check_plane(shape, extent, rows):
-    try:
-        ny, nx = (int(v) for v in shape)
-    except (TypeError, ValueError):
-        raise InputError("shape must be (ny, nx)", where="shape", value=shape) from None
-    if ny <= 0 or nx <= 0:
-        raise InputError("shape must have ny, nx > 0", where="shape", value=(ny, nx))
+def _named(source, name: str) -> str:
+    """An array's name in error messages, prefixed by the caller's label (file and block)."""
+    return name if not source else f"{source}: {name}"
+
+
+def _check_plane(shape, extent, rows, nmaps=1):
+    if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
+        raise InputError("shape must be (ny, nx)", where="shape", value=shape)
+    ny, nx = _core.check_shape(shape, where="shape", maps=nmaps)
     try:
         xmin, xmax, ymin, ymax = (float(v) for v in extent)
     except (TypeError, ValueError):
@@ -148,42 +153,60 @@ def _check_plane(shape, extent, rows):
     if not (xmax > xmin and ymax > ymin):
         raise InputError("extent is inverted or empty (need xmax > xmin, ymax > ymin)",
                          where="extent", value=tuple(extent))
-    j0, j1 = (0, ny) if rows is None else (int(rows[0]), int(rows[1]))
+    dx, dy = (xmax - xmin) / nx, (ymax - ymin) / ny
+    # the pixel size, its inverse and every pixel edge must be finite and distinct
+    if not (np.isfinite([xmax - xmin, ymax - ymin, 1 / dx, 1 / dy]).all()
+            and xmin + dx > xmin and xmax - dx < xmax and ymin + dy > ymin and ymax - dy < ymax):
+        raise InputError("extent is too wide or too narrow for double precision pixels",
+                         where="extent", value=tuple(extent))
+    if rows is None:
+        j0, j1 = 0, ny
+    else:
+        if isinstance(rows, (str, bytes)) or not hasattr(rows, "__len__") or len(rows) != 2:
+            raise InputError("rows must be (j0, j1)", where="rows", value=rows)
+        j0, j1 = (_core.as_int(v, "rows") for v in rows)
     if not 0 <= j0 < j1 <= ny:
         raise InputError(f"rows must satisfy 0 <= j0 < j1 <= ny = {ny}", where="rows",
                          value=(j0, j1))
-    return ny, nx, xmin, ymin, (xmax - xmin) / nx, (ymax - ymin) / ny, j0, j1
+    return ny, nx, xmin, ymin, dx, dy, j0, j1
 
 
 def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None,
-              rows=None, stats=None):
+              rows=None, stats=None, source=None):
     """Rasterise particles onto an image plane (see the module docstring).
 
     x, y, h, m: 1-D arrays (float32/float64/integer; converted to float64) of positions in the
     plane, support radii (> 0) and masses (>= 0), in the units of ``extent``. ``fields``: dict
     name -> 1-D array of per-particle values. ``shape = (ny, nx)``; ``extent = (xmin, xmax, ymin,
-    ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores). ``rows``:
-    ``(j0, j1)`` window. ``stats``: a dict that receives ``contributions`` (particle–pixel pairs).
+    ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores; at most
+    ``_core.max_threads()``). ``rows``: ``(j0, j1)`` window. ``stats``: a dict that receives
+    ``contributions`` (particle–pixel pairs visited). ``source``: a label for error messages
+    naming where the arrays come from, e.g. ``"snap_007 PartType0"``.
     Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, nx) and a dict of them.
     """
-    ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows)
+    if fields is not None and not isinstance(fields, Mapping):
+        raise InputError("fields must be a dict name -> array", where=_named(source, "fields"),
+                         value=type(fields).__name__)
+    nfields = len(fields or {})
+    if nfields > 64:
+        raise InputError("at most 64 fields per call", where=_named(source, "fields"),
+                         value=nfields)
+    ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows, 1 + nfields)
     acc = resolve_accuracy(accuracy)
-    xs = _as_float64("x", x, None)
+    xs = _as_float64(_named(source, "x"), x, None)
     n = len(xs)
     if n >= 2**32:
         raise InputError("at most 2**32 - 1 particles per call: rasterise in chunks and add the "
-                         "mass maps", where="x", value=n)
-    ys, hs, ms = (_as_float64(name, v, n) for name, v in (("y", y), ("h", h), ("m", m)))
+                         "mass maps", where=_named(source, "x"), value=n)
+    ys, hs, ms = (_as_float64(_named(source, name), v, n)
+                  for name, v in (("y", y), ("h", h), ("m", m)))
     field_arrays = {}
-    if len(fields or {}) > 64:
-        raise InputError("at most 64 fields per call", where="fields", value=len(fields))
     for name, values in (fields or {}).items():
-        arr = _as_float64(f"fields[{name!r}]", values, n)
-        _first_bad(f"fields[{name!r}]", arr, ~np.isfinite(arr), "field value is not finite")
+        where = _named(source, f"fields[{name!r}]")
+        arr = _as_float64(where, values, n)
+        _first_bad(where, arr, ~np.isfinite(arr), "field value is not finite")
         field_arrays[str(name)] = arr
-    threads = _core.default_threads() if threads is None else int(threads)
-    if threads < 1:
-        raise InputError("threads must be >= 1", where="threads", value=threads)
+    threads = _core.threads(threads)
 
     lib, ffi = _core.lib(), _core.ffi
     out_rows = j1 - j0
@@ -205,9 +228,10 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
                                        "dy": dy, "j0": j0, "j1": j1})
     maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
     code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
-    if code == _core.EINPUT:              # the core's prepass found a bad particle: name it
-        _check_particles(xs, ys, hs, ms)
-        raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
+    if code == lib.GAEPSI_EINPUT:         # the core's prepass found a bad particle: name it
+        _check_particles(xs, ys, hs, ms, source)
+        raise InputError("a particle's x, y, h or m is out of range",
+                         where=_named(source, "x, y, h, m"))
     _core.check(code, "gaepsi_rasterize")
     if stats is not None:
         stats["contributions"] = int(maps.contributions)
@@ -264,7 +288,8 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads)
+                                accuracy=accuracy, threads=threads,
+                                source=str(directory / f"PartType{ptype}"))
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]

@@ -191,7 +191,7 @@ class Remap:
         lib = _core.lib()
         code = getattr(lib, fn)(self._cstruct(), n, _core.ptr(pos, ctype), _core.ptr(out, "double *"),
                                 _core.ptr(offsets, "int32_t *") if return_offsets else _core.ffi.NULL,
-                                threads or _core.default_threads(), bad)
+                                _core.threads(threads), bad)
         _core.check(code, "remap")
         if bad[0] >= 0:
             i = int(bad[0])
