@@ -45,10 +45,78 @@ def encode(path, spec, pixels, name=None) -> None:
         raise OSError(f"{name or path}: write failed: {oiio.geterror()}")
 
 
+MAPS_COMPRESSION = "none"   # decoding ZIP cost more than shading (bench/results/scene_bench.json)
+
+
+class MapWriter:
+    """Named float planes of one (ny, nx) image written band by band, top to bottom, as one
+    tiled float32 EXR/TIFF (``write_maps``' format): ``write_rows(j0, {name: (rows, nx)})`` with
+    j0 and the rows multiples of the tile size (the last band may end at the image's bottom).
+    Only the band is in memory; the file appears (atomically) at ``close()``."""
+
+    def __init__(self, path, names, shape, attributes: dict | None = None, tile: int = 64,
+                 compression: str | None = None):
+        oiio = _oiio()
+        self.path, self.names, self.tile = Path(path), list(names), tile
+        self.height, self.width = shape
+        self.rows = 0
+        if not self.names:
+            raise InputError("no channels to write", where=str(path))
+        spec = oiio.ImageSpec(self.width, self.height, len(self.names), oiio.FLOAT)
+        spec.channelnames = tuple(self.names)
+        spec.tile_width = spec.tile_height = tile
+        spec.attribute("compression", compression or MAPS_COMPRESSION)
+        for key, value in (attributes or {}).items():
+            spec.attribute(str(key), str(value))
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        self._out = oiio.ImageOutput.create(str(self._tmp))
+        if self._out is None or not self._out.open(str(self._tmp), spec):
+            self._ctx.__exit__(OSError, OSError(), None)
+            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+
+    def band_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
+        """Rows per band: a multiple of the tile size near ``budget`` bytes."""
+        return max(self.tile, int(budget // max(1.0, bytes_per_row)) // self.tile * self.tile)
+
+    def write_rows(self, j0: int, channels: dict) -> None:
+
+        n = len(channels[self.names[0]])
+        if j0 != self.rows or (j0 + n != self.height and n % self.tile):
+            raise InputError(f"band [{j0}, {j0 + n}) out of order or not whole tile rows",
+                             where=str(self.path))
+        data = np.empty((n, self.width, len(self.names)), dtype=np.float32)
+        for k, name in enumerate(self.names):
+            plane = channels[name]
+            if np.shape(plane) != (n, self.width):
+                raise InputError(f"channel shape {np.shape(plane)} differs from {(n, self.width)}",
+                                 where=f"{self.path}: channel {name}")
+            data[:, :, k] = plane
+        if not self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data):
+            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        self.rows += n
+
+    def close(self) -> None:
+        if self.rows != self.height:
+            self.abort()
+            raise InputError(f"only {self.rows} of {self.height} rows were written",
+                             where=str(self.path))
+        if not self._out.close():
+            self.abort()
+            raise OSError(f"{self.path}: write failed")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._ctx.__exit__(OSError, OSError(), None)
+
+
 def write_maps(path, channels: dict, attributes: dict | None = None, tile: int = 64,
-               compression: str = "zip") -> None:
-    """Write named float planes (all the same shape) as one tiled, compressed float32 image."""
-    oiio = _oiio()
+               compression: str | None = None) -> None:
+    """Write named float planes (all the same shape) as one tiled float32 image (``MapWriter``;
+    uncompressed EXR by default, ``compression`` e.g. ``zip``)."""
     names = list(channels)
     if not names:
         raise InputError("no channels to write", where=str(path))
@@ -57,18 +125,15 @@ def write_maps(path, channels: dict, attributes: dict | None = None, tile: int =
         if np.shape(channels[name]) != shape or len(shape) != 2:
             raise InputError(f"channel shape {np.shape(channels[name])} differs from {shape}",
                              where=f"{path}: channel {name}")
-    ny, nx = shape
-    data = np.empty((ny, nx, len(names)), dtype=np.float32)
-    for k, name in enumerate(names):
-        data[:, :, k] = channels[name]
-    spec = oiio.ImageSpec(nx, ny, len(names), oiio.FLOAT)
-    spec.channelnames = tuple(names)
-    spec.tile_width = spec.tile_height = tile
-    spec.attribute("compression", compression)
-    for key, value in (attributes or {}).items():
-        spec.attribute(str(key), str(value))
-    with atomic_path(path) as tmp:
-        encode(tmp, spec, data, name=path)
+    out = MapWriter(path, names, shape, attributes, tile, compression)
+    try:
+        rows = out.band_rows(shape[1] * 4 * len(names))
+        for j0 in range(0, shape[0], rows):
+            out.write_rows(j0, {n: np.asarray(channels[n])[j0:j0 + rows] for n in names})
+    except BaseException:
+        out.abort()
+        raise
+    out.close()
 
 
 def read_maps(path, names=None, rows: tuple[int, int] | None = None):
@@ -88,7 +153,8 @@ def read_maps(path, names=None, rows: tuple[int, int] | None = None):
 
 
 def write_image(path, pixels, bits: int = 8) -> None:
-    """Write an (ny, nx, 3|4) frame as PNG or TIFF (format from the suffix), 8 or 16 bits."""
+    """Write an (ny, nx, 3|4) frame as PNG or TIFF (format from the suffix), 8 or 16 bits; float
+    pixels are quantised by ``quantize`` (8 bits: dithered)."""
     oiio = _oiio()
     pixels = np.asarray(pixels)
     if pixels.ndim != 3 or pixels.shape[2] not in (1, 3, 4):
@@ -110,15 +176,146 @@ def write_image(path, pixels, bits: int = 8) -> None:
         encode(tmp, spec, pixels, name=path)
 
 
-def quantize(pixels, bits: int = 8):
-    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0, rounded)."""
-    dtype = np.uint8 if bits == 8 else np.uint16
+def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
+    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0).
+
+    8 bits: dithered (core/composite.h, gaepsi_quantize8): triangular noise of ±1 step from a hash
+    of each pixel's global coordinates (row ``row0 + j`` of the frame), added before rounding,
+    so smooth dark gradients show no contour bands and the bytes do not depend on the stripe
+    split or thread count. 16 bits: rounded, undithered."""
+    if bits == 8:
+        from . import _core
+        src = np.ascontiguousarray(pixels, dtype=np.float32)
+        out = np.empty(src.shape, np.uint8)
+        nc = src.shape[2] if src.ndim == 3 else 1
+        code = _core.lib().gaepsi_quantize8(_core.ptr(src, "float *"), src.shape[0],
+                                            src.shape[1] if src.ndim > 1 else 1, nc, int(row0),
+                                            1, _core.ptr(out, "uint8_t *"),
+                                            _core.threads(threads))
+        _core.check(code, "gaepsi_quantize8")
+        return out
+    dtype = np.uint16
     top = np.iinfo(dtype).max
     out = np.nan_to_num(pixels, nan=0.0)          # a copy; the same steps, in place
     out *= top
     out += 0.5
     np.clip(out, 0, top, out=out)
     return out.astype(dtype)
+
+
+class FrameWriter:
+    """Write a frame (PNG or TIFF, 8 or 16 bits) stripe by stripe, top to bottom, from float
+    (rows, nx, c) arrays in [0, 1]: 8 bits dithered by ``quantize`` with the stripe's global row,
+    so the file equals ``write_image`` of the whole frame. Only one stripe is in memory; the file
+    appears (atomically) at ``close()``. PNG: zlib level 1, no row filter (bench/scene_bench.py)."""
+
+    def __init__(self, path, height: int, width: int, channels: int = 3, bits: int = 8,
+                 threads: int | None = None):
+        oiio = _oiio()
+        if bits not in (8, 16):
+            raise InputError("bits must be 8 or 16", where=str(path), value=bits)
+        self.path, self.height, self.width, self.bits = Path(path), height, width, bits
+        self.threads, self.rows = threads, 0
+        spec = oiio.ImageSpec(width, height, channels, oiio.UINT8 if bits == 8 else oiio.UINT16)
+        spec.attribute("oiio:UnassociatedAlpha", 1)
+        if self.path.suffix.lower() in (".tif", ".tiff"):
+            spec.attribute("compression", "zip")
+        else:
+            spec.attribute("png:compressionLevel", 1)
+            spec.attribute("png:filter", 0x08)           # PNG_FILTER_NONE
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        self._out = oiio.ImageOutput.create(str(self._tmp))
+        if self._out is None or not self._out.open(str(self._tmp), spec):
+            self._ctx.__exit__(OSError, OSError(), None)
+            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+
+    def write_rows(self, pixels) -> None:
+        pixels = np.asarray(pixels)
+        n = pixels.shape[0]
+        if self.rows + n > self.height or pixels.shape[1] != self.width:
+            raise InputError(f"stripe {pixels.shape} beyond the {self.height}x{self.width} frame",
+                             where=f"{self.path}: row {self.rows}")
+        if pixels.dtype.kind == "f":
+            pixels = quantize(pixels, self.bits, row0=self.rows, threads=self.threads)
+        if not self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels)):
+            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        self.rows += n
+
+    def close(self) -> None:
+        if self.rows != self.height:
+            self.abort()
+            raise InputError(f"only {self.rows} of {self.height} rows were written",
+                             where=str(self.path))
+        ok = self._out.close()
+        if not ok:
+            self.abort()
+            raise OSError(f"{self.path}: write failed")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._ctx.__exit__(OSError, OSError(), None)
+
+
+class MapReader:
+    """Float maps read stripe by stripe from one open file (``write_maps``' tiled EXR/TIFF, or
+    a scanline file): ``.stripes(names, height)`` yields (j0, j1, {name: (rows, nx) float32}).
+    Stripes are multiples of the tile height, so every tile is decoded once."""
+
+    def __init__(self, path):
+        oiio = _oiio()
+        self.path = str(path)
+        self._in = oiio.ImageInput.open(self.path)
+        if self._in is None:
+            raise InputError(f"cannot open: {oiio.geterror()}", where=self.path)
+        spec = self._in.spec()
+        self.spec, self.height, self.width = spec, spec.height, spec.width
+        self.channels = list(spec.channelnames)
+        self.attributes = {p.name: p.value for p in spec.extra_attribs}
+        self.tile = spec.tile_height or 0
+
+    def stripe_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
+        rows = max(1, int(budget // max(1.0, bytes_per_row)))
+        if self.tile:
+            rows = max(self.tile, rows // self.tile * self.tile)
+        return rows
+
+    def read(self, j0: int, j1: int, names) -> dict:
+        oiio = _oiio()
+        for name in names:
+            if name not in self.channels:
+                raise InputError(f"no channel {name!r}; channels are {self.channels}",
+                                 where=self.path)
+        idx = [self.channels.index(n) for n in names]
+        c0, c1 = min(idx), max(idx) + 1
+        s = self.spec
+        if self.tile:
+            px = self._in.read_tiles(0, 0, s.x, s.x + s.width, s.y + j0, s.y + j1, s.z,
+                                     s.z + max(1, s.depth), c0, c1, oiio.FLOAT)
+        else:
+            px = self._in.read_scanlines(0, 0, s.y + j0, s.y + j1, 0, c0, c1, oiio.FLOAT)
+        if px is None:
+            raise InputError(f"read failed at rows [{j0}, {j1}): {self._in.geterror()}",
+                             where=self.path)
+        px = np.asarray(px).reshape(j1 - j0, self.width, c1 - c0)
+        return {n: np.ascontiguousarray(px[:, :, i - c0]) for n, i in zip(names, idx)}
+
+    def stripes(self, names, rows: int):
+        for j0 in range(0, self.height, rows):
+            j1 = min(self.height, j0 + rows)
+            yield j0, j1, self.read(j0, j1, names)
+
+    def close(self) -> None:
+        self._in.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def read_image(path, rows: tuple[int, int] | None = None):

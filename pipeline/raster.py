@@ -33,6 +33,7 @@ import numpy as np
 from . import _core
 from .errors import InputError
 from .frame import parse_shape
+from .kernel import kernel_id, kernel_name
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ def _check_plane(shape, extent, rows, nmaps=1):
 
 
 def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None,
-              rows=None, stats=None, source=None):
+              rows=None, stats=None, source=None, kernel="cubic"):
     """Rasterise particles onto an image plane (see the module docstring).
 
     x, y, h, m: 1-D arrays (float32/float64/integer; converted to float64) of positions in the
@@ -181,7 +182,8 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores; at most
     ``_core.max_threads()``). ``rows``: ``(j0, j1)`` window. ``stats``: a dict that receives
     ``contributions`` (particle–pixel pairs visited). ``source``: a label for error messages
-    naming where the arrays come from, e.g. ``"snap_007 PartType0"``.
+    naming where the arrays come from, e.g. ``"snap_007 PartType0"``. ``kernel``: the SPH
+    kernel, a name of ``pipeline.kernel.NAMES`` (or alias, or core id).
     Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, nx) and a dict of them.
     """
     if fields is not None and not isinstance(fields, Mapping):
@@ -193,6 +195,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
                          value=nfields)
     ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows, 1 + nfields)
     acc = resolve_accuracy(accuracy)
+    kernel = kernel_id(kernel)
     xs = _as_float64(_named(source, "x"), x, None)
     n = len(xs)
     if n >= 2**32:
@@ -215,7 +218,8 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "coarse_support": float(acc.coarse_support), "exact": int(bool(acc.exact)), "kernel": 0})
+        "coarse_support": float(acc.coarse_support), "exact": int(bool(acc.exact)),
+        "kernel": kernel})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
@@ -260,9 +264,11 @@ def _load(directory: Path, ptype: int, name: str):
 
 
 def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None):
+                         threads=None, rows=None, kernel=None):
     """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md)."""
+    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
+    ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
+    cubic spline where it names none)."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -271,11 +277,14 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     if "extent" not in meta:
         raise InputError("no 'extent' key", where=f"{meta_path}")
     extent = tuple(float(v) for v in meta["extent"])
+    kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
+                         "--kernel" if kernel is not None else f"{meta_path}: kernel")
     channels = {}
     counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
     for ptype, names in sorted(quantities.items()):
         if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
             ny, nx = shape
+            ny = ny if rows is None else rows[1] - rows[0]
             channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
             for name in names:
                 channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
@@ -288,7 +297,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         m = _load(directory, ptype, "Masses")
         fields = {name: _load(directory, ptype, name) for name in names}
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=fields,
-                                accuracy=accuracy, threads=threads,
+                                accuracy=accuracy, threads=threads, rows=rows, kernel=kernel,
                                 source=str(directory / f"PartType{ptype}"))
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
@@ -296,7 +305,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
-                  "time": json.dumps(meta.get("time"))}
+                  "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel)}
     return channels, attributes
 
 
@@ -309,11 +318,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--accuracy", default="default", choices=sorted(PRESETS),
                         help="raster accuracy preset (docs/accuracy.md)")
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads")
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, from "
+                             "meta.json, else cubic)")
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
+BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each particle's set-up)
+
+
 def run(args) -> int:
-    from .images import write_maps
+    """The maps band by band (``rasterize(rows=...)``, bit-identical to a whole-frame render)
+    into one streamed file (pipeline.images.MapWriter): memory is one band, whatever the frame."""
+    from .images import MapWriter
     if (args.scene is None) == (args.fields is None):
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:
@@ -321,9 +338,25 @@ def run(args) -> int:
         quantities = scene_mod.load(args.scene).raster_quantities()
     else:
         quantities = parse_fields(args.fields)
-    channels, attributes = raster_particles_dir(args.particles, quantities, parse_shape(args.shape),
-                                                args.accuracy, args.threads)
-    if not channels:
+    shape = parse_shape(args.shape)
+    if not quantities:
         raise InputError("the scene has no sph layer: nothing to rasterise", where="--scene")
-    write_maps(args.out, channels, attributes)
+    ny, nx = shape
+    nch = sum(1 + len(f) for f in quantities.values())
+    band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
+    out = None
+    try:
+        for j0 in range(0, ny, band):
+            channels, attributes = raster_particles_dir(args.particles, quantities, shape,
+                                                        args.accuracy, args.threads,
+                                                        rows=(j0, min(ny, j0 + band)),
+                                                        kernel=args.kernel)
+            if out is None:
+                out = MapWriter(args.out, list(channels), shape, attributes)
+            out.write_rows(j0, channels)
+    except BaseException:
+        if out is not None:
+            out.abort()
+        raise
+    out.close()
     return 0

@@ -196,7 +196,7 @@ class Stripe:
         from ..frame import raster_maps
         t = time.perf_counter()
         maps = raster_maps(self.scene, self.subset(rows), self.frame.shape, self.frame.extent,
-                           self.accuracy, self.threads, rows=rows)
+                           self.accuracy, self.threads, rows=rows, kernel=self.frame.kernel)
         stages.add("raster", time.perf_counter() - t)
         return maps
 
@@ -231,7 +231,7 @@ class Stripe:
                                   self.subset(rows), self.frame.extent, self.frame.shape,
                                   rows=rows, threads=self.threads, step=lap)
                 del maps
-                pixels = quantize(rgb, 8)
+                pixels = quantize(rgb, 8, row0=rows[0], threads=self.threads)
                 del rgb
                 pyr.write_rows(pixels)
                 if own_rows is not None:
