@@ -8,8 +8,8 @@
 
 /* A large array (scratch, or output maps through gaepsi_buffer_get), its pages mapped and zeroed
  * by the kernel in one go (MAP_POPULATE) rather than fault by fault as it is first written: on
- * this project's VM, faulting 128 MB in costs 0.08 s in 4 KiB pages and 0.43 s in transparent
- * huge pages, populating it 0.06 s. The mapping's size is kept in the page before the array. */
+ * faulting page by page costs more, in transparent huge pages most (measured: docs/accuracy.md,
+ * "Memory the process keeps"). The mapping's size is kept in the page before the array. */
 #define BIG_HEAD ((size_t)4096)
 #ifndef MAP_POPULATE
 #define MAP_POPULATE 0

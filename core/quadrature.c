@@ -46,7 +46,7 @@ static void init_once(void)
         }
         /* normalise the interpolant itself: its plane integral pi * int f dtau is 1 (trapezoid
          * rule, exact for the linear interpolant), so Gauss sums of large particles are 1 to
-         * ~1e-9 */
+         * rounding (docs/accuracy.md) */
         double trap = 0.0;
         for (int k = 0; k < TAU_CELLS; k++) trap += tab[2 * k] + 0.5 * tab[2 * k + 1];
         double norm = 1.0 / (KERNEL_PI * trap / TAU_CELLS);
@@ -57,8 +57,8 @@ static void init_once(void)
 void quad_init(void) { pthread_once(&once, init_once); }
 
 /* ---------------------------------------------------------------- quadrature of Sigma */
-/* Points per axis for a piece of length len (units of h): the whole kernel integrates to 1 within
- * 1.3e-11, single pixels agree with scipy dblquad to 1e-9 (tests/test_raster.py). */
+/* Points per axis for a piece of length len (units of h); the accuracy this gives is checked by
+ * tests/test_raster.py and measured in docs/accuracy.md. */
 static int gl_order(double len)
 {
     if (len > 0.5) return 20;

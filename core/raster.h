@@ -9,7 +9,7 @@
  *
  * Schemes (chosen per particle from its support in pixels, hp = min(h/dx, h/dy)):
  *   exact = 1                 every pixel by Gauss-Legendre quadrature of the closed-form projected
- *                             kernel, split at its non-smooth circles (~1e-11; the test reference);
+ *                             kernel, split at its non-smooth circles (the test reference);
  *   hp <= large_support       factored summed-area table: F(u, v) of the projected kernel (cells
  *                             of table_size per axis over [-h, h]) as its rank-`rank` eigen-
  *                             expansion sum_r lambda_r E_r(u) E_r(v); pixel weight = mixed
@@ -20,6 +20,10 @@
  * Table and Gauss schemes are renormalised per particle to deposit exactly its kernel fraction
  * inside the whole plane (not the window), computed in closed form (or by quadrature at corners),
  * divided by the sum of the particle's weights over the plane.
+ * Coarse levels (coarse_support = S > 0, not exact; core/levels.h): a particle with hp >= 2 S is
+ * deposited as above on the level where its support is S..2 S of that level's pixels, and each
+ * level is prolonged to the plane, conserving mass and positivity. Each level's pixels are those
+ * of the whole plane, so windows and thread counts still give the same bits.
  */
 #ifndef GAEPSI_RASTER_H
 #define GAEPSI_RASTER_H

@@ -10,10 +10,10 @@
  * and the weight of the pixel [u0, u1] x [v0, v1] is its mixed difference
  *     w = sum_r lambda_r (E_r(u1) - E_r(u0)) (E_r(v1) - E_r(v0)):
  * R multiply-adds per pixel from a particle's column factors (E_r differences at its pixel columns)
- * and row factors. At full rank this is the full summed-area table; of N = 512, rank 4 is within
- * 5e-4 (L1) of exact at every support up to 16 px and rank 6 within 7e-5 (docs/accuracy.md). The
- * truncation leaves weights slightly negative near the kernel's rim (up to 2e-5 of the particle's
- * mass at rank 4, 7e-6 at rank 6): they are clamped to 0, and each particle is renormalised by the
+ * and row factors. At full rank this is the full summed-area table; the error of each rank and
+ * size is measured in docs/accuracy.md. The truncation leaves weights slightly negative near the
+ * kernel's rim (docs/accuracy.md, "Renormalisation"): they are clamped to 0, and each particle is
+ * renormalised by the
  * sum S of its weights over the plane, so its deposited mass is exact.
  *
  * Layout: E[2 k RP + r] = E_r at corner k and E[2 k RP + RP + r] = E_r(k+1) - E_r(k), the slope

@@ -9,14 +9,20 @@ mass-weighted mean of each field (NaN where M(P) = 0). Pixel (i, j) spans
 kernel support radius (GADGET cubic spline, core/kernel.h). ``rows=(j0, j1)`` renders only those
 rows of the plane, bit-identical to the same rows of a full render, for any thread count.
 
-Accuracy presets (docs/accuracy.md has their measured errors and costs):
+Accuracy presets (their measured errors and costs: docs/accuracy.md and
+bench/results/raster_levels.json; their bounds are tested in tests/test_raster_levels.py):
 
-* ``"fast"``    — 128² summed-area table in rank-2 factored form up to 24 px supports, centre
-  value × area beyond (worst L1 ~2e-3);
-* ``"default"`` — 512² summed-area table in rank-4 factored form up to 64 px supports, 2×2 Gauss
-  points per pixel beyond (worst L1 ~6e-4);
-* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond (worst L1 ~7e-5, ~30 % slower);
-* ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
+* ``"fast"``    — 128² summed-area table in rank-2 factored form, centre value × area above
+  24 px; supports of 12 px or more on coarse levels (S = 6), L1 ≤ 1e-2;
+* ``"default"`` — 512² summed-area table in rank-4 factored form, 2×2 Gauss points per pixel
+  above 64 px; supports of 20 px or more on coarse levels (S = 10), L1 ≤ 1e-3;
+* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond; coarse levels from 32 px
+  (S = 16), L1 ≤ 1e-4;
+* ``"exact"``   — every pixel by quadrature of the closed-form projected kernel, no coarse levels.
+
+A kernel of support hp ≥ 2S pixels is deposited on the level 2^k coarser where it spans S…2S
+pixels and prolonged to the plane once per level (core/levels.h), so its cost no longer grows
+with its area.
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
 ``"preset"`` naming the base) to set the table size and thresholds directly.
@@ -125,8 +131,8 @@ def _first_bad(name: str, arr, bad, message: str):
 
 def _check_particles(xs, ys, hs, ms, source=None):
     """The first bad particle value, as an InputError naming its array and index (run when the
-    core reports one: its prepass reads every particle anyway, numpy passes would cost ~7 % of a
-    4096² frame)."""
+    core reports one: its prepass reads every particle anyway, numpy passes would cost more;
+    docs/accuracy.md)."""
     for name, arr in (("x", xs), ("y", ys)):
         _first_bad(_named(source, name), arr, ~np.isfinite(arr), "position is not finite")
     _first_bad(_named(source, "h"), hs, ~(np.isfinite(hs) & (hs > 0)),
@@ -240,6 +246,22 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     if stats is not None:
         stats["contributions"] = int(maps.contributions)
     return mass, means
+
+
+def reach(h, dx, dy, accuracy="default"):
+    """How far from its position, in plane pixels, a particle of support h (units of the
+    extent; array) can change pixels: h / min(dx, dy), plus for one on a coarse level k
+    (core/levels.h) that level's rounding and the prolongation stencils, 10·2^k pixels. A row
+    window needs every particle whose reach meets it (huge mode's stripes: bit-identical to the
+    whole plane's rows)."""
+    acc = resolve_accuracy(accuracy)
+    hp = np.asarray(h, dtype=np.float64) / min(dx, dy)
+    S = float(acc.coarse_support)
+    if acc.exact or S == 0:
+        return hp
+    with np.errstate(all="ignore"):
+        k = np.frexp(np.where(np.isfinite(hp) & (hp >= 2 * S), hp / S, 1.0))[1] - 1
+    return hp + np.where(k > 0, 10.0 * np.exp2(np.maximum(k, 0)), 0.0)
 
 
 # ------------------------------------------------------------------------------------ stage CLI

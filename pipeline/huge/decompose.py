@@ -179,30 +179,33 @@ def point_reach(layer) -> float:
     return radius + layer.width / 2.0
 
 
-def reach(scene) -> dict:
-    """ptype -> (uses h, extra pixels): a particle of the type can touch pixels up to
-    h + extra pixels from its position (extra = 1 pixel of safety, plus point sizes)."""
+def reach(scene, accuracy="default") -> dict:
+    """ptype -> (uses h, extra pixels, raster accuracy): a particle of the type can touch pixels
+    up to pipeline.raster.reach(h) + extra pixels from its position (extra = 1 pixel of safety,
+    plus point sizes; raster.reach: h, plus the coarse levels' reach for large kernels)."""
     out = {}
     for layer in scene.layers:
-        uses_h, extra = out.get(layer.species, (False, 1.0))
+        uses_h, extra, _ = out.get(layer.species, (False, 1.0, accuracy))
         if layer.kind == "sph":
             uses_h = True
         else:
             extra = max(extra, point_reach(layer) + 1.0)
-        out[layer.species] = (uses_h, extra)
+        out[layer.species] = (uses_h, extra, accuracy)
     return out
 
 
 def spans(rec: np.ndarray, type_reach, frame):
     """(lo, hi) row spans of the records (``index, x, y, fields...`` in the cuboid frame, a
     ``pipeline.frame.Frame``), and the mask of those inside the image's columns."""
-    uses_h, extra = type_reach
+    from ..raster import reach as raster_reach
+    uses_h, extra, accuracy = type_reach
     h = np.asarray(rec["SmoothingLength"], np.float64) if uses_h else 0.0
     x0, _, y0, _ = frame.extent
-    reach_y = h / frame.dy + extra
+    more = raster_reach(h, frame.dx, frame.dy, accuracy) - h / min(frame.dx, frame.dy)
+    reach_y = h / frame.dy + more + extra
     r = (rec["y"] - y0) / frame.dy
     c = (rec["x"] - x0) / frame.dx
-    reach_x = h / frame.dx + extra
+    reach_x = h / frame.dx + more + extra
     inside = (c + reach_x > 0) & (c - reach_x < frame.shape[1])
     return r - reach_y, r + reach_y, inside
 

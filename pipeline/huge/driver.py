@@ -212,7 +212,7 @@ def setup(args, rank: int, ranks: int) -> Job:
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),
                              note=rank == 0)
     needs = {p: n for p, n in scene.needs().items() if p not in frame.empty}
-    return Job(scene, frame, layout, limit_plan, needs, decompose.reach(scene),
+    return Job(scene, frame, layout, limit_plan, needs, decompose.reach(scene, args.accuracy),
                read.my_files(frame.snap, rank, ranks))
 
 
