@@ -151,6 +151,15 @@ GAEPSI_HIDDEN double kpoly_sigma(int kernel, double s);
 GAEPSI_HIDDEN double kpoly_marginal_cdf(int kernel, double u);
 
 /* ---------------------------------------------------------------- dispatch by kernel id */
+/* How much wider than the raster's coarse support S (core/levels.h) this kernel's coarse
+ * levels start: its core is narrower than the cubic's in units of h, so the prolongation needs
+ * more of a level's pixels for the same error (measured: tests/test_kernel.py,
+ * tests/test_raster_levels.py). */
+static inline double kernel_coarse_factor(int kernel)
+{
+    return kernel == KERNEL_CUBIC_SPLINE ? 1.0 : 1.5;
+}
+
 /* The radii r (units of h, 0 < r < 1, ascending) where the kernel is not smooth (the quadrature
  * splits its pieces at those circles): r[0..return value). */
 static inline int kernel_breaks(int kernel, double *r)

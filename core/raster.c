@@ -1063,8 +1063,9 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
     if (!P.exact && !table_get(P.kernel, params->table_size, params->rank, &P.T, &owned))
         return GAEPSI_ENOMEM;
     const target t = {out->mass, out->means, nx, j0, in->nfields};
-    int code = raster_levels(&P, in, j0, j1, params->coarse_support, threads, &t,
-                             &out->contributions);
+    int code = raster_levels(&P, in, j0, j1,
+                             params->coarse_support * kernel_coarse_factor(P.kernel), threads,
+                             &t, &out->contributions);
     if (owned) table_free(&P.T);
     if (code == GAEPSI_OK) raster_means(&t, (j1 - j0) * nx, threads);   /* 4. */
     return code;
