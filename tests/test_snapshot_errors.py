@@ -57,15 +57,53 @@ def test_truncated_header(tmp_path):
         snapshot.open(path)
 
 
-def test_format1_may_end_after_any_block(tmp_path):
-    """ICs end after U (or earlier): a file cut at a block boundary reads what it has."""
-    path = good(tmp_path)[0]
-    vel = GadgetFile(path).index()["VEL"]
-    path.write_bytes(path.read_bytes()[:vel.offset + vel.length + 4])
-    snap = snapshot.open(path)
-    assert snap.fields(0)[:2] == ["Coordinates", "Velocities"] and "ParticleIDs" not in snap.fields(0)
-    with pytest.raises(InputError, match="PartType0 has no ParticleIDs"):
-        snap.read(0, "ParticleIDs")
+@pytest.mark.parametrize("fmt", ["gadget1", "gadget2"])
+def test_cut_at_a_record_boundary_is_refused_unless_the_format_allows_it(tmp_path, fmt):
+    """Initial conditions end after POS VEL ID [MASS] U; a file cut exactly at an earlier record
+    boundary (format 2: right after its header too) is an error, never a shorter snapshot."""
+    path = good(tmp_path, fmt)[0]
+    index = GadgetFile(path).index()
+    whole = path.read_bytes()
+    ends = {"HEAD": GadgetFile(path).data_start, **{tag: e.offset + e.length + 4 for tag, e in index.items()}}
+    for tag, end in ends.items():
+        path.write_bytes(whole[:end])
+        if tag == "U":
+            read_all(path)    # the whole file: every block of initial conditions
+            continue
+        if fmt == "gadget2" and tag not in ("HEAD", "POS"):
+            continue          # format 2 names its blocks: a file without VEL or ID is a file without them
+        with pytest.raises(InputError, match=r"the file ends after block \w+ at byte \d+.*truncated"):
+            read_all(path)
+
+
+@pytest.mark.parametrize("fmt", ["gadget1", "gadget2"])
+def test_a_written_file_cut_where_its_format_allows_an_end_is_still_refused(tmp_path, fmt):
+    """The writer stamps each file's size into the header's unused fill: ``truncate -s`` of a
+    written snapshot just after MASS (format 2 could end there: HSML would then be derived) is
+    refused, naming what the writer recorded."""
+    p = parts()
+    p[0]["Density"], p[0]["SmoothingLength"] = np.ones(40), np.ones(40)
+    path = snapshot.write(tmp_path / "s", p, HEADER, format=fmt)[0]
+    assert path.stat().st_size == int.from_bytes(path.read_bytes()[GadgetFile(path).data_start - 4 - 48:][:8],
+                                                 "little")
+    index = GadgetFile(path).index()
+    cut = index["HSML"].offset - 4 - (16 if fmt == "gadget2" else 0)     # just before HSML
+    path.write_bytes(path.read_bytes()[:cut])
+    message = (r"block HSML: the file ends after block RHO.*RHO without HSML" if fmt == "gadget1" else
+               rf"header fill: the file ends after block RHO at byte {cut}, but its writer .* recorded")
+    with pytest.raises(InputError, match=message):
+        snapshot.open(path).read(0, "SmoothingLength")
+
+
+def test_rho_without_hsml_is_a_truncated_format1_snapshot(tmp_path):
+    """``head -c`` just before HSML: the stored HSML went missing, so none is derived in its place."""
+    p = parts()
+    p[0]["Density"], p[0]["SmoothingLength"] = np.ones(40), np.ones(40)
+    path = snapshot.write(tmp_path / "s", p, HEADER, format="gadget1")[0]
+    rho = GadgetFile(path).index()["RHO"]
+    path.write_bytes(path.read_bytes()[:rho.offset + rho.length + 4])
+    with pytest.raises(InputError, match=r"block HSML: the file ends after block RHO.*RHO without HSML"):
+        snapshot.open(path).read(0, "SmoothingLength")
 
 
 @pytest.mark.parametrize("byteorder", ["<", ">"])
@@ -185,6 +223,7 @@ def test_format1_empty_records_are_skipped(tmp_path):
     ids = GadgetFile(path).index()["ID"]
     end = ids.offset + ids.length + 4
     raw = path.read_bytes()
+    raw = raw[:204] + bytes(56) + raw[260:]     # another writer's file: no size stamp in the fill
     path.write_bytes(raw[:end] + bytes(8) + raw[end:])
     snap = snapshot.open(path)
     assert np.array_equal(snap.read(0, "InternalEnergy"), parts()[0]["InternalEnergy"].astype(np.float32))

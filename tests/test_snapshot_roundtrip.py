@@ -139,7 +139,8 @@ def test_format1_only_blocks_asked_are_read(tmp_path):
     path.write_bytes(bytes(raw))
     snap = snapshot.open(path)
     assert np.array_equal(snap.read(4, "Coordinates"), particles()[4]["Coordinates"].astype(np.float32))
-    assert np.isnan(snap.read(0, "Velocities")).all()
+    with pytest.raises(InputError, match=r"block VEL\[0\]: Velocities of PartType0 must be finite"):
+        snap.read(0, "Velocities")   # the damaged block itself is refused when read, naming the particle
 
 
 def test_record_longer_than_4_gib(tmp_path):
@@ -149,7 +150,7 @@ def test_record_longer_than_4_gib(tmp_path):
     path = tmp_path / "huge"
     from pipeline.snapshot import gadget
     head = {"NumPart_Total": [0, n_dm, 0, 0, n_star, 0], "MassTable": [0, 1.0, 0, 0, 2.0, 0],
-            "Time": 1.0, "BoxSize": 1.0, "NumFilesPerSnapshot": 1}
+            "Time": 1.0, "BoxSize": 100.0, "NumFilesPerSnapshot": 1}
     counts = [0, n_dm, 0, 0, n_star, 0]
     stars = np.arange(15, dtype="<f4").reshape(5, 3)
     with open(path, "wb") as f:
@@ -206,6 +207,8 @@ def test_inspect_multi_file_and_unknown_blocks(tmp_path, capsys):
     with open(names[1], "ab") as f:       # a block this package does not know (e.g. a code's extra)
         f.write(np.array([8], "<u4").tobytes() + b"XTRA" + np.array([24], "<u4").tobytes()
                 + np.array([8, 16], "<u4").tobytes() + bytes(16) + np.array([16], "<u4").tobytes())
+    raw = names[1].read_bytes()                 # as another writer would: no size stamp in the fill
+    names[1].write_bytes(raw[:220] + bytes(56) + raw[276:])
     assert main(["inspect", str(tmp_path / "s")]) == 0
     out = capsys.readouterr().out
     assert "(+1 files)" in out and "gadget2 little-endian" in out and "NumFiles    2" in out

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, NTYPES, Block, lookup, types_with_block)
+from . import codes
+from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, GAS, NTYPES, Block, lookup, types_with_block)
 
 HEADER_BYTES = 256
 _HEADER = np.dtype([
@@ -41,6 +42,10 @@ _SCALARS = {"time": "Time", "redshift": "Redshift", "BoxSize": "BoxSize", "Omega
             "flag_stellarage": "Flag_StellarAge", "flag_metals": "Flag_Metals",
             "flag_entropy_instead_u": "Flag_Entropy_ICs", "flag_doubleprecision": "Flag_DoublePrecision"}
 _MOD = 1 << 32
+# pipeline.snapshot.write records the file's size in the header's unused fill bytes (GADGET
+# ignores them): this stamp, then the size as uint64 in the header's byte order. A stamped file of
+# another size was cut (or grown) after writing: refused even where its format lets a file end.
+_STAMP = b"gaepsi\0\0"
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,11 @@ class GadgetFile:
         self.header = self._header()
         self.counts = list(self.header["NumPart_ThisFile"])
         self._index: dict[str, Entry] | None = None
+        # GADGET binary files record no code, units, kernel or periodicity (docs/formats.md)
+        self.code, self.code_evidence = "gadget", f"GADGET {self.format[-1]} record markers"
+        self.units, self.field_units = codes.gadget_units(), {}
+        self.kernel, self.kernel_source = "cubic", "GADGET default"
+        self.periodic, self.periodic_source = None, "BoxSize"
 
     # -- header ---------------------------------------------------------------------------
     def _header(self) -> dict:
@@ -104,7 +114,8 @@ class GadgetFile:
                 "NumPart_Total_HighWord": high, "MassTable": [float(x) for x in r["mass"]]}
         for key, name in _SCALARS.items():
             head[name] = r[key].item()
-        head.update(format=self.format, byteorder=self.byteorder)
+        head.update(format=self.format, byteorder=self.byteorder, Code="gadget", Time_source="header",
+                    Cosmological=bool(head["Omega0"] > 0 or head["OmegaLambda"] > 0))
         if any(n < 0 for n in head["NumPart_ThisFile"]):
             raise InputError("negative particle count in the header", where=f"{self.path}: HEAD npart",
                              value=head["NumPart_ThisFile"])
@@ -205,7 +216,7 @@ class GadgetFile:
             while pos + 8 <= self.size and self._marker(f, pos, block.tag) == 0:
                 pos = self._close(f, pos, 0, 0, block.tag)   # an empty record (some IC writers' empty MASS)
             if pos == self.size:
-                break  # a file may end after any block (ICs: POS VEL ID [MASS] U)
+                break  # the file ends here: _check_complete says whether it may
             entry, marker = self._match(f, pos, block, [types])
             pos = self._close(f, pos, marker, entry.length, block.tag)
             index[block.tag] = entry
@@ -219,7 +230,35 @@ class GadgetFile:
         if extra:
             warnings.warn(f"{self.path}: {extra} record(s) after the format-1 block order "
                           f"{' '.join(self.order)} are not identified (pass format1_blocks)", stacklevel=3)
+        self._check_complete(index)
         return index
+
+    def _check_complete(self, index) -> None:
+        """A GADGET file may end early only where the format allows: initial conditions end
+        after POS VEL ID [MASS] U. Format 1 names no blocks, so a file cut exactly at a record
+        boundary looks complete; refused here: no POS (format 2 cut after its header), no MASS
+        for a type whose mass-table entry is 0, gas without U (format 1: U is in every IC and
+        snapshot with gas), gas with RHO but no HSML (format 1: GADGET writes both or neither).
+        Docs: docs/formats.md, "Truncated files"."""
+        present = {k for k, e in index.items() if e.dtype is not None}
+        last = max(index.values(), key=lambda e: e.offset).tag if index else "HEAD"
+        ends = f"the file ends after block {last} at byte {self.size}"
+        missing, rho_only = incomplete(present, self.counts, self.header["MassTable"], self.format)
+        if missing:
+            raise InputError(f"{ends}, without {' '.join(missing)}: a GADGET file holds at least POS VEL ID "
+                             "[MASS] [U] (initial conditions); truncated at a record boundary?",
+                             where=f"{self.path}: block {missing[0]}")
+        if rho_only:
+            raise InputError(f"{ends}: RHO without HSML (a GADGET snapshot writes both); truncated at a "
+                             "record boundary? (pass format1_blocks if this file's order differs)",
+                             where=f"{self.path}: block HSML")
+        fill = bytes(self.raw["fill"])
+        if fill.startswith(_STAMP):
+            recorded = int.from_bytes(fill[8:16], "little" if self.byteorder == "<" else "big")
+            if recorded != self.size:
+                raise InputError(f"{ends}, but its writer (pipeline.snapshot.write) recorded {recorded} bytes: "
+                                 "truncated at a record boundary (or grown) after writing",
+                                 where=f"{self.path}: header fill")
 
     def _walk_format2(self, f) -> dict[str, Entry]:
         index, pos = {}, self.data_start
@@ -236,6 +275,7 @@ class GadgetFile:
             else:
                 index[key], marker = self._match(f, pos, block, self._type_sets(block))
             pos = self._close(f, pos, marker, index[key].length, tag)
+        self._check_complete(index)
         return index
 
     # -- reading ----------------------------------------------------------------------------
@@ -282,6 +322,17 @@ class GadgetFile:
         return out
 
 
+def incomplete(present, counts, mass_table, fmt) -> tuple[list[str], bool]:
+    """(blocks missing, RHO-without-HSML) of a file holding block tags ``present``: the rule of
+    where a GADGET file may end (GadgetFile._check_complete; the writer applies it too)."""
+    missing = [tag for tag in ("POS", "MASS") if tag not in present and
+               types_with_block(lookup(tag), counts, mass_table)]
+    gas = counts[GAS] > 0
+    if fmt == "gadget1" and gas and "U" not in present:
+        missing.append("U")
+    return missing, fmt == "gadget1" and gas and "RHO" in present and "HSML" not in present
+
+
 def _order(format1_blocks):
     order = DEFAULT_FORMAT1_ORDER if format1_blocks is None else format1_blocks
     out = []
@@ -297,9 +348,13 @@ def _order(format1_blocks):
 
 
 # -- writing ----------------------------------------------------------------------------------
-def header_record(header: dict, counts, byteorder: str) -> bytes:
-    """The 256-byte GADGET header for one file (``header`` in HDF5-convention keys)."""
+def header_record(header: dict, counts, byteorder: str, file_size: int | None = None) -> bytes:
+    """The 256-byte GADGET header for one file (``header`` in HDF5-convention keys);
+    ``file_size``: stamped into the fill bytes (``_STAMP``) for the reader to check."""
     rec = np.zeros((), _HEADER.newbyteorder(byteorder))
+    if file_size is not None:
+        order = "little" if byteorder == "<" else "big"
+        rec["fill"] = (_STAMP + int(file_size).to_bytes(8, order)).ljust(56, b"\0")
     total = [int(x) for x in header["NumPart_Total"]]
     rec["npart"] = counts
     rec["mass"] = header.get("MassTable", [0.0] * NTYPES)
@@ -348,8 +403,14 @@ def write_file(path, particles: dict, header: dict, fmt: str, byteorder: str = "
             if counts[t] and (t, name) not in written:
                 raise InputError(f"{name} of type {t} has no GADGET block for that type",
                                  where=f"{path}: PartType{t}/{name}")
+    missing, rho_only = incomplete({block.tag for block, _ in records}, counts, mass_table, fmt)
+    if missing or rho_only:   # the reader would take such a file for a truncated one
+        raise InputError(f"a {fmt} file needs {' '.join(missing) or 'HSML beside RHO'} (docs/formats.md, "
+                         "'Truncated files')", where=f"{path}: block {(missing or ['HSML'])[0]}")
+    named = 16 if fmt == "gadget2" else 0   # a format-2 name record: marker, 4 chars, int32, marker
+    size = named + 8 + HEADER_BYTES + sum(named + 8 + sum(a.nbytes for a in arrays) for _, arrays in records)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        _write_record(f, byteorder, [header_record(header, counts, byteorder)], fmt == "gadget2", "HEAD")
+        _write_record(f, byteorder, [header_record(header, counts, byteorder, size)], fmt == "gadget2", "HEAD")
         for block, arrays in records:
             _write_record(f, byteorder, arrays, fmt == "gadget2", block.tag)
 
