@@ -210,7 +210,7 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
             images = dep.images
         mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent,
                                 fields=values or None, accuracy=accuracy, threads=threads,
-                                rows=rows, kernel=kernel)
+                                rows=rows, kernel=kernel, source=f"PartType{ptype}")
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(pos)} particles of type {ptype}"

@@ -191,7 +191,7 @@ def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
         code = _core.lib().gaepsi_quantize8(_core.ptr(src, "float *"), src.shape[0],
                                             src.shape[1] if src.ndim > 1 else 1, nc, int(row0),
                                             1, _core.ptr(out, "uint8_t *"),
-                                            threads or _core.default_threads())
+                                            _core.threads(threads))
         _core.check(code, "gaepsi_quantize8")
         return out
     dtype = np.uint16

@@ -11,14 +11,20 @@ kernel support radius (``kernel``: GADGET's cubic spline by default, or another 
 ``pipeline.kernel.NAMES``; core/kernel.h). ``rows=(j0, j1)`` renders only those
 rows of the plane, bit-identical to the same rows of a full render, for any thread count.
 
-Accuracy presets (docs/accuracy.md has their measured errors and costs):
+Accuracy presets (their measured errors and costs: docs/accuracy.md and
+bench/results/raster_levels.json; their bounds are tested in tests/test_raster_levels.py):
 
-* ``"fast"``    — 128² summed-area table in rank-2 factored form up to 24 px supports, centre
-  value × area beyond (worst L1 ~2e-3);
-* ``"default"`` — 512² summed-area table in rank-4 factored form up to 64 px supports, 2×2 Gauss
-  points per pixel beyond (worst L1 ~6e-4);
-* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond (worst L1 ~7e-5, ~30 % slower);
-* ``"exact"``   — every pixel by quadrature of the closed-form projected kernel (~1e-11).
+* ``"fast"``    — 128² summed-area table in rank-2 factored form, centre value × area above
+  24 px; supports of 12 px or more on coarse levels (S = 6), L1 ≤ 1e-2;
+* ``"default"`` — 512² summed-area table in rank-4 factored form, 2×2 Gauss points per pixel
+  above 64 px; supports of 20 px or more on coarse levels (S = 10), L1 ≤ 1e-3;
+* ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond; coarse levels from 32 px
+  (S = 16), L1 ≤ 1e-4;
+* ``"exact"``   — every pixel by quadrature of the closed-form projected kernel, no coarse levels.
+
+A kernel of support hp ≥ 2S pixels is deposited on the level 2^k coarser where it spans S…2S
+pixels and prolonged to the plane once per level (core/levels.h), so its cost no longer grows
+with its area.
 
 ``accuracy`` may also be an :class:`Accuracy` (or a dict of its fields, optionally with
 ``"preset"`` naming the base) to set the table size and thresholds directly.
@@ -26,6 +32,7 @@ Accuracy presets (docs/accuracy.md has their measured errors and costs):
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, fields as dc_fields, replace
 from pathlib import Path
 
@@ -46,20 +53,24 @@ class Accuracy:
     rank:          terms of the table's factored form (1…16; cost per pixel ∝ rank);
     large_support: support radius in pixels above which pixels take Gauss points of Σ;
     large_points:  Gauss–Legendre points per axis per pixel there (1 = centre value × area);
+    coarse_support: S: a support of 2S pixels or more is deposited on the coarse level where it
+                   spans S…2S pixels, then prolonged to the plane (core/levels.h); 0 = never;
     exact:         integrate every pixel by quadrature (ignores the others; the reference).
     """
     table_size: int = 512
     rank: int = 4
     large_support: float = 64.0
     large_points: int = 2
+    coarse_support: float = 10.0
     exact: bool = False
 
 
 PRESETS = {
-    "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1),
+    "fast": Accuracy(table_size=128, rank=2, large_support=24.0, large_points=1,
+                     coarse_support=6.0),
     "default": Accuracy(),
-    "fine": Accuracy(rank=6, large_support=16.0),
-    "exact": Accuracy(exact=True),
+    "fine": Accuracy(rank=6, large_support=16.0, coarse_support=16.0),
+    "exact": Accuracy(exact=True, coarse_support=0.0),
 }
 
 
@@ -93,6 +104,10 @@ def resolve_accuracy(accuracy) -> Accuracy:
     if not (np.isfinite(acc.large_support) and acc.large_support >= 0):
         raise InputError("large_support must be finite and >= 0", where="accuracy.large_support",
                          value=acc.large_support)
+    if not (np.isfinite(acc.coarse_support) and (acc.coarse_support == 0
+                                                  or 2 <= acc.coarse_support <= 1e6)):
+        raise InputError("coarse_support must be 0 (no coarse levels) or in 2..1e6",
+                         where="accuracy.coarse_support", value=acc.coarse_support)
     if not (isinstance(acc.large_points, (int, np.integer)) and 1 <= acc.large_points <= 8):
         raise InputError("large_points must be an integer in 1..8", where="accuracy.large_points",
                          value=acc.large_points)
@@ -117,23 +132,27 @@ def _first_bad(name: str, arr, bad, message: str):
         raise InputError(message, where=f"{name}[{k}]", value=float(arr[k]))
 
 
-def _check_particles(xs, ys, hs, ms):
+def _check_particles(xs, ys, hs, ms, source=None):
     """The first bad particle value, as an InputError naming its array and index (run when the
-    core reports one: its prepass reads every particle anyway, numpy passes would cost ~7 % of a
-    4096² frame)."""
+    core reports one: its prepass reads every particle anyway, numpy passes would cost more;
+    docs/accuracy.md)."""
     for name, arr in (("x", xs), ("y", ys)):
-        _first_bad(name, arr, ~np.isfinite(arr), "position is not finite")
-    _first_bad("h", hs, ~(np.isfinite(hs) & (hs > 0)), "support radius h must be finite and > 0")
-    _first_bad("m", ms, ~(np.isfinite(ms) & (ms >= 0)), "mass must be finite and >= 0")
+        _first_bad(_named(source, name), arr, ~np.isfinite(arr), "position is not finite")
+    _first_bad(_named(source, "h"), hs, ~(np.isfinite(hs) & (hs > 0)),
+               "support radius h must be finite and > 0")
+    _first_bad(_named(source, "m"), ms, ~(np.isfinite(ms) & (ms >= 0)),
+               "mass must be finite and >= 0")
 
 
-def _check_plane(shape, extent, rows):
-    try:
-        ny, nx = (int(v) for v in shape)
-    except (TypeError, ValueError):
-        raise InputError("shape must be (ny, nx)", where="shape", value=shape) from None
-    if ny <= 0 or nx <= 0:
-        raise InputError("shape must have ny, nx > 0", where="shape", value=(ny, nx))
+def _named(source, name: str) -> str:
+    """An array's name in error messages, prefixed by the caller's label (file and block)."""
+    return name if not source else f"{source}: {name}"
+
+
+def _check_plane(shape, extent, rows, nmaps=1):
+    if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
+        raise InputError("shape must be (ny, nx)", where="shape", value=shape)
+    ny, nx = _core.check_shape(shape, where="shape", maps=nmaps)
     try:
         xmin, xmax, ymin, ymax = (float(v) for v in extent)
     except (TypeError, ValueError):
@@ -144,44 +163,62 @@ def _check_plane(shape, extent, rows):
     if not (xmax > xmin and ymax > ymin):
         raise InputError("extent is inverted or empty (need xmax > xmin, ymax > ymin)",
                          where="extent", value=tuple(extent))
-    j0, j1 = (0, ny) if rows is None else (int(rows[0]), int(rows[1]))
+    dx, dy = (xmax - xmin) / nx, (ymax - ymin) / ny
+    # the pixel size, its inverse and every pixel edge must be finite and distinct
+    if not (np.isfinite([xmax - xmin, ymax - ymin, 1 / dx, 1 / dy]).all()
+            and xmin + dx > xmin and xmax - dx < xmax and ymin + dy > ymin and ymax - dy < ymax):
+        raise InputError("extent is too wide or too narrow for double precision pixels",
+                         where="extent", value=tuple(extent))
+    if rows is None:
+        j0, j1 = 0, ny
+    else:
+        if isinstance(rows, (str, bytes)) or not hasattr(rows, "__len__") or len(rows) != 2:
+            raise InputError("rows must be (j0, j1)", where="rows", value=rows)
+        j0, j1 = (_core.as_int(v, "rows") for v in rows)
     if not 0 <= j0 < j1 <= ny:
         raise InputError(f"rows must satisfy 0 <= j0 < j1 <= ny = {ny}", where="rows",
                          value=(j0, j1))
-    return ny, nx, xmin, ymin, (xmax - xmin) / nx, (ymax - ymin) / ny, j0, j1
+    return ny, nx, xmin, ymin, dx, dy, j0, j1
 
 
 def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None,
-              rows=None, stats=None, kernel="cubic"):
+              rows=None, stats=None, source=None, kernel="cubic"):
     """Rasterise particles onto an image plane (see the module docstring).
 
     x, y, h, m: 1-D arrays (float32/float64/integer; converted to float64) of positions in the
     plane, support radii (> 0) and masses (>= 0), in the units of ``extent``. ``fields``: dict
     name -> 1-D array of per-particle values. ``shape = (ny, nx)``; ``extent = (xmin, xmax, ymin,
-    ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores). ``rows``:
-    ``(j0, j1)`` window. ``stats``: a dict that receives ``contributions`` (particle–pixel pairs).
-    ``kernel``: the SPH kernel, a name of ``pipeline.kernel.NAMES`` (or alias, or core id).
+    ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores; at most
+    ``_core.max_threads()``). ``rows``: ``(j0, j1)`` window. ``stats``: a dict that receives
+    ``contributions`` (particle–pixel pairs visited). ``source``: a label for error messages
+    naming where the arrays come from, e.g. ``"snap_007 PartType0"``. ``kernel``: the SPH
+    kernel, a name of ``pipeline.kernel.NAMES`` (or alias, or core id).
     Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, nx) and a dict of them.
     """
-    ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows)
+    if fields is not None and not isinstance(fields, Mapping):
+        raise InputError("fields must be a dict name -> array", where=_named(source, "fields"),
+                         value=type(fields).__name__)
+    nfields = len(fields or {})
+    if nfields > 64:
+        raise InputError("at most 64 fields per call", where=_named(source, "fields"),
+                         value=nfields)
+    ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows, 1 + nfields)
     acc = resolve_accuracy(accuracy)
     kernel = kernel_id(kernel)
-    xs = _as_float64("x", x, None)
+    xs = _as_float64(_named(source, "x"), x, None)
     n = len(xs)
     if n >= 2**32:
         raise InputError("at most 2**32 - 1 particles per call: rasterise in chunks and add the "
-                         "mass maps", where="x", value=n)
-    ys, hs, ms = (_as_float64(name, v, n) for name, v in (("y", y), ("h", h), ("m", m)))
+                         "mass maps", where=_named(source, "x"), value=n)
+    ys, hs, ms = (_as_float64(_named(source, name), v, n)
+                  for name, v in (("y", y), ("h", h), ("m", m)))
     field_arrays = {}
-    if len(fields or {}) > 64:
-        raise InputError("at most 64 fields per call", where="fields", value=len(fields))
     for name, values in (fields or {}).items():
-        arr = _as_float64(f"fields[{name!r}]", values, n)
-        _first_bad(f"fields[{name!r}]", arr, ~np.isfinite(arr), "field value is not finite")
+        where = _named(source, f"fields[{name!r}]")
+        arr = _as_float64(where, values, n)
+        _first_bad(where, arr, ~np.isfinite(arr), "field value is not finite")
         field_arrays[str(name)] = arr
-    threads = _core.default_threads() if threads is None else int(threads)
-    if threads < 1:
-        raise InputError("threads must be >= 1", where="threads", value=threads)
+    threads = _core.threads(threads)
 
     lib, ffi = _core.lib(), _core.ffi
     out_rows = j1 - j0
@@ -190,7 +227,8 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
-        "exact": int(bool(acc.exact)), "kernel": kernel})
+        "coarse_support": float(acc.coarse_support), "exact": int(bool(acc.exact)),
+        "kernel": kernel})
     field_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in field_arrays.values()]
                          or [ffi.NULL])
     mean_ptrs = ffi.new("double *[]", [_core.ptr(a, "double *") for a in means.values()]
@@ -203,13 +241,30 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
                                        "dy": dy, "j0": j0, "j1": j1})
     maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
     code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
-    if code == _core.EINPUT:              # the core's prepass found a bad particle: name it
-        _check_particles(xs, ys, hs, ms)
-        raise InputError("a particle's x, y, h or m is out of range", where="x, y, h, m")
+    if code == lib.GAEPSI_EINPUT:         # the core's prepass found a bad particle: name it
+        _check_particles(xs, ys, hs, ms, source)
+        raise InputError("a particle's x, y, h or m is out of range",
+                         where=_named(source, "x, y, h, m"))
     _core.check(code, "gaepsi_rasterize")
     if stats is not None:
         stats["contributions"] = int(maps.contributions)
     return mass, means
+
+
+def reach(h, dx, dy, accuracy="default"):
+    """How far from its position, in plane pixels, a particle of support h (units of the
+    extent; array) can change pixels: h / min(dx, dy), plus for one on a coarse level k
+    (core/levels.h) that level's rounding and the prolongation stencils, 10·2^k pixels. A row
+    window needs every particle whose reach meets it (huge mode's stripes: bit-identical to the
+    whole plane's rows)."""
+    acc = resolve_accuracy(accuracy)
+    hp = np.asarray(h, dtype=np.float64) / min(dx, dy)
+    S = float(acc.coarse_support)
+    if acc.exact or S == 0:
+        return hp
+    with np.errstate(all="ignore"):
+        k = np.frexp(np.where(np.isfinite(hp) & (hp >= 2 * S), hp / S, 1.0))[1] - 1
+    return hp + np.where(k > 0, 10.0 * np.exp2(np.maximum(k, 0)), 0.0)
 
 
 # ------------------------------------------------------------------------------------ stage CLI
@@ -300,7 +355,8 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         x, y, h, m, fields = particles
         mass, means = rasterize(x, y, h, m, shape, loaded["extent"], fields=fields,
                                 accuracy=accuracy, threads=threads, rows=rows,
-                                kernel=loaded["kernel"])
+                                kernel=loaded["kernel"],
+                                source=str(Path(directory) / f"PartType{ptype}"))
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]
