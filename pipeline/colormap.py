@@ -167,8 +167,8 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
         _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
         limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
         layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
-        threads or _core.default_threads())
-    if code == -1:
+        _core.threads(threads))
+    if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
     _core.check(code, "gaepsi_colormap")

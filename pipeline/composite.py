@@ -33,7 +33,7 @@ def over(rgb: np.ndarray, rgba: np.ndarray, threads: int | None = None) -> np.nd
     lib = _core.lib()
     fn, kind = (lib.gaepsi_over_u16, "uint16_t *") if u16 else (lib.gaepsi_over, "float *")
     code = fn(_core.ptr(rgb, "float *"), _core.ptr(rgba, kind), rgb.size // 3,
-              threads or _core.default_threads())
+              _core.threads(threads))
     _core.check(code, "gaepsi_over")
     return rgb
 
@@ -64,7 +64,7 @@ def draw_points(rgb: np.ndarray, layer, x, y, values, extent, shape, rows=None,
     px = np.ascontiguousarray((np.asarray(x, dtype=np.float64) - xmin) / ((xmax - xmin) / nx))
     py = np.ascontiguousarray((np.asarray(y, dtype=np.float64) - ymin) / ((ymax - ymin) / ny))
     color = np.asarray(layer.color, dtype=np.float32)
-    lib, threads = _core.lib(), threads or _core.default_threads()
+    lib, threads = _core.lib(), _core.threads(threads)
     out, n = _core.ptr(rgb, "float *"), len(px)
     if layer.kind == "points":
         code = lib.gaepsi_draw_points(out, j1 - j0, nx, j0, _core.ptr(px, "double *"),
