@@ -132,7 +132,7 @@ def _first_bad(name: str, arr, bad, message: str):
         raise InputError(message, where=f"{name}[{k}]", value=float(arr[k]))
 
 
-def _check_particles(xs, ys, hs, ms, source=None):
+def check_particles(xs, ys, hs, ms, source=None):
     """The first bad particle value, as an InputError naming its array and index (run when the
     core reports one: its prepass reads every particle anyway, numpy passes would cost more;
     docs/accuracy.md)."""
@@ -242,7 +242,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
     code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
     if code == lib.GAEPSI_EINPUT:         # the core's prepass found a bad particle: name it
-        _check_particles(xs, ys, hs, ms, source)
+        check_particles(xs, ys, hs, ms, source)
         raise InputError("a particle's x, y, h or m is out of range",
                          where=_named(source, "x, y, h, m"))
     _core.check(code, "gaepsi_rasterize")

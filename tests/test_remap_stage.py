@@ -133,3 +133,27 @@ def test_stage_streams_a_multi_file_snapshot(tmp_path, capsys):
     err = capsys.readouterr().err
     assert re.search(r"snap_005\.2: block POS\[167\]: Coordinates of PartType0 must be finite", err), err
     assert not bad.exists()
+
+
+def test_demo_snapshot_cut_just_after_mass_fails_the_frame_job(tmp_path, root, capsys):
+    """Issue 16's workflow case: ``truncate -s`` of a demo snapshot right after its MASS block
+    (a record boundary) used to rerun with rc 0 and a different frame. The remap job's command
+    now refuses it, naming the file, and leaves no output that looks done."""
+    from pipeline.snapshot.gadget import GadgetFile
+
+    scene = str(root / "config" / "scenes" / "demo.yaml")
+    assert main(["synth", "--out", str(tmp_path / "snaps"), "--scene", scene, "--n", "8",
+                 "--snapshots", "1"]) == 0
+    capsys.readouterr()
+    snap = sorted((tmp_path / "snaps").glob("snap_*"))[0]
+    mass = GadgetFile(snap).index()["MASS"]
+    cut = mass.offset + mass.length + 4
+    assert cut < snap.stat().st_size, "the demo snapshot has blocks after MASS"
+    snap.write_bytes(snap.read_bytes()[:cut])
+    out = tmp_path / "snap_000.particles"
+    code = main(["remap", str(snap), "--scene", scene, "--shape-aspect", "16:9",
+                 "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert str(snap) in err and "truncated" in err, err
+    assert not out.exists()

@@ -73,7 +73,7 @@ def remap(data: dict, snap, needs: dict, view, threads=None, sph=(), kernel="cub
     the other types keep the particles
     inside the frame box. Images exist before the exchange, so each goes to the ranks its own
     kernel touches."""
-    from ..raster import _check_particles
+    from ..raster import check_particles
     out = {}
     for ptype, parts in data.items():
         names = [n for n in needs[ptype] if n != "Coordinates"]
@@ -88,7 +88,7 @@ def remap(data: dict, snap, needs: dict, view, threads=None, sph=(), kernel="cub
                     raise InputError(f"{len(fields[name])} values for {n} particles",
                                      where=f"{where}/{name}")
             if "SmoothingLength" in fields and "Masses" in fields:
-                _checked(where, _check_particles, pos[:, 0], pos[:, 1],
+                _checked(where, check_particles, pos[:, 0], pos[:, 1],
                          np.asarray(fields["SmoothingLength"]), np.asarray(fields["Masses"]))
             index = offsets[i] + np.arange(n, dtype=np.int64)
             values = {name: np.asarray(fields[name]) for name in names}
