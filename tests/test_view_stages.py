@@ -192,7 +192,7 @@ def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_pat
     proc = run("sized", config, "-n")
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert "--shape 60x120" in proc.stdout and "--size 60.0,30.0,60.0" in proc.stdout
-    proc = run("sized", config, "out/work/iso.maps.exr")
+    proc = run("sized", config, "out/work/iso.maps.exr", "--notemp")  # keep the particles
     assert proc.returncode == 0, proc.stdout[-3000:]
     meta = json.loads((tmp_path / "out/work/iso.particles/meta.json").read_text())
     assert not meta["view"]["periodic"]
