@@ -26,14 +26,18 @@ check_config(config)  # bounded, finite numbers, string keys: what the schema ca
 validate(config, "config/schema/config.schema.yaml")
 
 
+include: "workflow/rules/common.smk"
+
+
 onstart:
-    # One run per output folder, from any working directory (pipeline/lock.py).
+    # One onstart per workflow (a second would replace this one). One run per output folder,
+    # from any working directory (pipeline/lock.py); then the intermediates' disk watch.
     from pipeline.lock import hold_for_workflow
 
     hold_for_workflow(workflow, config["output"])
+    disk_watch_start()
 
 
-include: "workflow/rules/common.smk"
 include: "workflow/rules/snapshots.smk"
 
 # Each frame's still pyramid: by the per-frame stages, or in huge mode (config huge.enabled) by
@@ -70,10 +74,6 @@ rule all:
         [pyramid(name) for name in NAMES],
         [meta(name) for name in NAMES],
         [] if HUGE else [frame(name) for name in NAMES],
-
-
-onstart:
-    disk_watch_start()
 
 
 onsuccess:

@@ -234,7 +234,8 @@ def test_corrupt_snapshot_fails_its_frame_only_and_rerun_redoes_just_it(tmp_path
     second = snakemake(tmp_path, configfile)
     assert second.returncode == 0, second.stdout[-4000:]
     videos = job_stats(second.stdout)["video"]
-    expected = {(rule, "snap=snap_001") for rule in FRAME_RULES}
+    # the frame's chain: its header metadata (frame_meta reads the snapshot too) and its stages
+    expected = {(rule, "snap=snap_001") for rule in ("frame_meta", *FRAME_RULES)}
     expected |= {("frame_list", ""), ("timemachine", ""), ("all", "")}
     ran = started_jobs(second.stdout)
     assert {j for j in ran if j[0] != "video"} == expected
