@@ -157,6 +157,6 @@ def test_stage_dies_with_its_killed_wrapper(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert gone_after < 2, f"the stage outlived its wrapper by {gone_after:.1f} s"
-    assert ("colormap", "out/work/snap_000.layers.exr") in failed_jobs(text), text[-3000:]
+    assert ("colormap", "out/work/snap_000.layers") in failed_jobs(text), text[-3000:]
     time.sleep(2)
     assert not list((out / "work").glob("snap_000.layers*")), "the stage wrote its output after its job failed"
