@@ -58,7 +58,10 @@ def read_meta(paths, nframes: int) -> list[dict]:
         extent = meta.get("extent")
         if not (isinstance(extent, list) and len(extent) == 4):
             raise InputError("extent [x0, x1, y0, y1] missing", where=f"{where}: extent")
-        unit_mpc = float(header.get("UnitLength_in_cm", 3.085677581e21)) / MPC_CM   # default kpc/h
+        unit_mpc = meta.get("length_unit_mpc_h")      # from the file's units (plan.length_unit_mpc_h)
+        if unit_mpc is None:
+            unit_mpc = float(header.get("UnitLength_in_cm", 3.085677581e21)) / MPC_CM   # default kpc/h
+        unit_mpc = float(unit_mpc)
         omega_m, omega_l, h = (header.get(k) for k in ("Omega0", "OmegaLambda", "HubbleParam"))
         t = cosmic_time_gyr(a, omega_m, omega_l, h) if None not in (omega_m, omega_l, h) and omega_m > 0 else None
         out.append({"redshift": float(z), "a": float(a), "time_gyr": t,

@@ -125,3 +125,18 @@ def test_frame_meta_from_the_header_equals_what_remap_writes(snaps, tmp_path):
     mine = json.loads(json.dumps(frame_meta(path, parse_matrix(MATRIX)), default=str))
     for key in ("snapshot", "box", "matrix", "sides", "extent", "redshift", "time"):
         assert mine[key] == remapped[key], key
+
+
+def test_scale_bar_unit_from_the_files_own_units(shared_data):
+    """The Time Machine's widths are in comoving Mpc/h from the units the file records: GADGET's
+    default kpc/h, SWIFT's own Units group (no 1/h: times h)."""
+    from pipeline import snapshot
+    from pipeline.plan import length_unit_mpc_h
+    gadget = snapshot.open(shared_data / "gadget2_format2_gas.dat")
+    assert length_unit_mpc_h(gadget) == pytest.approx(1e-3, rel=1e-5)
+    swift = snapshot.open(shared_data / "swift_mw_galaxy.hdf5")
+    expected = swift.units["length_cm"] / 3.085677581e24
+    if not swift.units.get("little_h") and (swift.header.get("HubbleParam") or 0) > 0:
+        expected *= swift.header["HubbleParam"]
+    assert length_unit_mpc_h(swift) == pytest.approx(expected, rel=1e-12)
+    assert length_unit_mpc_h(swift) == pytest.approx(1e-3, rel=1e-2)   # its Units group says kpc
