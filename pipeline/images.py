@@ -54,7 +54,28 @@ def encode(path, spec, pixels, name=None) -> None:
 MAPS_COMPRESSION = "none"
 
 
-class MapWriter:
+class _RowsOut:
+    """What MapWriter and FrameWriter share: an OpenImageIO output written row by row to a temp
+    name (atomic_path), renamed on close only once every row is there, removed on abort."""
+
+    def close(self) -> None:
+        if self.rows != self.height:
+            self.abort()
+            raise InputError(f"only {self.rows} of {self.height} rows were written",
+                             where=str(self.path))
+        if not self._out.close():
+            self.abort()
+            raise OSError(f"{self.path}: write failed")
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._ctx.__exit__(OSError, OSError(), None)
+
+
+class MapWriter(_RowsOut):
     """Named float planes of one (ny, nx) image written band by band, top to bottom, as one
     float32 EXR/TIFF (``write_maps``' format): ``write_rows(j0, {name: (rows, nx)})``. Scanline
     by default; ``tile`` > 0 writes tiles of that size (then bands are whole tile rows, the last
@@ -107,21 +128,6 @@ class MapWriter:
             raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
         self.rows += n
 
-    def close(self) -> None:
-        if self.rows != self.height:
-            self.abort()
-            raise InputError(f"only {self.rows} of {self.height} rows were written",
-                             where=str(self.path))
-        if not self._out.close():
-            self.abort()
-            raise OSError(f"{self.path}: write failed")
-        self._ctx.__exit__(None, None, None)
-
-    def abort(self) -> None:
-        try:
-            self._out.close()
-        finally:
-            self._ctx.__exit__(OSError, OSError(), None)
 
 
 # --- PNG encoding of small 8-bit images (pyramid tiles) -----------------------------------------
@@ -277,7 +283,7 @@ def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
     return out.astype(dtype)
 
 
-class FrameWriter:
+class FrameWriter(_RowsOut):
     """Write a frame (PNG or TIFF, 8 or 16 bits) stripe by stripe, top to bottom, from float
     (rows, nx, c) arrays in [0, 1]: 8 bits dithered by ``quantize`` with the stripe's global row,
     so the file equals ``write_image`` of the whole frame. Only one stripe is in memory; the file
@@ -316,22 +322,6 @@ class FrameWriter:
             raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
         self.rows += n
 
-    def close(self) -> None:
-        if self.rows != self.height:
-            self.abort()
-            raise InputError(f"only {self.rows} of {self.height} rows were written",
-                             where=str(self.path))
-        ok = self._out.close()
-        if not ok:
-            self.abort()
-            raise OSError(f"{self.path}: write failed")
-        self._ctx.__exit__(None, None, None)
-
-    def abort(self) -> None:
-        try:
-            self._out.close()
-        finally:
-            self._ctx.__exit__(OSError, OSError(), None)
 
 
 class MapReader:
