@@ -8,7 +8,8 @@ and the accuracy promises, against a baseline core built beside this one.
 Each case runs in a child process per library, alternating ours / base, best of the rounds;
 times are CPU seconds of one thread (the machine is shared). Cases:
   * cost per particle by median support (log-normal, sigma_ln 0.5, 2048^2): the marginal cost
-    (T(2n) - T(n)) / n, and the ratio 100 px / 3 px;
+    (T(2n) - T(n)) / n (ours with 5x the baseline's n at >= 30 px, where the levels' fixed cost
+    would otherwise hide it), and the ratio 100 px / 3 px;
   * real-data-like: 32768 particles, median support 100 px (sigma_ln 0.3), 2048^2;
   * c ~ 400 frame, scaled: the e5 frame (16384 x 9175, a 96^3 z = 0 snapshot) has c ~ 400
     contributions per pixel; here 1/16 of its pixels (4096 x 2294) and of its particles (55296)
@@ -66,14 +67,15 @@ def run(root: Path, spec: dict) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def both(base: Path | None, spec: dict, rounds: int = 2) -> dict:
-    """{ours: {...}, base: {...}} alternating, the best CPU time per count."""
+def both(base: Path | None, spec: dict, rounds: int = 2, ours_spec: dict | None = None) -> dict:
+    """{ours: {...}, base: {...}} alternating, the best CPU time per count (ours_spec: ours' own
+    counts and repeats where they differ from the baseline's)."""
     out = {"ours": None, "base": None}
     for _ in range(rounds):
         for name, root in (("ours", ROOT), ("base", base)):
             if root is None:
                 continue
-            r = run(root, spec)
+            r = run(root, ours_spec if name == "ours" and ours_spec else spec)
             if out[name] is None:
                 out[name] = r
             else:
@@ -92,17 +94,23 @@ def cost_by_support(base, quick):
             n //= 4
         spec = {"seed": 1, "n": 2 * n, "ny": side, "nx": side, "median": median, "sigma": 0.5,
                 "counts": [n, 2 * n], "repeat": 2}
+        # ours: enough particles that the marginal work (>= 20 ms) stands above the fixed cost
+        # of the levels and the noise; the baseline's cost per particle is large enough at n
+        k = 5 if median >= 30 else 1
+        mine = {**spec, "n": 2 * k * n, "counts": [k * n, 2 * k * n], "repeat": 3}
         big_base = base if median <= 30 or not quick else None
-        r = both(big_base, spec, rounds=1 if median >= 100 else 2)
+        r = both(big_base, spec, rounds=1 if median >= 100 else 2, ours_spec=mine)
         row = {}
         for name, t in r.items():
             if t is None:
                 continue
-            marg = (t[str(2 * n)]["cpu_s"] - t[str(n)]["cpu_s"]) / n
+            c = sorted(t, key=int)
+            n0, n1 = int(c[0]), int(c[1])
+            marg = (t[c[1]]["cpu_s"] - t[c[0]]["cpu_s"]) / (n1 - n0)
             row[name] = {"marginal_us_per_particle": marg * 1e6,
-                         "mean_us_per_particle": t[str(2 * n)]["cpu_s"] / (2 * n) * 1e6,
-                         "cpu_s": t[str(2 * n)]["cpu_s"],
-                         "contributions": t[str(2 * n)]["contributions"]}
+                         "mean_us_per_particle": t[c[1]]["cpu_s"] / n1 * 1e6,
+                         "particles": n1, "cpu_s": t[c[1]]["cpu_s"],
+                         "contributions": t[c[1]]["contributions"]}
         res[median] = row
         print(f"  median {median:6.1f} px: " + "  ".join(
             f"{k} {v['marginal_us_per_particle']:9.2f} us/particle (mean {v['mean_us_per_particle']:.2f})"

@@ -18,6 +18,7 @@
  *     piece the integrand's nearest singularity (q's branch points t = +-i s) is far enough for
  *     16 points to reach rounding: relative error <= 2e-14 against 40-digit quadrature at every
  *     s (tests/test_kernels.py checks 1e-12 against scipy).
+ * The cylinder tail P(R) (kernel.h) the same way, the integrand times t^2.
  * Marginal cdf: the tail beyond u, 2 pi int_u^1 w(q) q (q - u) dq, by Gauss-Legendre of 8 points
  * per piece (exact: degree <= 13), so the fraction of a thin slab at the rim keeps its sign.
  */
@@ -131,15 +132,15 @@ double kpoly_dwdq(int kernel, double q)
     return (q < 0.0 ? -1.0 : 1.0) * K->norm * sum;
 }
 
-/* int_0^t q^k dt, k < KP_COEF, at impact parameter s (s2 = s^2). */
-static void seg_powers(double t, double s, double s2, double *J)
+/* int_0^t q^k dt, k < nk, at impact parameter s (s2 = s^2). */
+static void seg_powers(double t, double s, double s2, double *J, int nk)
 {
     double q = sqrt(s2 + t * t);
     double s2ash = s2 > 0.0 ? s2 * asinh(t / s) : 0.0;
     J[0] = t;
     J[1] = 0.5 * (t * q + s2ash);
     double qk = q;
-    for (int k = 2; k < KP_COEF; k++) {
+    for (int k = 2; k < nk; k++) {
         qk *= q;
         J[k] = (t * qk + k * s2 * J[k - 2]) / (k + 1);
     }
@@ -153,7 +154,9 @@ static inline int kp_piece(const kpoly *K, double q)
     return p;
 }
 
-double kpoly_sigma(int kernel, double s)
+/* 2 int_0^T w(sqrt(s^2 + t^2)) t^e dt, T = sqrt(1 - s^2), for e = 0 (Sigma) or 2 (the cylinder
+ * tail P(s), kernel.h), as described at the top: with t^2 = q^2 - s^2 in the monomial part. */
+static double kpoly_project(int kernel, double s, int e)
 {
     const kpoly *K = &KP[kernel];
     s = fabs(s);
@@ -164,15 +167,17 @@ double kpoly_sigma(int kernel, double s)
     int nb = kpoly_breaks(kernel, br);
     br[nb] = 1.0;
     if (s < QC) {                                    /* q in [s, QC]: the monomials */
-        double Ja[KP_COEF] = {0.0}, Jb[KP_COEF];
+        double Ja[KP_COEF + 2] = {0.0}, Jb[KP_COEF + 2];
         double qa = s;
         for (int b = 0; b <= nb && qa < QC; b++) {
             double qb = br[b] < QC ? br[b] : QC;
             if (qb <= qa) continue;
-            seg_powers(sqrt((qb - s) * (qb + s)), s, s2, Jb);
+            seg_powers(sqrt((qb - s) * (qb + s)), s, s2, Jb, KP_COEF + e);
             const double *m = mono[kernel][kp_piece(K, 0.5 * (qa + qb))];
-            for (int k = 0; k < KP_COEF; k++) acc += m[k] * (Jb[k] - Ja[k]);
-            for (int k = 0; k < KP_COEF; k++) Ja[k] = Jb[k];
+            for (int k = 0; k < KP_COEF; k++)
+                acc += e ? m[k] * ((Jb[k + 2] - s2 * Jb[k]) - (Ja[k + 2] - s2 * Ja[k]))
+                         : m[k] * (Jb[k] - Ja[k]);
+            for (int k = 0; k < KP_COEF + e; k++) Ja[k] = Jb[k];
             qa = qb;
         }
         lo = Ja[0];                                  /* t where q = QC */
@@ -184,13 +189,22 @@ double kpoly_sigma(int kernel, double s)
         double mid = 0.5 * (lo + hi), d = 0.5 * (hi - lo), g = 0.0;
         for (int k = 0; k < GL_SIGMA; k++) {
             double t = mid + d * gl_x[GL_SIGMA][k], q = sqrt(s2 + t * t);
-            g += gl_w[GL_SIGMA][k] * kp_eval(K, q, (T - t) * (T + t) / (1.0 + q));
+            g += gl_w[GL_SIGMA][k] * kp_eval(K, q, (T - t) * (T + t) / (1.0 + q)) *
+                 (e ? t * t : 1.0);
         }
         acc += d * g;
         lo = hi;
         qa = br[b];
     }
     return 2.0 * acc;
+}
+
+double kpoly_sigma(int kernel, double s) { return kpoly_project(kernel, s, 0); }
+
+double kpoly_cyl_tail(int kernel, double R)
+{
+    double P = kpoly_project(kernel, R, 2);
+    return P > 0.0 ? P : 0.0;
 }
 
 double kpoly_marginal_cdf(int kernel, double u)
@@ -242,6 +256,13 @@ double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double 
     CHECK_ID(kernel);
     quad_init();
     return quad_box(kernel, u0, u1, v0, v1);
+}
+
+double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1)
+{
+    CHECK_ID(kernel);
+    quad_init();
+    return quad_box_fast(kernel, u0, u1, v0, v1);
 }
 
 double gaepsi_kernel_marginal_cdf_of(int kernel, double u)

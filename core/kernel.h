@@ -107,6 +107,41 @@ static inline double kernel_sigma(double s)
     return 2.0 * KERNEL_NORM * sum;
 }
 
+/* int_0^t q^k dt for k = 0..5 at impact parameter s (s2 = s^2, q = sqrt(s2 + t^2)), by the
+ * recurrence int q^k dt = (t q^k + k s^2 int q^(k-2) dt) / (k + 1) (kernel.c's seg_powers). */
+static inline void kernel_seg_powers6(double t, double s, double s2, double *J)
+{
+    double q = sqrt(s2 + t * t), qk = q;
+    J[0] = t;
+    J[1] = 0.5 * (t * q + (s2 > 0.0 ? s2 * asinh(t / s) : 0.0));
+    for (int k = 2; k < 6; k++) {
+        qk *= q;
+        J[k] = (t * qk + k * s2 * J[k - 2]) / (k + 1);
+    }
+}
+
+/* The kernel's mass outside the cylinder of radius R (units of h) over 2 pi:
+ * P(R) = int_R^1 Sigma(r) r dr = 2 int_0^T w(q) t^2 dt, q = sqrt(R^2 + t^2), T = sqrt(1 - R^2)
+ * (P(0) = 1 / (2 pi)), in closed form: t^2 q^k = q^(k+2) - R^2 q^k. */
+static inline double kernel_cyl_tail(double R)
+{
+    R = fabs(R);
+    if (!(R < 1.0)) return 0.0;
+    double R2 = R * R, J[6], inner = 0.0, outer_lo = 0.0;
+#define KT(k) (J[(k) + 2] - R2 * J[k])            /* int t^2 q^k dt */
+#define KOUT (2.0 * (KT(0) - 3.0 * KT(1) + 3.0 * KT(2) - KT(3)))
+    if (R < 0.5) {
+        kernel_seg_powers6(sqrt((0.5 - R) * (0.5 + R)), R, R2, J);
+        inner = KT(0) - 6.0 * KT(2) + 6.0 * KT(3);
+        outer_lo = KOUT;
+    }
+    kernel_seg_powers6(sqrt((1.0 - R) * (1.0 + R)), R, R2, J);
+    double P = 2.0 * KERNEL_NORM * (inner + KOUT - outer_lo);
+#undef KT
+#undef KOUT
+    return P > 0.0 ? P : 0.0;
+}
+
 /* Marginal density along one image axis (Sigma integrated over the other axis), units of h:
  * p(u) = 2 pi int_{|u|}^1 w(q) q dq, a piecewise polynomial. */
 static inline double kernel_marginal(double u)
@@ -149,6 +184,7 @@ GAEPSI_HIDDEN double kpoly_w(int kernel, double q);
 GAEPSI_HIDDEN double kpoly_dwdq(int kernel, double q);
 GAEPSI_HIDDEN double kpoly_sigma(int kernel, double s);
 GAEPSI_HIDDEN double kpoly_marginal_cdf(int kernel, double u);
+GAEPSI_HIDDEN double kpoly_cyl_tail(int kernel, double R);
 
 /* ---------------------------------------------------------------- dispatch by kernel id */
 /* How much wider than the raster's coarse support S (core/levels.h) this kernel's coarse
@@ -206,6 +242,15 @@ static inline double kernel_marginal_cdf_of(int kernel, double u)
     }
 }
 
+/* The mass outside the cylinder of radius R over 2 pi (kernel_cyl_tail). */
+static inline double kernel_cyl_tail_of(int kernel, double R)
+{
+    switch (kernel) {
+    case KERNEL_CUBIC_SPLINE: return kernel_cyl_tail(R);
+    default: return kpoly_cyl_tail(kernel, R);
+    }
+}
+
 /* CDEF BEGIN */
 /* W h^3 and dW/dq h^3 of kernel id `kernel` (kernel_w_of, kernel_dwdq_of) at q[0..n) (units of
  * h, q >= 0; NaN gives 0); w or dwdq may be NULL. Returns 0, or GAEPSI_EINVAL (core/common.h)
@@ -216,6 +261,8 @@ int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double
  * below u. NaN for an unknown id. */
 double gaepsi_kernel_sigma_of(int kernel, double s);
 double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1);
+/* The same fraction by quadrants (core/quadrature.h quad_box_fast: the raster's). */
+double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1);
 double gaepsi_kernel_marginal_cdf_of(int kernel, double u);
 /* CDEF END */
 #endif

@@ -150,3 +150,69 @@ double quad_box(int kernel, double u0, double u1, double v0, double v1)
     PIECEWISE(v0, v1, cut, nc, acc, line_integral(kernel, t, u0, u1));
     return acc;
 }
+
+/* ---------------------------------------------------------------- box fraction by quadrants */
+#define GL_ARC 14         /* Gauss points per angular panel of quadrant_side (~1e-13) */
+#define ARC_PANELS 48     /* angular panels per side at most (R halves per panel) */
+
+/* int P(c / sin phi) dphi (P: kernel_cyl_tail_of) over phi in [asin c, pe], c >= 0: the kernel's
+ * mass beyond the line v = c seen from the centre at angles below pe. Angular panels end where
+ * R = c / sin phi halves or meets a break circle, so that each panel's integrand is analytic well
+ * beyond it (the corner's scale is resolved however close to the centre it lies) but for the
+ * (R0 - R)^(n + 3/2) of the rim or a break circle R0 where the panel starts: phi = lo + (hi - lo)
+ * x^2 makes that a power of x (tests/test_raster.py checks the sum against quad_box). */
+static double quadrant_side(int kernel, double c, double pe, const double *br, int nb)
+{
+    if (!(c < 1.0)) return 0.0;
+    if (c == 0.0) return pe * kernel_cyl_tail_of(kernel, 0.0);
+    double lo = asin(c), acc = 0.0, R = 1.0;
+    if (!(pe > lo)) return 0.0;
+    const double re = c / sin(pe);                 /* R at pe: the panels stop there */
+    for (int p = 0; p < ARC_PANELS; p++) {
+        double Rn = 0.5 * R;
+        for (int b = nb - 1; b >= 0; b--)
+            if (br[b] < R && br[b] > Rn) Rn = br[b];
+        const int last = !(Rn > re) || p == ARC_PANELS - 1;
+        const double hi = last ? pe : asin(c / Rn), d = hi - lo;
+        double g = 0.0;
+        for (int k = 0; k < GL_ARC; k++) {
+            const double x = 0.5 + 0.5 * gl_x[GL_ARC][k];
+            g += gl_w[GL_ARC][k] * x * kernel_cyl_tail_of(kernel, c / sin(lo + d * (x * x)));
+        }
+        acc += d * g;
+        if (last) break;
+        lo = hi;
+        R = Rn;
+    }
+    return acc;
+}
+
+/* The fraction of the kernel with u > a and v > b (any signs), by the symmetries down to
+ * a, b >= 0, where it is int P(R(phi)) dphi, R(phi) = max(a / cos phi, b / sin phi). */
+static double quadrant(int kernel, double a, double b, const double *br, int nb)
+{
+    if (!(a < 1.0) || !(b < 1.0)) return 0.0;
+    if (a <= -1.0) return kernel_marginal_cdf_of(kernel, -b);
+    if (b <= -1.0) return kernel_marginal_cdf_of(kernel, -a);
+    if (a < 0.0) return kernel_marginal_cdf_of(kernel, -b) - quadrant(kernel, -a, b, br, nb);
+    if (b < 0.0) return kernel_marginal_cdf_of(kernel, -a) - quadrant(kernel, a, -b, br, nb);
+    if (!(a * a + b * b < 1.0)) return 0.0;
+    const double p0 = atan2(b, a);
+    return quadrant_side(kernel, b, p0, br, nb) +
+           quadrant_side(kernel, a, 0.5 * KERNEL_PI - p0, br, nb);
+}
+
+double quad_box_fast(int kernel, double u0, double u1, double v0, double v1)
+{
+    if (u0 < -1.0) u0 = -1.0;
+    if (u1 > 1.0) u1 = 1.0;
+    if (v0 < -1.0) v0 = -1.0;
+    if (v1 > 1.0) v1 = 1.0;
+    if (!(u1 > u0) || !(v1 > v0)) return 0.0;
+    double br[KERNEL_BREAKS_MAX + 1];
+    int nb = kernel_breaks(kernel, br);
+    br[nb] = 1.0;
+    double f = quadrant(kernel, u0, v0, br, nb) - quadrant(kernel, u1, v0, br, nb) -
+               quadrant(kernel, u0, v1, br, nb) + quadrant(kernel, u1, v1, br, nb);
+    return f > 0.0 ? f : 0.0;
+}

@@ -21,6 +21,12 @@ GAEPSI_HIDDEN void quad_init(void);
 /* Fraction of the kernel in [u0,u1] x [v0,v1] (units of h), to ~1e-11. */
 GAEPSI_HIDDEN double quad_box(int kernel, double u0, double u1, double v0, double v1);
 
+/* The same fraction by quadrants (quadrature.c): each a 1D angular integral of the kernel's mass
+ * outside a cylinder, P(R) = int_R^1 Sigma(r) r dr, itself a 1D integral of w: ~100x cheaper than
+ * quad_box and as accurate (tests/test_raster.py compares them). The raster's exact fraction of
+ * a particle clipped on both axes. */
+GAEPSI_HIDDEN double quad_box_fast(int kernel, double u0, double u1, double v0, double v1);
+
 static inline double sigma_tau(const double *tab, double tau)
 {
     double a = tau * TAU_CELLS;

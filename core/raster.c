@@ -189,13 +189,14 @@ static inline double gauss_pixel(int g, const double *tau, const double *cu, con
     return 0.25 * area * s;
 }
 
-/* Exact fraction of the kernel inside the plane: closed form when clipped along one axis. */
+/* Exact fraction of the kernel inside the plane: closed form when clipped along one axis, by
+ * quadrants (quad_box_fast) when along both. */
 static double fraction_clipped(int kernel, double ua, double ub, double va, double vb, int cx,
                                int cy)
 {
     if (!cy) return kernel_marginal_cdf_of(kernel, ub) - kernel_marginal_cdf_of(kernel, ua);
     if (!cx) return kernel_marginal_cdf_of(kernel, vb) - kernel_marginal_cdf_of(kernel, va);
-    return quad_box(kernel, ua, ub, va, vb);
+    return quad_box_fast(kernel, ua, ub, va, vb);
 }
 
 static inline double fraction_inside(int kernel, const footprint *f)

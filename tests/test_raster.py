@@ -63,6 +63,32 @@ def test_box_quadrature_matches_scipy_and_marginal():
             LIB.gaepsi_kernel_box(-1, u, -1, 1), abs=1e-10)
 
 
+@pytest.mark.parametrize("k", range(6))
+def test_box_fraction_by_quadrants_matches_nested_quadrature(k):
+    """The raster's fraction of a particle clipped on both axes (quad_box_fast: quadrants as 1D
+    angular integrals of the cylinder tail) against the nested quadrature and scipy, for every
+    kernel, with corners near the centre, near the rim and anywhere."""
+    rng = np.random.default_rng(11 + k)
+    boxes = [(-1.5, 1.5, -1.5, 1.5), (0.0, 2.0, 0.0, 2.0), (-2.0, 0.0, 0.3, 2.0)]
+    for _ in range(150):
+        u0, v0 = rng.uniform(-1.1, 1.0, 2)
+        boxes.append((u0, 2.0, v0, 2.0))
+        (u0, u1), (v0, v1) = np.sort(rng.uniform(-1.1, 1.1, 2)), np.sort(rng.uniform(-1.1, 1.1, 2))
+        boxes.append((u0, u1, v0, v1))
+        e = 10.0 ** rng.uniform(-9, -1, 2) * rng.choice([-1, 1], 2)
+        boxes.append((e[0], 2.0, e[1], 2.0))
+        a, b = 1 - 10 ** rng.uniform(-6, -1), rng.uniform(-1, 1)
+        boxes.append((a, 2.0, b, 2.0) if rng.random() < 0.5 else (b, 2.0, a, 2.0))
+    for box in boxes:
+        fast, nested = LIB.gaepsi_kernel_box_fast_of(k, *box), LIB.gaepsi_kernel_box_of(k, *box)
+        assert fast >= 0 and fast == pytest.approx(nested, abs=5e-11), box
+    for box in [(0.1, 0.3, 0.2, 0.7), (-0.6, 0.45, -0.05, 0.02), (0.3, 2.0, 0.55, 2.0)]:
+        ref = integrate.dblquad(lambda b, a: LIB.gaepsi_kernel_sigma_of(k, np.hypot(a, b)),
+                                box[0], min(box[1], 1), box[2], min(box[3], 1), epsabs=1e-14,
+                                epsrel=1e-12)[0]
+        assert LIB.gaepsi_kernel_box_fast_of(k, *box) == pytest.approx(ref, rel=1e-10, abs=1e-14)
+
+
 # ---------------------------------------------------------------- accuracy and mass
 @pytest.mark.parametrize("preset", ["fast", "default", "fine"])
 @pytest.mark.parametrize("hp", [0.02, 0.37, 1.3, 3.7, 11.0, 19.0, 40.0])
