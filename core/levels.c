@@ -2,6 +2,9 @@
 #include <math.h>
 #include <omp.h>
 #include <stdlib.h>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 #include "levels.h"
 
@@ -60,8 +63,9 @@ static inline void field_children(const double *a, const double *q, int64_t st, 
     const double *c = STENCIL[off], A = a[off * st];
     double lo = INFINITY, hi = -INFINITY;
     for (int j = 0; j < 5; j++) {
-        lo = fmin(lo, q[j * st]);
-        hi = fmax(hi, q[j * st]);
+        const double v = q[j * st];         /* NaN (no mass) leaves them */
+        lo = v < lo ? v : lo;
+        hi = v > hi ? v : hi;
     }
     if (!(lo <= hi)) {                     /* no mass in the stencil: neither child has any */
         *al = *ar = 0.0;
@@ -89,10 +93,9 @@ static inline double cut_gain(int64_t s, int64_t n, double w)
 
 /* The right child's mass of pixel c (of n, the last one w wide, g = cut_gain): right_mass, except
  * for a cut last pixel, whose left child is a whole half pixel: M g / 2 - D there. */
-static inline double split_right(const double *p, int64_t st, int off, int64_t c, int64_t n,
-                                 double w, double g)
+static inline double split_right_k(const double *p, int64_t st, int off, double g, int cut)
 {
-    if (!(c == n - 1 && w < 1.0)) return right_mass(p, st, off, g);
+    if (!cut) return right_mass(p, st, off, g);
     const double *k = STENCIL[off], M = p[off * st];
     double D = (((k[0] * p[0] + k[1] * p[st]) + k[2] * p[2 * st]) + k[3] * p[3 * st]) +
                k[4] * (p[4 * st] * g);
@@ -102,6 +105,40 @@ static inline double split_right(const double *p, int64_t st, int off, int64_t c
     return M - l;
 }
 
+static inline double split_right(const double *p, int64_t st, int off, int64_t c, int64_t n,
+                                 double w, double g)
+{
+    return split_right_k(p, st, off, g, c == n - 1 && w < 1.0);
+}
+
+#if defined(__AVX2__)
+/* right_mass for four consecutive pixels with centred stencils and g = 1, lanes of p[0..3] (its
+ * stencils p[-2..5]): the same operations in the same order, so the same bits. */
+static inline __m256d right4(const double *p, __m256d *M)
+{
+    const double *k = STENCIL[2];
+    *M = _mm256_loadu_pd(p);
+    __m256d D = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(k[0]), _mm256_loadu_pd(p - 2)),
+                              _mm256_mul_pd(_mm256_set1_pd(k[1]), _mm256_loadu_pd(p - 1)));
+    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[2]), *M));
+    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[3]), _mm256_loadu_pd(p + 1)));
+    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[4]), _mm256_loadu_pd(p + 2)));
+    __m256d r = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(0.5), *M),
+                              _mm256_mul_pd(D, _mm256_set1_pd(1.0 / 256.0)));
+    r = _mm256_max_pd(r, _mm256_setzero_pd());          /* r > 0 ? r : 0 */
+    return _mm256_min_pd(r, *M);                        /* r < M ? r : M */
+}
+
+/* Four pixels p[0..3] split into their children out[0..7] (left, right, left, right, ...). */
+static inline void split4_interleaved(const double *p, double *out)
+{
+    __m256d M, r = right4(p, &M), l = _mm256_sub_pd(M, r);
+    __m256d lo = _mm256_unpacklo_pd(l, r), hi = _mm256_unpackhi_pd(l, r);
+    _mm256_storeu_pd(out, _mm256_permute2f128_pd(lo, hi, 0x20));
+    _mm256_storeu_pd(out + 4, _mm256_permute2f128_pd(lo, hi, 0x31));
+}
+#endif
+
 /* Row p of coarse, split along x into the 2 nx-or-fewer columns of the finer level: xm (mass),
  * xa[k] (field sums) and xq[k] (their means), each fnx wide. q: scratch of coarse->nx per field. */
 static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, double **xa,
@@ -110,6 +147,10 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, 
     const int64_t n = C->nx, nf = C->nfields;
     const double *m = C->mass + (p - C->lo) * n;
     for (int64_t c = 0; c < n; c++) {
+#if defined(__AVX2__)
+        /* centred stencils, whole pixels (2 <= c <= n - 4): four at a time, the same operations */
+        for (; c >= 2 && c + 3 <= n - 4; c += 4) split4_interleaved(m + c, xm + 2 * c);
+#endif
         const int64_t s = stencil_start(c, n);
         const int off = (int)(c - s);
         if (2 * c + 1 >= fnx) {
@@ -137,6 +178,101 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, 
     }
 }
 
+/* The right children's masses RM[i] of the fnx pixels i of a coarse row split along y: pixel i's
+ * stencil is xm[i], xm[fnx + i], ..., xm[4 fnx + i], the row at offset off in it (split_right;
+ * cut: the row is the plane's cut last one). */
+static void split_columns(const double *xm, int64_t fnx, int off, double g, int cut, double *RM)
+{
+    int64_t i = 0;
+#if defined(__AVX2__)
+    const double *k = STENCIL[off];
+    const __m256d k0 = _mm256_set1_pd(k[0]), k1 = _mm256_set1_pd(k[1]), k2 = _mm256_set1_pd(k[2]),
+                  k3 = _mm256_set1_pd(k[3]), k4 = _mm256_set1_pd(k[4]), vg = _mm256_set1_pd(g);
+    const __m256d half = _mm256_set1_pd(0.5), i256 = _mm256_set1_pd(1.0 / 256.0),
+                  zero = _mm256_setzero_pd();
+    for (; i + 4 <= fnx; i += 4) {
+        const double *p = xm + i;
+        const __m256d M = _mm256_loadu_pd(p + off * fnx);
+        __m256d D = _mm256_add_pd(_mm256_mul_pd(k0, _mm256_loadu_pd(p)),
+                                  _mm256_mul_pd(k1, _mm256_loadu_pd(p + fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k2, _mm256_loadu_pd(p + 2 * fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k3, _mm256_loadu_pd(p + 3 * fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k4, _mm256_mul_pd(_mm256_loadu_pd(p + 4 * fnx), vg)));
+        if (!cut) {
+            __m256d r = _mm256_add_pd(_mm256_mul_pd(half, M), _mm256_mul_pd(D, i256));
+            r = _mm256_min_pd(_mm256_max_pd(r, zero), M);
+            _mm256_storeu_pd(RM + i, r);
+        } else {
+            __m256d l = _mm256_sub_pd(_mm256_mul_pd(half, _mm256_mul_pd(M, vg)),
+                                      _mm256_mul_pd(D, i256));
+            l = _mm256_min_pd(_mm256_max_pd(l, zero), M);
+            _mm256_storeu_pd(RM + i, _mm256_sub_pd(M, l));
+        }
+    }
+#endif
+    for (; i < fnx; i++) RM[i] = split_right_k(xm + i, fnx, off, g, cut);
+}
+
+/* fm[i] += the right (right = 1) or left child of M[i]: RM[i] or M[i] - RM[i]. */
+static void add_child(double *fm, const double *M, const double *RM, int64_t fnx, int right)
+{
+    int64_t i = 0;
+#if defined(__AVX2__)
+    for (; i + 4 <= fnx; i += 4) {
+        __m256d r = _mm256_loadu_pd(RM + i);
+        if (!right) r = _mm256_sub_pd(_mm256_loadu_pd(M + i), r);
+        _mm256_storeu_pd(fm + i, _mm256_add_pd(_mm256_loadu_pd(fm + i), r));
+    }
+#endif
+    for (; i < fnx; i++) fm[i] += right ? RM[i] : M[i] - RM[i];
+}
+
+/* A field's children sums (field_children) added to its fine row fa: a, mq the stencil's sums and
+ * means (row stride fnx), M the row's masses, RM their right children. */
+static void field_rows(const double *a, const double *mq, const double *M, const double *RM,
+                       int64_t fnx, int off, double g, int right, double *fa)
+{
+    int64_t i = 0;
+#if defined(__AVX2__)
+    const double *k = STENCIL[off];
+    const __m256d k0 = _mm256_set1_pd(k[0]), k1 = _mm256_set1_pd(k[1]), k2 = _mm256_set1_pd(k[2]),
+                  k3 = _mm256_set1_pd(k[3]), k4 = _mm256_set1_pd(k[4]), vg = _mm256_set1_pd(g);
+    const __m256d half = _mm256_set1_pd(0.5), i256 = _mm256_set1_pd(1.0 / 256.0);
+    for (; i + 4 <= fnx; i += 4) {
+        __m256d lo = _mm256_set1_pd(INFINITY), hi = _mm256_set1_pd(-INFINITY);
+        for (int j = 0; j < 5; j++) {
+            const __m256d v = _mm256_loadu_pd(mq + j * fnx + i);
+            lo = _mm256_min_pd(v, lo);          /* v < lo ? v : lo (NaN v: lo) */
+            hi = _mm256_max_pd(v, hi);
+        }
+        const __m256d has = _mm256_cmp_pd(lo, hi, _CMP_LE_OQ);
+        const double *p = a + i;
+        const __m256d A = _mm256_loadu_pd(p + off * fnx);
+        __m256d D = _mm256_add_pd(_mm256_mul_pd(k0, _mm256_loadu_pd(p)),
+                                  _mm256_mul_pd(k1, _mm256_loadu_pd(p + fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k2, _mm256_loadu_pd(p + 2 * fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k3, _mm256_loadu_pd(p + 3 * fnx)));
+        D = _mm256_add_pd(D, _mm256_mul_pd(k4, _mm256_mul_pd(_mm256_loadu_pd(p + 4 * fnx), vg)));
+        __m256d r = _mm256_add_pd(_mm256_mul_pd(half, A), _mm256_mul_pd(D, i256)), v;
+        if (right) {
+            const __m256d mr = _mm256_loadu_pd(RM + i);
+            v = _mm256_min_pd(_mm256_max_pd(r, _mm256_mul_pd(lo, mr)), _mm256_mul_pd(hi, mr));
+        } else {
+            const __m256d ml = _mm256_sub_pd(_mm256_loadu_pd(M + i), _mm256_loadu_pd(RM + i));
+            v = _mm256_sub_pd(A, r);
+            v = _mm256_min_pd(_mm256_max_pd(v, _mm256_mul_pd(lo, ml)), _mm256_mul_pd(hi, ml));
+        }
+        v = _mm256_and_pd(v, has);              /* no mass in the stencil: 0 */
+        _mm256_storeu_pd(fa + i, _mm256_add_pd(_mm256_loadu_pd(fa + i), v));
+    }
+#endif
+    for (; i < fnx; i++) {
+        double al, ar;
+        field_children(a + i, mq + i, fnx, off, g, M[i] - RM[i], RM[i], &al, &ar);
+        fa[i] += right ? ar : al;
+    }
+}
+
 #define BLOCK_ROWS 32     /* finer rows per block of work */
 
 int prolong_add(const level_grid *C, const level_grid *F, int threads)
@@ -150,14 +286,15 @@ int prolong_add(const level_grid *C, const level_grid *F, int threads)
     {
         double *X = malloc(sizeof(double) * plane * (size_t)(1 + 2 * nf));
         double *q = malloc(sizeof(double) * (size_t)C->nx);
+        double *RM = malloc(sizeof(double) * (size_t)fnx);
         double *xa[64], *xq[64];
-        if (!X || !q) {
+        if (!X || !q || !RM) {
             #pragma omp atomic write
             failed = 1;
         }
         #pragma omp for schedule(static)
         for (int64_t b = 0; b < nblocks; b++) {
-            if (!X || !q) continue;
+            if (!X || !q || !RM) continue;
             const int64_t r0 = F->lo + b * BLOCK_ROWS;
             const int64_t r1 = r0 + BLOCK_ROWS < F->hi ? r0 + BLOCK_ROWS : F->hi;
             const int64_t p0 = stencil_start(r0 >> 1, C->ny);
@@ -174,36 +311,37 @@ int prolong_add(const level_grid *C, const level_grid *F, int threads)
                 xa[k] = X + plane * (size_t)(1 + k);
                 xq[k] = X + plane * (size_t)(1 + nf + k);
             }
+            int64_t have = -1;                 /* the coarse row whose splits RM holds */
             for (int64_t r = r0; r < r1; r++) {
                 const int64_t c = r >> 1, s = stencil_start(c, C->ny);
                 const int off = (int)(c - s), single = 2 * c + 1 >= F->ny, right = (int)(r & 1);
                 const double *xm = X + (size_t)(s - p0) * fnx;
                 const double g = cut_gain(s, C->ny, C->wy);
+                const int cut = c == C->ny - 1 && C->wy < 1.0;
                 double *fm = F->mass + (r - F->lo) * fnx;
-                for (int64_t i = 0; i < fnx; i++) {
-                    const double M = xm[off * fnx + i];
-                    if (single) { fm[i] += M; continue; }
-                    const double rm = split_right(xm + i, fnx, off, c, C->ny, C->wy, g);
-                    fm[i] += right ? rm : M - rm;
-                }
-                for (int k = 0; k < nf; k++) {
-                    const double *a = xa[k] + (size_t)(s - p0) * fnx;
-                    const double *mq = xq[k] + (size_t)(s - p0) * fnx;
-                    double *fa = F->acc[k] + (r - F->lo) * fnx;
-                    for (int64_t i = 0; i < fnx; i++) {
-                        const double A = a[off * fnx + i];
-                        if (single) { fa[i] += A; continue; }
-                        const double M = xm[off * fnx + i];
-                        const double rm = split_right(xm + i, fnx, off, c, C->ny, C->wy, g);
-                        double al, ar;
-                        field_children(a + i, mq + i, fnx, off, g, M - rm, rm, &al, &ar);
-                        fa[i] += right ? ar : al;
+                if (single) {
+                    for (int64_t i = 0; i < fnx; i++) fm[i] += xm[off * fnx + i];
+                    for (int k = 0; k < nf; k++) {
+                        const double *a = xa[k] + (size_t)(s - p0) * fnx + off * fnx;
+                        double *fa = F->acc[k] + (r - F->lo) * fnx;
+                        for (int64_t i = 0; i < fnx; i++) fa[i] += a[i];
                     }
+                    continue;
                 }
+                if (have != c) {               /* both children rows of c share its splits */
+                    split_columns(xm, fnx, off, g, cut, RM);
+                    have = c;
+                }
+                add_child(fm, xm + off * fnx, RM, fnx, right);
+                for (int k = 0; k < nf; k++)
+                    field_rows(xa[k] + (size_t)(s - p0) * fnx, xq[k] + (size_t)(s - p0) * fnx,
+                               xm + off * fnx, RM, fnx, off, g, right,
+                               F->acc[k] + (r - F->lo) * fnx);
             }
         }
         free(X);
         free(q);
+        free(RM);
     }
     return !failed;
 }
