@@ -16,7 +16,8 @@ times are CPU seconds of one thread (the machine is shared). Cases:
     with supports in pixels log-normal (sigma_ln 0.5) of the same c, so that per-particle and
     per-pixel work are those of the frame (the ratio carries over; the frame itself takes
     16x longer);
-  * swiftsimio `fast` (centre sampling; pip install -e '.[bench]') at median 12 and 100 px;
+  * swiftsimio `fast` (centre sampling; pip install -e '.[bench]') at median 12 and 100 px,
+    alternating, best of 5 rounds;
   * worst L1 against exact pixel integrals, one particle 0.01..1000 px and a mixed population.
 Writes bench/results/raster_levels.json and prints every figure.
 """
@@ -164,7 +165,8 @@ def swiftsimio_compare(quick):
         backends["fast"](xs[:10], ys[:10], ms[:10], hs[:10], 64)       # compile
         rasterize(x[:10], y[:10], h[:10], m[:10], (side, side), (0, side, 0, side), threads=1)
         best = {"ours": 1e30, "swiftsimio_fast": 1e30}
-        for _ in range(2):
+        for _ in range(5):        # alternating, best of 5: the shared host's slow phases
+            # slow our cache-bound deposits more than swiftsimio's compute-bound loop
             t = time.process_time()
             rasterize(x, y, h, m, (side, side), (0, side, 0, side), threads=1)
             best["ours"] = min(best["ours"], time.process_time() - t)

@@ -112,17 +112,25 @@ static inline double split_right(const double *p, int64_t st, int off, int64_t c
 }
 
 #if defined(__AVX2__)
+/* The stencil sums D of right_mass (and field_children) for four lanes: p[l], p[st + l], ...,
+ * p[4 st + l] with coefficients k and g, the same operations in the same order (so the same
+ * bits). */
+static inline __m256d stencil4(const double *p, int64_t st, const double *k, __m256d g)
+{
+    __m256d D = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(k[0]), _mm256_loadu_pd(p)),
+                              _mm256_mul_pd(_mm256_set1_pd(k[1]), _mm256_loadu_pd(p + st)));
+    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[2]), _mm256_loadu_pd(p + 2 * st)));
+    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[3]), _mm256_loadu_pd(p + 3 * st)));
+    return _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[4]),
+                                          _mm256_mul_pd(_mm256_loadu_pd(p + 4 * st), g)));
+}
+
 /* right_mass for four consecutive pixels with centred stencils and g = 1, lanes of p[0..3] (its
- * stencils p[-2..5]): the same operations in the same order, so the same bits. */
+ * stencils p[-2..5]). */
 static inline __m256d right4(const double *p, __m256d *M)
 {
-    const double *k = STENCIL[2];
     *M = _mm256_loadu_pd(p);
-    __m256d D = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(k[0]), _mm256_loadu_pd(p - 2)),
-                              _mm256_mul_pd(_mm256_set1_pd(k[1]), _mm256_loadu_pd(p - 1)));
-    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[2]), *M));
-    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[3]), _mm256_loadu_pd(p + 1)));
-    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[4]), _mm256_loadu_pd(p + 2)));
+    const __m256d D = stencil4(p - 2, 1, STENCIL[2], _mm256_set1_pd(1.0));
     __m256d r = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(0.5), *M),
                               _mm256_mul_pd(D, _mm256_set1_pd(1.0 / 256.0)));
     r = _mm256_max_pd(r, _mm256_setzero_pd());          /* r > 0 ? r : 0 */
@@ -185,19 +193,11 @@ static void split_columns(const double *xm, int64_t fnx, int off, double g, int 
 {
     int64_t i = 0;
 #if defined(__AVX2__)
-    const double *k = STENCIL[off];
-    const __m256d k0 = _mm256_set1_pd(k[0]), k1 = _mm256_set1_pd(k[1]), k2 = _mm256_set1_pd(k[2]),
-                  k3 = _mm256_set1_pd(k[3]), k4 = _mm256_set1_pd(k[4]), vg = _mm256_set1_pd(g);
-    const __m256d half = _mm256_set1_pd(0.5), i256 = _mm256_set1_pd(1.0 / 256.0),
-                  zero = _mm256_setzero_pd();
+    const __m256d vg = _mm256_set1_pd(g), half = _mm256_set1_pd(0.5),
+                  i256 = _mm256_set1_pd(1.0 / 256.0), zero = _mm256_setzero_pd();
     for (; i + 4 <= fnx; i += 4) {
-        const double *p = xm + i;
-        const __m256d M = _mm256_loadu_pd(p + off * fnx);
-        __m256d D = _mm256_add_pd(_mm256_mul_pd(k0, _mm256_loadu_pd(p)),
-                                  _mm256_mul_pd(k1, _mm256_loadu_pd(p + fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k2, _mm256_loadu_pd(p + 2 * fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k3, _mm256_loadu_pd(p + 3 * fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k4, _mm256_mul_pd(_mm256_loadu_pd(p + 4 * fnx), vg)));
+        const __m256d M = _mm256_loadu_pd(xm + i + off * fnx);
+        const __m256d D = stencil4(xm + i, fnx, STENCIL[off], vg);
         if (!cut) {
             __m256d r = _mm256_add_pd(_mm256_mul_pd(half, M), _mm256_mul_pd(D, i256));
             r = _mm256_min_pd(_mm256_max_pd(r, zero), M);
@@ -234,10 +234,8 @@ static void field_rows(const double *a, const double *mq, const double *M, const
 {
     int64_t i = 0;
 #if defined(__AVX2__)
-    const double *k = STENCIL[off];
-    const __m256d k0 = _mm256_set1_pd(k[0]), k1 = _mm256_set1_pd(k[1]), k2 = _mm256_set1_pd(k[2]),
-                  k3 = _mm256_set1_pd(k[3]), k4 = _mm256_set1_pd(k[4]), vg = _mm256_set1_pd(g);
-    const __m256d half = _mm256_set1_pd(0.5), i256 = _mm256_set1_pd(1.0 / 256.0);
+    const __m256d vg = _mm256_set1_pd(g), half = _mm256_set1_pd(0.5),
+                  i256 = _mm256_set1_pd(1.0 / 256.0);
     for (; i + 4 <= fnx; i += 4) {
         __m256d lo = _mm256_set1_pd(INFINITY), hi = _mm256_set1_pd(-INFINITY);
         for (int j = 0; j < 5; j++) {
@@ -246,13 +244,8 @@ static void field_rows(const double *a, const double *mq, const double *M, const
             hi = _mm256_max_pd(v, hi);
         }
         const __m256d has = _mm256_cmp_pd(lo, hi, _CMP_LE_OQ);
-        const double *p = a + i;
-        const __m256d A = _mm256_loadu_pd(p + off * fnx);
-        __m256d D = _mm256_add_pd(_mm256_mul_pd(k0, _mm256_loadu_pd(p)),
-                                  _mm256_mul_pd(k1, _mm256_loadu_pd(p + fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k2, _mm256_loadu_pd(p + 2 * fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k3, _mm256_loadu_pd(p + 3 * fnx)));
-        D = _mm256_add_pd(D, _mm256_mul_pd(k4, _mm256_mul_pd(_mm256_loadu_pd(p + 4 * fnx), vg)));
+        const __m256d A = _mm256_loadu_pd(a + i + off * fnx);
+        const __m256d D = stencil4(a + i, fnx, STENCIL[off], vg);
         __m256d r = _mm256_add_pd(_mm256_mul_pd(half, A), _mm256_mul_pd(D, i256)), v;
         if (right) {
             const __m256d mr = _mm256_loadu_pd(RM + i);

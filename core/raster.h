@@ -18,8 +18,9 @@
  *   hp >  large_support       large_points x large_points Gauss-Legendre points of Sigma per pixel
  *                             (1 = the paper's centre value x pixel area).
  * Table and Gauss schemes are renormalised per particle to deposit exactly its kernel fraction
- * inside the whole plane (not the window), computed in closed form (or by quadrature at corners),
- * divided by the sum of the particle's weights over the plane.
+ * inside the whole plane (not the window), computed in closed form (by quadrants where the plane
+ * clips it on both axes: quadrature.h quad_box_fast), divided by the sum of the particle's
+ * weights over the plane.
  * Coarse levels (coarse_support = S > 0, not exact; core/levels.h): a particle with hp >= 2 S is
  * deposited as above on the level where its support is S..2 S of that level's pixels, and each
  * level is prolonged to the plane, conserving mass and positivity. Each level's pixels are those
