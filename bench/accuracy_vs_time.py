@@ -9,13 +9,17 @@ random sub-pixel offsets (exact preset as reference). Time: CPU seconds of one t
 realistic scene (log-normal supports, median 3 px). Writes bench/results/accuracy_vs_time.md
 (table) and .json, and docs/accuracy_vs_time.png (plot).
 
-    .venv/bin/python bench/accuracy_vs_time.py --by-support [--quick]
+    .venv/bin/python bench/accuracy_vs_time.py --by-support [--quick] [--base DIR] [--report-only]
 
 The curves by support of the presets (coarse levels for large kernels, core/levels.h): worst L1
-of one particle against exact pixel integrals (Gauss 8x8 at >= 64 px, tests/test_raster_levels.py)
-and CPU microseconds per particle (one thread, particles of that support spread over a 2048²
-image, the marginal cost of adding them). Writes bench/results/accuracy_by_support.{md,json} and
-docs/accuracy_by_support.png.
+of one particle from 0.01 to 1000 px and of a mixed population of 0.1–1000 px against exact
+pixel integrals (Gauss 8x8 at >= 64 px; bench/raster_levels_bench.py's measurement, the
+references of tests/test_raster_levels.py), and the marginal CPU microseconds per particle (one
+thread; bench/raster_common.particle_cost) of particles whole inside the plane and of particles
+centred uniformly over a 2048² plane (cut by its edges), with the baseline checkout's (--base,
+before the coarse levels) beside them. Writes bench/results/accuracy_by_support.{json,md,png},
+docs/accuracy_by_support.png and the tables of docs/accuracy.md between its markers
+(--report-only: those from the last results, without measuring).
 """
 from __future__ import annotations
 
@@ -27,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from raster_common import RESULTS, ErrorCurve, machine, realistic_scene, timed  # noqa: E402
+from raster_common import (RESULTS, ErrorCurve, machine, particle_cost,  # noqa: E402
+                           realistic_scene, timed, write_doc_section)
 
 from pipeline.raster import PRESETS, Accuracy, rasterize  # noqa: E402
 
@@ -48,82 +53,126 @@ def configurations():
 
 
 BY_SUPPORT = [0.01, 0.1, 0.3, 1.0, 3.0, 10.0, 19.0, 21.0, 30.0, 41.0, 64.0, 100.0, 300.0, 1000.0]
+BASE_SUPPORTS = [0.3, 3.0, 10.0, 30.0, 100.0, 300.0]
 
 
-def by_support(quick):
-    import time
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_raster_levels import l1, reference  # noqa: E402
+def base_cost(base, hp, quick):
+    """The baseline core's (bench/raster_levels_bench.py's worker, its own checkout) marginal
+    CPU µs per particle of support hp, centred uniformly over 2048² (one thread)."""
+    from raster_levels_bench import run
+    n = int(min(100_000, max(20, 4e7 / (1 + hp) ** 2 / (4 if quick else 1))))
+    t = run(base, {"seed": 7, "n": 2 * n, "ny": 2048, "nx": 2048, "median": hp, "sigma": 0.0,
+                   "counts": [n, 2 * n], "repeat": 2})
+    return max(t[str(2 * n)]["cpu_s"] - t[str(n)]["cpu_s"], 0.0) / n * 1e6
+
+
+def by_support(quick, base):
+    """Worst L1 by support and of the mixed population (raster_levels_bench.accuracy, the
+    references of tests/test_raster_levels.py), and the marginal cost per particle by support
+    (raster_common.particle_cost): whole inside the plane, and centred over a 2048² plane."""
+    from raster_levels_bench import accuracy as level_accuracy
     sizes = BY_SUPPORT[::2] + [1000.0] if quick else BY_SUPPORT
-    side, rng = 2048, np.random.default_rng(12)
-    refs = {}
-    for hp in sizes:
-        n = int(2 * hp + 12)
-        pos = [(n / 2 + rng.random(), n / 2 + rng.random()) for _ in range(2)]
-        refs[hp] = (n, pos, [reference([a], [b], [hp], [1.0], (n, n), (0, n, 0, n))
-                             for a, b in pos])
+    print("worst L1 against exact pixel integrals (Gauss 8x8 at >= 64 px):")
+    errors = level_accuracy(quick)
+    rng = np.random.default_rng(12)
     out = {}
     for preset in ("fast", "default", "fine"):
         rows = []
         for hp in sizes:
-            n, pos, rr = refs[hp]
-            err = max(l1(rasterize([a], [b], [hp], [1.0], (n, n), (0, n, 0, n),
-                                   accuracy=preset, threads=2)[0], r)
-                      for (a, b), r in zip(pos, rr))
-            count = int(min(200_000, max(200, 2e8 / (hp + 1) ** 2)))
-            if quick:
-                count = max(100, count // 4)
-            x, y = rng.uniform(0, side, 2 * count), rng.uniform(0, side, 2 * count)
-            hs, ms = np.full(2 * count, hp), np.ones(2 * count)
-            rasterize(x[:10], y[:10], hs[:10], ms[:10], (side, side), (0, side, 0, side),
-                      accuracy=preset, threads=1)
-            t = {}
-            for k in (count, 2 * count):
-                best = 1e30
-                for _ in range(2):
-                    t0 = time.process_time()
-                    rasterize(x[:k], y[:k], hs[:k], ms[:k], (side, side), (0, side, 0, side),
-                              accuracy=preset, threads=1)
-                    best = min(best, time.process_time() - t0)
-                t[k] = best
-            us = max(t[2 * count] - t[count], 0.0) / count * 1e6
-            rows.append({"support_px": hp, "worst_l1": err, "us_per_particle": us})
-            print(f"  {preset:8s} {hp:8.2f} px: L1 {err:.2e}, {us:8.3f} us per particle")
+            whole = particle_cost(hp, preset, rng=rng, budget=0.05 if quick else 0.2)
+            cut = particle_cost(hp, preset, rng=rng, budget=0.05 if quick else 0.2,
+                                inside=False)
+            rows.append({"support_px": hp, "us_per_particle_inside": whole["us_per_particle"],
+                         "us_per_particle_2048": cut["us_per_particle"]})
+            print(f"  {preset:8s} {hp:8.2f} px: {whole['us_per_particle']:8.3f} us per particle "
+                  f"inside, {cut['us_per_particle']:8.3f} centred over 2048²", flush=True)
         out[preset] = rows
-    info = machine()
+    baseline = None
+    if base is not None:
+        baseline = {"checkout": str(base), "rows": []}
+        for hp in BASE_SUPPORTS:
+            us = base_cost(base, hp, quick)
+            baseline["rows"].append({"support_px": hp, "us_per_particle_2048": us})
+            print(f"  baseline {hp:8.2f} px: {us:10.3f} us per particle centred over 2048²",
+                  flush=True)
+    data = {"machine": machine(), "image": 2048, "errors": errors, "cost": out,
+            "baseline": baseline}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "accuracy_by_support.json").write_text(json.dumps(
-        {"machine": info, "image": side, "curves": out}, indent=1))
+    name = "accuracy_by_support_quick" if quick else "accuracy_by_support"
+    (RESULTS / f"{name}.json").write_text(json.dumps(data, indent=1, default=str))
+    by_support_report(json.loads((RESULTS / f"{name}.json").read_text()), name, docs=not quick)
+
+
+def by_support_report(data, name="accuracy_by_support", docs=True):
+    """bench/results/NAME.md and .png from the results (and docs/accuracy.md's table between
+    its markers, docs/accuracy_by_support.png, where docs)."""
+    info, errors, out, baseline = data["machine"], data["errors"], data["cost"], data["baseline"]
+    sizes = [r["support_px"] for r in next(iter(out.values()))]
+    presets = list(out)
     lines = ["# Raster error and cost by support (coarse levels)\n",
-             f"Machine: {info['cpu']}, {info['cores']} cores — {info['note']}.  ",
-             "L1: worst of 2 sub-pixel offsets, one particle against exact pixel integrals. "
-             "Cost: CPU microseconds per added particle, one thread, 2048² image.\n",
-             "| support (px) | " + " | ".join(f"{p} L1 | {p} µs" for p in out) + " |",
-             "|---|" + "---|---|" * len(out)]
+             f"Machine: {info['cpu']}, {info['cores']} cores, load "
+             f"{info['load_average'][0]:.1f} — {info['note']}.  ",
+             "L1: Σ|M − M_ref| / Σ M_ref, worst of 2 sub-pixel offsets of one particle, against "
+             "exact pixel integrals (8×8 Gauss points per pixel at ≥ 64 px; "
+             "tests/test_raster_levels.py). Cost: marginal CPU µs per particle, one thread, "
+             "whole inside the plane (\"inside\") and centred uniformly over a 2048² plane "
+             "(\"2048²\": large ones cut by its edges pay their exact fraction inside it).\n",
+             "**Worst L1, one particle** (and the mixed population):\n",
+             "| support (px) | " + " | ".join(presets) + " |", "|---|" + "---|" * len(presets)]
+    for hp in errors[presets[0]]["l1_by_support_px"]:
+        lines.append(f"| {float(hp):g} | " + " | ".join(
+            f"{errors[p]['l1_by_support_px'][hp]:.1e}" for p in presets) + " |")
+    lines.append("| **worst** | " + " | ".join(
+        f"**{errors[p]['worst_l1_one_particle']:.1e}** (bound {errors[p]['bound']:g})"
+        for p in presets) + " |")
+    lines.append("| mixed population 0.1–1000 px | " + " | ".join(
+        f"{errors[p]['l1_mixed_population']:.1e}" for p in presets) + " |")
+    lines += ["\n**CPU µs per particle** (marginal, one thread):\n",
+              "| support (px) | " + " | ".join(f"{p} inside | {p} 2048²" for p in presets)
+              + (" | baseline 2048² |" if baseline else " |"),
+              "|---|" + "---|---|" * len(presets) + ("---|" if baseline else "")]
+    bmap = {r["support_px"]: r["us_per_particle_2048"] for r in (baseline or {"rows": []})["rows"]}
     for i, hp in enumerate(sizes):
-        lines.append(f"| {hp:g} | " + " | ".join(
-            f"{out[p][i]['worst_l1']:.1e} | {out[p][i]['us_per_particle']:.3g}" for p in out) + " |")
-    (RESULTS / "accuracy_by_support.md").write_text("\n".join(lines) + "\n")
+        cells = [f"{out[p][i]['us_per_particle_inside']:.3g} | {out[p][i]['us_per_particle_2048']:.3g}"
+                 for p in presets]
+        extra = ""
+        if baseline:
+            extra = f" | {bmap[hp]:.3g}" if hp in bmap else " | –"
+        lines.append(f"| {hp:g} | " + " | ".join(cells) + extra + " |")
+    (RESULTS / f"{name}.md").write_text("\n".join(lines) + "\n")
+    if docs:
+        write_doc_section(ROOT / "docs" / "accuracy.md", "accuracy_by_support",
+                          "\n".join(lines[1:]))
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    for p, rows in out.items():
-        a1.plot([r["support_px"] for r in rows], [r["worst_l1"] for r in rows], "o-", label=p)
-        a2.plot([r["support_px"] for r in rows], [max(r["us_per_particle"], 1e-3) for r in rows],
-                "o-", label=p)
-    for ax, lab in ((a1, "worst L1 vs exact, one particle"), (a2, "CPU µs per particle")):
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for p in presets:
+        curve = errors[p]["l1_by_support_px"]
+        line, = a1.plot([float(k) for k in curve], list(curve.values()), "o-", label=p)
+        a1.axhline(errors[p]["l1_mixed_population"], color=line.get_color(), lw=0.8, ls=":")
+        a2.plot(sizes, [max(r["us_per_particle_inside"], 1e-3) for r in out[p]], "o-",
+                color=line.get_color(), label=f"{p}, inside")
+        a2.plot(sizes, [max(r["us_per_particle_2048"], 1e-3) for r in out[p]], "x--",
+                color=line.get_color(), lw=0.8, label=f"{p}, centred over 2048²")
+    if baseline:
+        a2.plot(list(bmap), list(bmap.values()), "s-", color="k", label=f"baseline ({baseline['checkout']}), 2048²")
+    for b in (1e-2, 1e-3, 1e-4):
+        a1.axhline(b, color="gray", lw=0.6, ls="--")
+    for ax, lab in ((a1, "worst L1 vs exact, one particle (dotted: mixed population)"),
+                    (a2, "CPU µs per particle, one thread")):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("support h (pixels)")
-        ax.set_ylabel(lab)
-        ax.legend(fontsize=8)
-    for b in (1e-2, 1e-3, 1e-4):
-        a1.axhline(b, color="gray", lw=0.6, ls="--")
+        ax.set_ylabel(lab, fontsize=8)
+        ax.legend(fontsize=7)
     fig.suptitle(f"Raster by support, coarse levels — {info['cpu']}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(ROOT / "docs" / "accuracy_by_support.png", dpi=110)
-    print(f"wrote {RESULTS / 'accuracy_by_support.md'}, docs/accuracy_by_support.png")
+    fig.savefig(RESULTS / f"{name}.png", dpi=110)
+    if docs:
+        fig.savefig(ROOT / "docs" / "accuracy_by_support.png", dpi=110)
+    print(f"wrote {RESULTS / (name + '.md')}, .json, .png" + (" and docs/accuracy_by_support.png"
+                                                              if docs else ""))
 
 
 def main(argv=None):
@@ -131,9 +180,18 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--by-support", action="store_true",
                     help="the presets' error and cost curves by support (coarse levels)")
+    ap.add_argument("--base", default="/tmp/raster-base",
+                    help="with --by-support: baseline checkout for its cost curve ('' for none)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="with --by-support: the tables, plot and docs from the last results")
     args = ap.parse_args(argv)
+    if args.by_support and args.report_only:
+        return by_support_report(json.loads((RESULTS / "accuracy_by_support.json").read_text()))
     if args.by_support:
-        return by_support(args.quick)
+        base = Path(args.base) if args.base else None
+        if base is not None and not (base / "core" / "build" / "libgaepsi.so").exists():
+            base = None
+        return by_support(args.quick, base)
     n, side = (50_000, 1024) if args.quick else (200_000, 2048)
     curve = ErrorCurve(SIZES if not args.quick else SIZES[:7], seed=3, threads=2)
     x, y, h, m, _ = realistic_scene(n, side)

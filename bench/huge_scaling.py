@@ -1,89 +1,167 @@
 """The terapixel plan on paper: what MassiveBlack and E5 would cost, from rates measured here.
 
-    .venv/bin/python bench/huge_scaling.py      # after bench/huge_bench.py
+    .venv/bin/python bench/huge_scaling.py [--quick]      # after bench/huge_bench.py
 
-Inputs, all measured on this machine (bench/results/huge.json from bench/huge_bench.py, plus a
-raster probe run here): per-core seconds per pixel of colour + compositing/points + 8-bit
-conversion + tiles (+ rank 0's coarse levels), raster contributions per second per core and the
-contributions per pixel of the benchmark scene, remap seconds per particle, the particle
-exchange's seconds per record (MPI_Alltoallv on one node, shared memory). Assumptions, stated in
-``ASSUMPTIONS`` and in docs/scaling.md: network and file-system bandwidths, cores per node, the
-contributions per pixel c of the target images (the one unknown that matters most), η.
+The raster's cost is modelled from rates of the current core measured in this run (one thread,
+CPU seconds), as the coarse levels make it (docs/accuracy.md, "Coarse levels"): a particle's
+cost is bounded whatever its support, so
 
-Writes bench/results/huge_scaling.json and prints the tables docs/scaling.md shows.
+    raster core-s = N · E[t_particle(hp; R)] + P · t_pixel(top; R)
+
+* t_particle(hp; R): the marginal CPU cost of one particle of support hp pixels, whole inside
+  the plane, when the plane is rendered in row windows of R rows as the job renders it (huge
+  mode's chunks, `pipeline raster`'s bands), each window given the particles whose reach
+  (pipeline.raster.reach) meets it: the particle's set-up is paid once per window it meets;
+* t_pixel(top; R): the fixed cost per plane pixel of those windows with coarse levels 1..top in
+  use: the fine plane alone (top = 0), then each level's zeroing and prolongation (per level k,
+  reported per plane pixel);
+* hp follows from c, N and P: c = N π ⟨hp²⟩ / P, log-normal with ``sigma_ln`` (ASSUMPTIONS);
+  E[.] integrates the measured curve (log-log interpolation) over it; top is the level of the
+  largest of N particles.
+
+The other per-core rates come from bench/results/huge.json (bench/huge_bench.py: colour +
+compositing/points + 8-bit conversion + tiles per pixel, remap per particle, the particle
+exchange per record); the assumptions (network and file-system bandwidths, cores per node,
+the frames' shapes and chunking, η, the supports' spread) are in ``ASSUMPTIONS`` and
+docs/scaling.md. Writes bench/results/huge_scaling.json and bench/results/huge_scaling.md (the
+tables docs/scaling.md shows) and prints them.
 """
 from __future__ import annotations
 
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from raster_common import (machine, particle_cost, render_windows,  # noqa: E402
+                           write_doc_section)
+
+from pipeline.raster import PRESETS  # noqa: E402
 
 ASSUMPTIONS = {
     "cores_per_node": 64,
     "node_network_GB_s": 10.0,        # effective injection bandwidth per node (InfiniBand class)
     "filesystem_GB_s": 20.0,          # aggregate parallel file-system read bandwidth
     "eta": 1.2,                       # max/mean particles per stripe after balancing
+    "sigma_ln": 0.5,                  # spread of the supports in pixels (log-normal)
+    "accuracy": "default",
     "massiveblack": {"particles": 65e9, "gas_fraction": 0.5, "pixels": 1.16e12,
+                     "aspect": 5 / 3,          # width : height, as bench/huge_bench.py's still
+                     "sph_layers": 1,          # gas density (the paper's still)
+                     "chunk_mb": 2048.0,       # pipeline huge --chunk-mb default
                      "bytes_on_disk": 3e12, "files": 8192,
                      "bytes_read_per_gas_particle": 20, "record_bytes": 40},
-    "e5": {"frames": 1367, "pixels_per_frame": 36570 * 20480, "particles_per_frame": 1e8,
+    "e5": {"frames": 1367, "shape": [20480, 36570], "particles_per_frame": 1e8,
            "bytes_read_per_particle": 20},
     "paper_table2": {"pixels": 1.16e12, "hours": 10.1, "cores": 1344, "eta": 1.56},
 }
+C_VALUES = [8.45, 100.0, 386.0, 1000.0]   # 8.45: huge_bench's slab; 386: the paper's Table 2
+SUPPORTS = [0.3, 1.0, 3.0, 10.0, 20.0, 30.0, 60.0, 100.0, 200.0, 400.0, 1000.0]
 
 
-# the raster rate the plan uses: contributions per second per core inside the benchmark run
-# (chunked windows, the real code path); the probe's rate on tall windows is reported beside it
-RATE = "raster_contributions_per_s_per_core_in_run"
+# ------------------------------------------------------------------------ the job's row windows
+def huge_chunk_rows(nx: int, sph_layers: int, chunk_mb: float) -> int:
+    """Rows per chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunks) at nx columns."""
+    from pipeline.huge.stripe import Stripe
+    stripe = Stripe(SimpleNamespace(sph_layers=[None] * sph_layers),
+                    SimpleNamespace(shape=(1, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb)
+    return stripe.chunks(0, 1 << 16)[0][1]
 
 
-def raster_probe(work: Path, n: int = 64, files: int = 8, windows: int = 3, rows: int = 300):
-    """Contributions per pixel and per CPU-second (1 thread) of the benchmark scene at the
-    benchmark's full resolution, on a few tall windows (as huge mode renders them)."""
-    sys.path.insert(0, str(ROOT))
-    sys.path.insert(0, str(ROOT / "bench"))
-    from huge_bench import MATRIX, SCENE
-    from pipeline import scene as scene_mod, snapshot, synthetic
-    from pipeline.raster import rasterize
-    from pipeline.remap import Remap, parse_matrix
-    from pipeline.frame import read_particles
-    work.mkdir(parents=True, exist_ok=True)
-    (work / "bench.yaml").write_text(SCENE)
-    scene = scene_mod.load(work / "bench.yaml")
-    data = work / f"u{n}x{files}"
-    snap_path = synthetic.universe(data, scene.needs(), n=n, snapshots=1, nfiles=files,
-                                   workers=1)[0]
-    snap = snapshot.open(snap_path)
-    remap = Remap(parse_matrix(MATRIX), float(snap.header["BoxSize"]))
-    gas = read_particles(snap, scene, remap)[0]
-    L1, L2, _ = remap.sides
-    ny, nx = 60000, 100000
-    dy = L2 / ny
-    y, h = gas["Coordinates"][:, 1] / dy, gas["SmoothingLength"] / dy
-    out = {"contributions": 0, "pixels": 0, "cpu_seconds": 0.0}
-    for j0 in np.linspace(0, ny - rows, windows).astype(int):
-        sel = (y - h - 1 < j0 + rows) & (y + h + 1 > j0)
-        stats = {}
-        t = time.process_time()
-        rasterize(gas["Coordinates"][sel, 0], gas["Coordinates"][sel, 1],
-                  gas["SmoothingLength"][sel], gas["Masses"][sel], (ny, nx), (0, L1, 0, L2),
-                  threads=1, rows=(int(j0), int(j0) + rows), stats=stats)
-        out["cpu_seconds"] += time.process_time() - t
-        out["contributions"] += int(stats["contributions"])
-        out["pixels"] += rows * nx
-    out["per_pixel"] = out["contributions"] / out["pixels"]
-    out["per_cpu_second"] = out["contributions"] / out["cpu_seconds"]
+def raster_band_rows(nx: int, channels: int = 1) -> int:
+    """Rows per band of `pipeline raster` (pipeline.raster.run) at nx columns."""
+    from pipeline.raster import BAND_BYTES
+    return max(64, BAND_BYTES // (nx * 12 * channels) // 64 * 64)
+
+
+def pixel_cost(rows: int, top_max: int, repeat: int = 2) -> dict:
+    """Fixed CPU seconds per plane pixel of rendering in windows of `rows` rows with coarse
+    levels 1..top in use (one far-away particle per level keeps each level in every window):
+    the fine plane alone, then what each level adds."""
+    S = PRESETS[ASSUMPTIONS["accuracy"]].coarse_support
+    nx, ny = 4096, max(2048, 4 * rows)
+    ny = min(ny, max(rows, (1 << 25) // nx * 2))         # at most 64 Mpx per measurement
+    px = nx * ny
+    out, prev = [], None
+    for top in range(0, top_max + 1):
+        hp = np.array([1.0] + [S * 2 ** k * 1.4 for k in range(1, top + 1)])
+        x = np.array([nx / 2] + [-20.0 * v for v in hp[1:]])   # outside: only the level is paid
+        y, m = np.full(len(hp), ny / 2), np.ones(len(hp))
+        t = min(render_windows(x, y, hp, m, (ny, nx), rows, ASSUMPTIONS["accuracy"], select=False)
+                for _ in range(repeat))
+        out.append({"top": top, "ns_per_plane_pixel": t / px * 1e9,
+                    "level_adds_ns_per_plane_pixel": None if prev is None else (t - prev) / px * 1e9})
+        prev = t
+    return {"rows": rows, "plane": [ny, nx], "by_top": out}
+
+
+def raster_rates(windows: dict, quick: bool) -> dict:
+    """The raster's measured rates for each job's window height (one thread, CPU)."""
+    rng = np.random.default_rng(5)
+    sizes = SUPPORTS[::2] if quick else SUPPORTS
+    out = {}
+    for job, rows in windows.items():
+        print(f"raster rates for {job} (windows of {rows} rows, one thread, CPU):", flush=True)
+        curve = []
+        for hp in sizes:
+            c = particle_cost(hp, ASSUMPTIONS["accuracy"], rows, rng, budget=0.1 if quick else 0.3)
+            curve.append(c)
+            print(f"  support {hp:7.1f} px: {c['us_per_particle']:8.3f} us per particle "
+                  f"({c['particles']} particles, {c['plane'][1]}x{c['plane'][0]})", flush=True)
+        pix = pixel_cost(rows, 4 if quick else 7)
+        for p in pix["by_top"]:
+            add = p["level_adds_ns_per_plane_pixel"]
+            print(f"  levels 1..{p['top']}: {p['ns_per_plane_pixel']:6.2f} ns per plane pixel"
+                  + ("" if add is None else f" (level {p['top']} adds {add:.2f})"), flush=True)
+        out[job] = {"rows": rows, "per_particle": curve, "per_pixel": pix}
     return out
 
 
-def rates(huge: dict, probe: dict) -> dict:
-    """Per-core rates from the benchmark's report (slowest rank: what the wall clock sees)."""
+# ----------------------------------------------------------------------------- the cost model
+def level_of(hp: float, S: float) -> int:
+    """core/levels.h: 0 below 2S pixels, else floor(log2(hp / S))."""
+    return 0 if hp < 2 * S else int(math.floor(math.log2(hp / S)))
+
+
+def raster_core_seconds(rates: dict, n: float, pixels: float, c: float) -> dict:
+    """N · E[t_particle(hp)] + P · t_pixel(top) at c contributions per pixel (hp log-normal)."""
+    sig = ASSUMPTIONS["sigma_ln"]
+    hp_rms = math.sqrt(c * pixels / (math.pi * n))
+    median = hp_rms / math.exp(sig * sig)
+    hs = np.array([p["support_px"] for p in rates["per_particle"]])
+    ts = np.array([max(p["us_per_particle"], 1e-4) for p in rates["per_particle"]]) * 1e-6
+    z, w = np.polynomial.hermite_e.hermegauss(40)          # E over a standard normal
+    hp = median * np.exp(sig * z)
+    t = np.exp(np.interp(np.log(hp), np.log(hs), np.log(ts)))
+    t_particle = float(np.sum(w * t) / np.sum(w))
+    S = PRESETS[ASSUMPTIONS["accuracy"]].coarse_support
+    z_max = math.sqrt(2 * math.log(max(n, 2.0)))           # the largest of n normal deviates
+    by_top = rates["per_pixel"]["by_top"]
+    top = min(level_of(median * math.exp(sig * z_max), S), by_top[-1]["top"])
+    t_pixel = by_top[top]["ns_per_plane_pixel"] * 1e-9
+    return {"c": c, "median_support_px": median, "rms_support_px": hp_rms, "top_level": top,
+            "t_particle_us": t_particle * 1e6, "t_pixel_ns": t_pixel * 1e9,
+            "particles_core_s": n * t_particle, "pixels_core_s": pixels * t_pixel,
+            "core_s": n * t_particle + pixels * t_pixel}
+
+
+E5_PIXEL_STAGES = ("colormap", "composite", "pyramid")   # limits: once, on the last snapshot
+
+
+def rates(huge: dict, frame: dict | None) -> dict:
+    """The other per-core rates: bench/huge_bench.py's report (slowest rank) for huge mode, and
+    bench/e5_frame_bench.py's (CPU seconds of each stage command on one E5 frame) for E5's
+    per-pixel stages, where it has them (else huge mode's)."""
     ranks = huge["ranks"]
     px_rank = huge["pixels"] / ranks
     sec = huge["seconds_per_stage_per_rank"]
@@ -91,93 +169,208 @@ def rates(huge: dict, probe: dict) -> dict:
     pixel_s = sum(sec[s][worst] for s in ("colour", "points", "tiles")) / px_rank \
         + max(sec["coarse"]) / huge["pixels"]
     particles = huge["particles"]["per_type"]                    # gas particles remapped
+    e5_pixel_s, e5_source = pixel_s, "bench/results/huge.json (colour + points + tiles)"
+    if frame and all(k in frame.get("stages", {}) for k in E5_PIXEL_STAGES):
+        e5_pixel_s = sum(frame["stages"][k]["cpu_s"] for k in E5_PIXEL_STAGES) / frame["pixels"]
+        e5_source = "bench/results/e5_frame.json (CPU s of " + ", ".join(E5_PIXEL_STAGES) + ")"
     return {
         "pixel_seconds_per_core": pixel_s,
-        "raster_seconds_per_pixel_per_core_at_bench_c": sec["raster"][worst] / px_rank,
-        "bench_contributions_per_pixel": probe["per_pixel"],
-        "raster_contributions_per_s_per_core": probe["per_cpu_second"],
-        "raster_contributions_per_s_per_core_in_run": probe["per_pixel"] * px_rank
-        / sec["raster"][worst],
-        "remap_seconds_per_particle_per_core": max(sec["remap"]) * ranks / particles,   # gas n³ dominates
+        "e5_pixel_seconds_per_core": e5_pixel_s,
+        "e5_pixel_source": e5_source,
+        "remap_seconds_per_particle_per_core": max(sec["remap"]) * ranks / particles,
         "exchange_seconds_per_record_per_core":
             huge["exchange_microbenchmark"]["seconds_per_record_per_rank"],
         "tiles_per_second_per_core": huge["tiles_per_second_per_rank"],
         "peak_rss_mib_per_rank": huge["peak_rss_mib_max"],
+        "load_average_of_that_run": huge.get("machine", {}).get("load_average"),
     }
 
 
-def massiveblack(r: dict, a: dict, c: float, nodes: int) -> dict:
+def massiveblack(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
     mb, cores = a["massiveblack"], nodes * a["cores_per_node"]
     gas = mb["particles"] * mb["gas_fraction"]
-    raster = c * mb["pixels"] / r[RATE]
+    ras = raster_core_seconds(raster, gas, mb["pixels"], c)
     pixels = mb["pixels"] * r["pixel_seconds_per_core"]
     remap = gas * r["remap_seconds_per_particle_per_core"]
     # each particle crosses the network about once (stripes are much taller than kernels)
     exchange_cpu = gas * r["exchange_seconds_per_record_per_core"]
     exchange_net = gas * mb["record_bytes"] / (nodes * a["node_network_GB_s"] * 1e9)
     read = gas * mb["bytes_read_per_gas_particle"] / (a["filesystem_GB_s"] * 1e9)
-    compute = (raster + pixels + remap + exchange_cpu) / cores * a["eta"]
-    wall = compute + max(exchange_net, 0) + read
+    compute = (ras["core_s"] + pixels + remap + exchange_cpu) / cores * a["eta"]
+    wall = compute + exchange_net + read
     return {"nodes": nodes, "cores": cores, "c": c, "wall_hours": wall / 3600,
-            "core_hours": wall * cores / 3600,
-            "split_hours": {"raster": raster / cores * a["eta"] / 3600,
-                            "pixels": pixels / cores * a["eta"] / 3600,
-                            "remap+exchange": (remap + exchange_cpu) / cores * a["eta"] / 3600
-                            + exchange_net / 3600, "read": read / 3600},
-            "memory_per_core_mib": None}
+            "core_hours": wall * cores / 3600, "raster": ras,
+            "split_core_hours": {"raster": ras["core_s"] * a["eta"] / 3600,
+                                 "pixels": pixels * a["eta"] / 3600,
+                                 "remap+exchange": (remap + exchange_cpu) * a["eta"] / 3600
+                                 + exchange_net * cores / 3600,
+                                 "read": read * cores / 3600}}
 
 
-def e5(r: dict, a: dict, c: float, nodes: int) -> dict:
+def e5(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
     e, cores = a["e5"], nodes * a["cores_per_node"]
-    per_frame = (c * e["pixels_per_frame"] / r[RATE]
-                 + e["pixels_per_frame"] * r["pixel_seconds_per_core"]
-                 + e["particles_per_frame"] * r["remap_seconds_per_particle_per_core"])
+    px = e["shape"][0] * e["shape"][1]
+    ras = raster_core_seconds(raster, e["particles_per_frame"], px, c)
+    pixels = px * r["e5_pixel_seconds_per_core"]
+    remap = e["particles_per_frame"] * r["remap_seconds_per_particle_per_core"]
+    per_frame = ras["core_s"] + pixels + remap
     read = e["frames"] * e["particles_per_frame"] * e["bytes_read_per_particle"] \
         / (a["filesystem_GB_s"] * 1e9)
     core_s = e["frames"] * per_frame
     wall = max(core_s / cores, np.ceil(e["frames"] / cores) * per_frame) + read
     return {"nodes": nodes, "cores": cores, "c": c, "core_seconds_per_frame": per_frame,
+            "raster": ras, "split_core_seconds_per_frame": {"raster": ras["core_s"],
+                                                            "pixels": pixels, "remap": remap},
             "wall_hours": wall / 3600, "core_hours": core_s / 3600 + read * cores / 3600}
+
+
+def e5_real_frame_check(raster_e5: dict) -> dict | None:
+    """The model against bench/e5_raster_bench.py's measured frame (its own supports)."""
+    path = RESULTS / "e5_raster.json"
+    if not path.exists():
+        return None
+    res = json.loads(path.read_text())
+    q = res.get("frame", {}).get("support_px_quantiles")
+    if not q or "ours" not in res.get("stage", {}):
+        return None
+    ny, nx = res["shape"]
+    hs = np.array([p["support_px"] for p in raster_e5["per_particle"]])
+    ts = np.array([max(p["us_per_particle"], 1e-4) for p in raster_e5["per_particle"]]) * 1e-6
+    mid = np.sqrt(np.array(q[:-1]) * np.array(q[1:]))      # 100 equal-count bins
+    t_particle = float(np.mean(np.exp(np.interp(np.log(mid), np.log(hs), np.log(ts)))))
+    S = PRESETS[ASSUMPTIONS["accuracy"]].coarse_support
+    by_top = raster_e5["per_pixel"]["by_top"]
+    top = min(level_of(q[-1], S), by_top[-1]["top"])
+    n = res["frame"]["deposits"]
+    model = n * t_particle + ny * nx * by_top[top]["ns_per_plane_pixel"] * 1e-9
+    return {"frame": f"{nx}x{ny}", "deposits": n, "model_core_s": model,
+            "measured_stage_cpu_s": res["stage"]["ours"]["cpu_s"],
+            "measured_core_cpu_s": res.get("core_same_deposits", {}).get("ours", {}).get("cpu_s"),
+            "measured_threads": res["threads"],
+            "note": "model: one thread, windows of the E5 job's band height; measured: the "
+                    "whole raster stage (reading, periodic images, writing the maps too)"}
 
 
 def main(argv=None) -> int:
     import argparse
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--huge", default=str(RESULTS / "huge.json"), help="bench/huge_bench.py output")
-    ap.add_argument("--out", default=str(RESULTS / "huge_scaling.json"))
-    ap.add_argument("--work", default="/tmp/gaepsi_huge_bench", help="synthetic data folder")
+    ap.add_argument("--quick", action="store_true", help="fewer supports and levels")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take the raster rates from bench/results/huge_scaling.json (measured "
+                         "by an earlier run) and recompute the model and the tables only")
+    ap.add_argument("--no-docs", action="store_true", help="leave docs/scaling.md alone")
     args = ap.parse_args(argv)
     huge = json.loads(Path(args.huge).read_text())
-    probe = raster_probe(Path(args.work), n=huge["particles"]["n"], files=huge["particles"]["files"])
-    r = rates(huge, probe)
     a = ASSUMPTIONS
+    mb = a["massiveblack"]
+    mb_nx = int(round(math.sqrt(mb["pixels"] * mb["aspect"])))
+    windows = {"massiveblack": huge_chunk_rows(mb_nx, mb["sph_layers"], mb["chunk_mb"]),
+               "e5": raster_band_rows(a["e5"]["shape"][1])}
+    t0 = time.process_time()
+    if args.reuse:
+        old = json.loads((RESULTS / "huge_scaling.json").read_text())
+        raster, info, measured = old["raster_rates"], old["machine"], old["measured_cpu_s"]
+        assert old["windows_rows"] == windows, "the windows changed: measure again"
+    else:
+        raster, measured = raster_rates(windows, args.quick), None
+        info = machine()
+    frame_path = RESULTS / "e5_frame.json"
+    r = rates(huge, json.loads(frame_path.read_text()) if frame_path.exists() else None)
+    mbs = [massiveblack(r, raster["massiveblack"], a, c, n) for c in C_VALUES
+           for n in (21, 128)]
+    e5s = [e5(r, raster["e5"], a, c, n) for c in C_VALUES for n in (16, 128)]
+    check = e5_real_frame_check(raster["e5"])
     paper = a["paper_table2"]
-    paper_core_s = paper["hours"] * 3600 * paper["cores"]
-    # what the paper's time would mean in contributions per pixel at our raster rate
-    c_paper = (paper_core_s / paper["eta"] - paper["pixels"] * r["pixel_seconds_per_core"]) \
-        * r[RATE] / paper["pixels"]
-    cs = [r["bench_contributions_per_pixel"], 100.0, c_paper]
-    mb = [massiveblack(r, a, c, n) for c in cs for n in (21, 128, 1024)]
-    e5s = [e5(r, a, c, n) for c in cs for n in (1, 16, 128)]
-    out = {"rates": r, "assumptions": a, "raster_probe": probe, "massiveblack": mb, "e5": e5s,
-           "paper_implied_contributions_per_pixel_at_our_rates": c_paper}
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(r, indent=1))
-    print(f"paper Table 2 ({paper['hours']} h on {paper['cores']} cores, eta {paper['eta']}) at our "
-          f"per-core rates means c = {c_paper:.3g} contributions per pixel")
-    print("\n| c (contrib/px) | nodes × 64 cores | wall [h] | core-hours | raster | pixels | remap+exchange | read |")
-    print("|---|---|---|---|---|---|---|---|")
-    for m in mb:
-        s = m["split_hours"]
-        print(f"| {m['c']:.3g} | {m['nodes']} ({m['cores']}) | {m['wall_hours']:.2f} | "
-              f"{m['core_hours']:.3g} | {s['raster']:.2f} | {s['pixels']:.2f} | "
-              f"{s['remap+exchange']:.3f} | {s['read']:.3f} |")
-    print("\n| c (contrib/px) | nodes × 64 cores | core-s per frame | wall [h] | core-hours |")
-    print("|---|---|---|---|---|")
-    for m in e5s:
-        print(f"| {m['c']:.3g} | {m['nodes']} ({m['cores']}) | {m['core_seconds_per_frame']:.0f} | "
-              f"{m['wall_hours']:.2f} | {m['core_hours']:.3g} |")
+    out = {"machine": info, "measured_cpu_s": measured or time.process_time() - t0,
+           "method": "raster: rates of this checkout's core measured in this run (one thread, "
+                     "CPU seconds); other rates: bench/results/huge.json and e5_frame.json",
+           "windows_rows": windows, "massiveblack_width_px": mb_nx, "raster_rates": raster,
+           "rates": r, "assumptions": a, "massiveblack": mbs, "e5": e5s,
+           "e5_real_frame_check": check,
+           "paper_core_hours": paper["hours"] * paper["cores"]}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "huge_scaling.json").write_text(json.dumps(out, indent=2) + "\n")
+    text = report(out)
+    (RESULTS / "huge_scaling.md").write_text(f"# MassiveBlack and E5 from measured rates "
+                                             f"(bench/huge_scaling.py)\n\n{text}")
+    print(text)
+    print(f"wrote {RESULTS / 'huge_scaling.json'}, {RESULTS / 'huge_scaling.md'}")
+    if not args.no_docs and not args.quick:
+        write_doc_section(ROOT / "docs" / "scaling.md", "huge_scaling", text)
     return 0
+
+
+def report(out: dict) -> str:
+    """The tables of bench/results/huge_scaling.md and docs/scaling.md from the results."""
+    a, r, raster, windows = out["assumptions"], out["rates"], out["raster_rates"], out["windows_rows"]
+    mbs, e5s, check, mb_nx = out["massiveblack"], out["e5"], out["e5_real_frame_check"], \
+        out["massiveblack_width_px"]
+    paper = a["paper_table2"]
+    info = out["machine"]
+    lines = [f"Machine: {info['cpu']}, {info['cores']} cores, load {info['load_average'][0]:.1f}. "
+             f"Raster rates: this run, one thread, CPU seconds, accuracy {a['accuracy']}; "
+             f"windows of {windows['massiveblack']} rows (MassiveBlack, `pipeline huge` chunks "
+             f"at {mb_nx} px wide) and {windows['e5']} rows (E5, `pipeline raster` bands). "
+             "Other rates: bench/results/huge.json (huge mode: colour, points, tiles, remap, "
+             f"exchange); E5's per-pixel stages: {r['e5_pixel_source']}.\n",
+             "**Raster cost per particle** (µs, CPU, one thread, whole inside the plane):\n",
+             "| support (px) | " + " | ".join(f"{j} ({w} rows)" for j, w in windows.items()) + " |",
+             "|---|" + "---|" * len(windows)]
+    for i, p in enumerate(raster["e5"]["per_particle"]):
+        lines.append(f"| {p['support_px']:g} | " + " | ".join(
+            f"{raster[j]['per_particle'][i]['us_per_particle']:.3g}" for j in windows) + " |")
+    lines += ["\n**Raster fixed cost per plane pixel** (ns, CPU, one thread), coarse levels 1..top "
+              "in use:\n",
+              "| top level | " + " | ".join(f"{j} ({w} rows)" for j, w in windows.items()) + " |",
+              "|---|" + "---|" * len(windows)]
+    for i, p in enumerate(raster["e5"]["per_pixel"]["by_top"]):
+        lines.append(f"| {p['top']} | " + " | ".join(
+            f"{raster[j]['per_pixel']['by_top'][i]['ns_per_plane_pixel']:.3g}" for j in windows)
+            + " |")
+    lines += ["\n**MassiveBlack** (3.25e10 gas particles, 1.16 Tpx; core-hours by part):\n",
+              "| c | median hp (px) | nodes (cores) | wall [h] | core-hours | raster | of which "
+              "particles | of which pixels | colour+tiles | remap+exchange | read |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for m in mbs:
+        s, ras = m["split_core_hours"], m["raster"]
+        lines.append(f"| {m['c']:.3g} | {ras['median_support_px']:.0f} | {m['nodes']} "
+                     f"({m['cores']}) | {m['wall_hours']:.2f} | **{m['core_hours']:.0f}** | "
+                     f"{s['raster']:.1f} | {ras['particles_core_s'] * a['eta'] / 3600:.1f} | "
+                     f"{ras['pixels_core_s'] * a['eta'] / 3600:.1f} | {s['pixels']:.1f} | "
+                     f"{s['remap+exchange']:.1f} | {s['read']:.1f} |")
+    lines.append(f"| paper, Table 2 | | {paper['cores']} cores | {paper['hours']} | "
+                 f"{paper['hours'] * paper['cores']:.0f} | | | | | | |")
+    lines += ["\n**E5** (1367 frames of 36570 × 20480, 1e8 particles each; core-s per frame by part):\n",
+              "| c | median hp (px) | nodes (cores) | core-s per frame | raster | per-pixel stages "
+              "| remap | wall [h] | core-hours |", "|---|---|---|---|---|---|---|---|---|"]
+    for m in e5s:
+        s = m["split_core_seconds_per_frame"]
+        lines.append(f"| {m['c']:.3g} | {m['raster']['median_support_px']:.0f} | {m['nodes']} "
+                     f"({m['cores']}) | {m['core_seconds_per_frame']:.0f} | {s['raster']:.0f} | "
+                     f"{s['pixels']:.0f} | {s['remap']:.0f} | {m['wall_hours']:.2f} | "
+                     f"**{m['core_hours']:.0f}** |")
+    goal = [m for m in mbs if m["c"] == 386.0 and m["cores"] == paper["cores"]]
+    e5_goal = [m for m in e5s if m["c"] == 386.0]
+    if goal and e5_goal:
+        g, e = goal[0], e5_goal[0]
+        lines.append(f"\n**At c = 386:** MassiveBlack {g['core_hours']:.0f} core-hours on "
+                     f"{g['cores']} cores (goal ≤ 300; the paper's Table 2: "
+                     f"{paper['hours'] * paper['cores']:,.0f}, "
+                     f"{paper['hours'] * paper['cores'] / g['core_hours']:.0f}× more), of which "
+                     f"the raster {g['split_core_hours']['raster']:.0f}; E5 "
+                     f"{e['core_hours']:.0f} core-hours on {e['cores']} cores, of which the "
+                     f"raster {e['split_core_seconds_per_frame']['raster'] * a['e5']['frames'] / 3600:.0f}.")
+    if check:
+        lines.append(f"\nModel check on the measured E5 frame ({check['frame']}, "
+                     f"{check['deposits']} deposits, bench/results/e5_raster.json): model "
+                     f"{check['model_core_s']:.1f} core-s of raster; measured "
+                     + (f"{check['measured_core_cpu_s']:.1f} CPU s for the core alone and "
+                        if check.get("measured_core_cpu_s") else "")
+                     + f"{check['measured_stage_cpu_s']:.1f} CPU s for the whole stage "
+                     f"({check['measured_threads']} threads; the stage also reads the "
+                     "particles, makes their periodic images and writes the maps).")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
