@@ -4,7 +4,7 @@ with this checkout's core and with a baseline checkout built beside it (before t
 levels, e.g. `git worktree add /tmp/raster-base 95f73c5 && make -C /tmp/raster-base/core`).
 
     .venv/bin/python bench/e5_raster_bench.py [--n 96] [--shape 9175x16384] [--threads 2]
-        [--base /tmp/raster-base] [--base-rows 0] [--work DIR] [--skip-core]
+        [--base /tmp/raster-base] [--base-rows 0] [--work DIR] [--skip-core] [--quick]
 
 Each checkout runs its own code and CLI in its own process (cwd and PYTHONPATH set to the
 checkout, this interpreter): `pipeline remap` of the one synthetic snapshot (written once with
@@ -124,7 +124,11 @@ def main(argv=None) -> int:
                     help="baseline renders only this many rows, scaled to the frame (0: whole)")
     ap.add_argument("--work", default=None, help="folder kept between runs (default: temporary)")
     ap.add_argument("--skip-core", action="store_true", help="no core-only comparison")
+    ap.add_argument("--quick", action="store_true",
+                    help="a 1/16 frame (48³ particles, 2294x4096; a few minutes, not the E5 frame)")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.shape = 48, "2294x4096"
     ny, nx = (int(v) for v in args.shape.lower().split("x"))
     base = Path(args.base) if args.base else None
     if base is not None and not (base / "core" / "build" / "libgaepsi.so").exists():

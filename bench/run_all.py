@@ -18,6 +18,7 @@ HERE = Path(__file__).resolve().parent
 BENCHES = [
     ("raster_bench.py", [], True),
     ("accuracy_vs_time.py", [], True),
+    ("accuracy_vs_time.py", ["--by-support"], True),
     ("remap_bench.py", [], False),
     ("snapshot_io.py", [], False),
     ("synthetic_bench.py", [], False),
