@@ -31,11 +31,13 @@ include: "workflow/rules/common.smk"
 
 onstart:
     # One onstart per workflow (a second would replace this one). One run per output folder,
-    # from any working directory (pipeline/lock.py); then the intermediates' disk watch.
+    # from any working directory (pipeline/lock.py); then the intermediates' disk watch and,
+    # for local jobs, the job server that makes their start cheap (pipeline/jobserver.py).
     from pipeline.lock import hold_for_workflow
 
     hold_for_workflow(workflow, config["output"])
     disk_watch_start()
+    job_server_start()
 
 
 include: "workflow/rules/snapshots.smk"
@@ -77,8 +79,10 @@ rule all:
 
 
 onsuccess:
+    job_server_stop()
     disk_watch_report()
 
 
 onerror:
+    job_server_stop()
     disk_watch_report()

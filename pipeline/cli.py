@@ -71,6 +71,12 @@ def die_with_parent() -> None:
 def main(argv: list[str] | None = None) -> int:
     if argv is None:                       # the command itself (not a call from Python code)
         die_with_parent()
+        if os.environ.get("GAEPSI_JOBSERVER"):
+            # a local workflow job: run in the warm job server if one answers (pipeline/jobserver.py)
+            from .jobserver import forward
+            status = forward(sys.argv[1:])
+            if status is not None:
+                return status
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -30,7 +30,6 @@ Lengths in the snapshot's unit, masses in its mass unit, densities in mass/lengt
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..kernel import w as kernel_w
@@ -92,6 +91,8 @@ def _positions(pos, box):
 
 
 def _tree(pos, box):
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs ~1 s of a job's start
+
     return cKDTree(pos, boxsize=box) if box else cKDTree(pos)
 
 

@@ -133,3 +133,28 @@ def disk_watch_report():
     print(f"intermediates under {OUT}/work: peak {peak / 1e6:.1f} MB during the run "
           f"({peak / px:.2f} B per frame pixel), {now / 1e6:.1f} MB left at the end "
           f"({now / px / max(1, len(NAMES)):.2f} B per frame pixel per frame)", file=sys.stderr)
+
+
+# --- job start (pipeline/jobserver.py; docs/workflow.md, "Job start") ------------------------
+# Local jobs hand their command to one warm process with the stages imported, which forks it:
+# each job is still its rule's shell command, log and exit status, without ~1 s of imports.
+# Not for jobs on other machines (Slurm), nor with GAEPSI_JOBSERVER=off.
+_JOBS = {"server": None}
+
+
+def job_server_start():
+    """onstart: start the job server when this process runs the jobs itself."""
+    if not workflow.local_exec or os.environ.get("GAEPSI_JOBSERVER") == "off":
+        return
+    from pipeline.jobserver import start
+
+    _JOBS["server"] = start()
+
+
+def job_server_stop():
+    """onsuccess/onerror: stop it (a job still running is sent SIGTERM)."""
+    if _JOBS["server"] is not None:
+        stats = _JOBS["server"].stop(bench("jobserver", "jobserver").replace(".tsv", ".json"))
+        _JOBS["server"] = None
+        print(f"job server: {sum(s['commands'] for s in stats.values())} job(s) started warm, "
+              f"{sum(s['cpu_seconds'] for s in stats.values()):.1f} CPU s in them", file=sys.stderr)

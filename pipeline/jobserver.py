@@ -1,0 +1,270 @@
+"""Cheap job starts for a local workflow run: a fork server with the stages already imported.
+
+A workflow job is ``pipeline STAGE ... > LOG 2>&1`` (a rule's shell command). Started cold, each
+such process spends most of a small frame's time importing numpy, cffi, h5py, the scene's schema
+and the stage modules (bench/results/many_frames.json). For a local run the Snakefile's onstart
+starts this server once (``start``), with those modules imported and the C core loaded, and puts
+its socket in ``GAEPSI_JOBSERVER`` for the jobs. ``pipeline`` (pipeline/cli.py) then hands its
+arguments, working directory, environment and its stdin/stdout/stderr to the server (``forward``)
+and waits; the server forks a child that runs the command on those descriptors and sends back
+its exit status, which the command exits with. So every job stays the rule's own process in
+Snakemake's eyes (its shell command, log, benchmark, exit status and kill), only without the
+imports.
+
+Isolation as before: each command runs in its own forked process (a crash or a leak ends with
+it); the server runs no stage code itself, so no OpenMP team or open file is inherited. A
+command whose client is killed (Snakemake cancelling a job) is sent SIGTERM; the children die
+with the server, and the server with its parent (PR_SET_PDEATHSIG). Without a reachable server
+(Slurm jobs, a plain ``pipeline`` call, a server gone) the command runs in its own process as
+always. docs/workflow.md, "Job start".
+"""
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import struct
+import sys
+
+ENV = "GAEPSI_JOBSERVER"
+# The stage modules a workflow job imports (pipeline/cli.py's COMMANDS), imported once here.
+# and what their first call imports (the scene's schema check and colours, the image codecs).
+PRELOAD = ("numpy", "pipeline.snapshot", "pipeline.scene", "pipeline.remap", "pipeline.raster",
+           "pipeline.colormap", "pipeline.composite", "pipeline.pyramid", "pipeline.video",
+           "pipeline.timemachine", "jsonschema", "matplotlib.colors", "OpenImageIO", "PIL.Image", "scipy.spatial")
+_HEADER = struct.Struct("!I")
+
+
+def _send(conn: socket.socket, obj) -> None:
+    data = json.dumps(obj).encode()
+    conn.sendall(_HEADER.pack(len(data)) + data)
+
+
+def _recv_exact(conn: socket.socket, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = conn.recv(n - len(data))
+        if not chunk:
+            raise ConnectionError("the job server closed the connection")
+        data += chunk
+    return data
+
+
+def _recv(conn: socket.socket):
+    (n,) = _HEADER.unpack(_recv_exact(conn, _HEADER.size))
+    return json.loads(_recv_exact(conn, n))
+
+
+# --- the client side (pipeline/cli.py) ------------------------------------------------------
+
+def forward(argv: list[str]) -> int | None:
+    """Run ``pipeline ARGV`` in the job server named by GAEPSI_JOBSERVER, on this process's
+    stdin/stdout/stderr and working directory; its exit status. None where no server answers
+    (then the caller runs the command itself)."""
+    path = os.environ.get(ENV)
+    if not path:
+        return None
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        conn.connect(path)
+        request = json.dumps({"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ)}).encode()
+        socket.send_fds(conn, [_HEADER.pack(len(request))], [0, 1, 2])
+        conn.sendall(request)
+        reply = _recv(conn)
+    except (OSError, ConnectionError, ValueError):
+        conn.close()
+        return None          # no server, or it went away before taking the command
+    conn.close()
+    return int(reply["status"])
+
+
+# --- the server side ------------------------------------------------------------------------
+
+def _child(request: dict, fds: list[int]) -> None:
+    """In the forked child: run the command on the client's descriptors; never returns."""
+    status = 1
+    try:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        from .cli import die_with_parent, main
+        die_with_parent()                    # the server gone: the command goes too
+        for target, fd in enumerate(fds):
+            os.dup2(fd, target)
+            os.close(fd)
+        os.chdir(request["cwd"])
+        os.environ.clear()
+        os.environ.update(request["env"])
+        sys.argv = ["pipeline", *request["argv"]]
+        try:
+            status = main(request["argv"])
+        except SystemExit as exit_:
+            status = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        except BaseException:  # noqa: BLE001 -- a traceback like the command's own
+            import traceback
+            traceback.print_exc()
+            status = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(status & 0xFF if isinstance(status, int) else 1)
+
+
+def _status(wait_status: int) -> int:
+    """A child's exit status as a shell reports it (128 + signal for a killed one)."""
+    if os.WIFSIGNALED(wait_status):
+        return 128 + os.WTERMSIG(wait_status)
+    return os.WEXITSTATUS(wait_status)
+
+
+def serve(path: str, ready=None, stats_path: str | None = None) -> None:
+    """Preload, listen on the Unix socket ``path`` and run commands until SIGTERM/SIGINT; then
+    write the commands' count and CPU seconds per stage to ``stats_path`` (JSON)."""
+    import importlib
+
+    from .cli import die_with_parent
+    die_with_parent()
+    for name in PRELOAD:
+        importlib.import_module(name)
+    from . import _core, scene
+    _core.lib()
+    scene._schema()
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(path)
+    listener.listen(64)
+    running: dict[int, tuple] = {}          # child pid -> (its client's connection, command)
+    stats: dict[str, dict] = {}
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    if ready is not None:
+        ready.write("ready\n")
+        ready.flush()
+    while not stop:
+        try:
+            readable, _, _ = select.select([listener, *(c for c, _ in running.values())], [], [],
+                                           0.2)
+        except InterruptedError:
+            continue
+        for conn in readable:
+            if conn is listener:
+                _accept(listener, running)
+            else:                            # a client gone while its command runs
+                pid = next(p for p, (c, _) in running.items() if c is conn)
+                try:
+                    os.kill(pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        _reap(running, stats)
+    for pid in list(running):
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    while running:
+        pid, _ = os.waitpid(-1, 0)
+        entry = running.pop(pid, None)
+        if entry is not None:
+            entry[0].close()
+    listener.close()
+    if stats_path:
+        with open(stats_path, "w") as fh:
+            json.dump(stats, fh, indent=1)
+
+
+def _accept(listener: socket.socket, running: dict) -> None:
+    conn, _ = listener.accept()
+    try:
+        header, fds, _, _ = socket.recv_fds(conn, _HEADER.size, 3)
+        if len(header) != _HEADER.size or len(fds) != 3:
+            raise ConnectionError("a malformed request")
+        (n,) = _HEADER.unpack(header)
+        request = json.loads(_recv_exact(conn, n))
+    except (OSError, ConnectionError, ValueError):
+        conn.close()
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        for other in (listener, conn, *(c for c, _ in running.values())):
+            other.close()                    # only the server answers clients
+        _child(request, fds)
+    for fd in fds:
+        os.close(fd)
+    argv = request["argv"]
+    running[pid] = (conn, argv[0] if argv else "")
+
+
+def _reap(running: dict, stats: dict) -> None:
+    while running:
+        try:
+            pid, wait_status, usage = os.wait4(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        entry = running.pop(pid, None)
+        if entry is None:
+            continue
+        conn, command = entry
+        total = stats.setdefault(command, {"commands": 0, "cpu_seconds": 0.0})
+        total["commands"] += 1
+        total["cpu_seconds"] += usage.ru_utime + usage.ru_stime
+        try:
+            _send(conn, {"status": _status(wait_status)})
+        except OSError:
+            pass
+        conn.close()
+
+
+class Server:
+    """The server process of a local run (Snakefile onstart .. onsuccess/onerror)."""
+
+    def __init__(self):
+        import subprocess
+        import tempfile
+
+        self.dir = tempfile.mkdtemp(prefix="gaepsi-jobs-")
+        self.path = os.path.join(self.dir, "socket")
+        self.stats_path = os.path.join(self.dir, "stats.json")
+        self.proc = subprocess.Popen([sys.executable, "-m", "pipeline.jobserver", self.path,
+                                      self.stats_path],
+                                     stdout=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()      # after the imports: jobs start warm
+        if line.strip() != "ready":
+            self.proc.wait()
+            raise RuntimeError(f"the job server did not start (exit {self.proc.returncode})")
+        os.environ[ENV] = self.path
+
+    def stop(self, stats_out: str | None = None) -> dict:
+        """Stop the server (its running commands get SIGTERM) and remove its socket; the
+        commands' count and CPU seconds per stage (also written to ``stats_out``, JSON)."""
+        os.environ.pop(ENV, None)
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        self.proc.wait()                        # reaped: its CPU time counts for the run
+        stats = {}
+        if os.path.exists(self.stats_path):
+            with open(self.stats_path) as fh:
+                stats = json.load(fh)
+            if stats_out:
+                from .atomic import write_text
+                os.makedirs(os.path.dirname(stats_out) or ".", exist_ok=True)
+                write_text(stats_out, json.dumps(stats, indent=1) + "\n")
+        for name in os.listdir(self.dir):
+            os.unlink(os.path.join(self.dir, name))
+        os.rmdir(self.dir)
+        return stats
+
+
+def start() -> Server:
+    """Start a job server for this process's jobs (they inherit GAEPSI_JOBSERVER)."""
+    return Server()
+
+
+if __name__ == "__main__":
+    serve(sys.argv[1], ready=sys.stdout, stats_path=sys.argv[2] if len(sys.argv) > 2 else None)
