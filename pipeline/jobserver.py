@@ -8,8 +8,9 @@ its socket in ``GAEPSI_JOBSERVER`` for the jobs. ``pipeline`` (pipeline/cli.py) 
 arguments, working directory, environment and its stdin/stdout/stderr to the server (``forward``)
 and waits; the server forks a child that runs the command on those descriptors and sends back
 its exit status, which the command exits with. So every job stays the rule's own process in
-Snakemake's eyes (its shell command, log, benchmark, exit status and kill), only without the
-imports.
+Snakemake's eyes (its shell command, log, exit status and kill), only without the imports. Its
+benchmark file then measures the small waiting process: the command's own CPU seconds and peak
+RSS are the last line of its log.
 
 Isolation as before: each command runs in its own forked process (a crash or a leak ends with
 it); the server runs no stage code itself, so no OpenMP team or open file is inherited. A
@@ -59,12 +60,18 @@ def _recv(conn: socket.socket):
 
 # --- the client side (pipeline/cli.py) ------------------------------------------------------
 
+def _mpi_rank() -> bool:
+    """Whether this process is an MPI rank (mpiexec/srun's PMI context is this process's own)."""
+    return any(k.startswith(("PMI_", "PMIX_", "OMPI_", "HYDRA_", "MPI_LOCALRANKID"))
+               for k in os.environ)
+
+
 def forward(argv: list[str]) -> int | None:
     """Run ``pipeline ARGV`` in the job server named by GAEPSI_JOBSERVER, on this process's
     stdin/stdout/stderr and working directory; its exit status. None where no server answers
-    (then the caller runs the command itself)."""
+    (then the caller runs the command itself), and for MPI: ``pipeline huge`` and any MPI rank."""
     path = os.environ.get(ENV)
-    if not path:
+    if not path or (argv and argv[0] == "huge") or _mpi_rank():
         return None
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
@@ -77,6 +84,10 @@ def forward(argv: list[str]) -> int | None:
         conn.close()
         return None          # no server, or it went away before taking the command
     conn.close()
+    # The job's benchmark file measures this small process; the command's own figures go to
+    # its log (the job's stderr) instead.
+    print(f"job server: {reply['command']} took {reply['cpu_seconds']:.2f} CPU s, max RSS "
+          f"{reply['max_rss_mb']:.0f} MB", file=sys.stderr)
     return int(reply["status"])
 
 
@@ -215,7 +226,9 @@ def _reap(running: dict, stats: dict) -> None:
         total["commands"] += 1
         total["cpu_seconds"] += usage.ru_utime + usage.ru_stime
         try:
-            _send(conn, {"status": _status(wait_status)})
+            _send(conn, {"status": _status(wait_status), "command": command,
+                         "cpu_seconds": usage.ru_utime + usage.ru_stime,
+                         "max_rss_mb": usage.ru_maxrss / 1024})
         except OSError:
             pass
         conn.close()
@@ -248,6 +261,8 @@ class Server:
             self.proc.terminate()
         self.proc.wait()                        # reaped: its CPU time counts for the run
         stats = {}
+        if not os.path.isdir(self.dir):          # stopped already
+            return stats
         if os.path.exists(self.stats_path):
             with open(self.stats_path) as fh:
                 stats = json.load(fh)

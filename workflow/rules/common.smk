@@ -84,6 +84,23 @@ KEEP = PLAN.keep
 BUDGET = PLAN.budget
 
 
+def input_mb(paths):
+    """MiB of the files at ``paths`` (a folder: the files in it; a missing one: 0), for a job's
+    mem_mb. A stat per file: Snakemake re-evaluates the resources of every ready job in every
+    scheduling round, where ``input.size_mb`` costs milliseconds a job (bench/many_frames_bench.py)."""
+    total = 0
+    for path in paths:
+        try:
+            if os.path.isdir(path):
+                with os.scandir(path) as entries:
+                    total += sum(e.stat().st_size for e in entries if e.is_file())
+            else:
+                total += os.stat(path).st_size
+        except FileNotFoundError:
+            pass
+    return total / 2**20
+
+
 def intermediate(path, kind):
     """A per-frame intermediate output: kept if config keep names its kind, else temp()."""
     return path if kind in KEEP else temp(path)

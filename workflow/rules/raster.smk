@@ -20,7 +20,7 @@ rule raster:
     benchmark:
         bench("raster")
     resources:
-        mem_mb=lambda wc, input: BUDGET.mem_mb("raster", input.size_mb),
+        mem_mb=lambda wc: BUDGET.mem_mb("raster", input_mb([work("particles", wc.snap)])),
     shell:
         "pipeline raster {input.particles:q} --scene {input.scene:q} --shape {params.shape}"
         " --accuracy {params.accuracy:q} {params.kernel} --threads {threads} --out {output:q}"

@@ -20,7 +20,7 @@ rule remap:
     benchmark:
         bench("remap")
     resources:
-        mem_mb=lambda wc, input: BUDGET.mem_mb("remap", input.size_mb),
+        mem_mb=lambda wc: BUDGET.mem_mb("remap", input_mb(SNAPSHOT_FILES[wc.snap])),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
         " {params.box}{params.region} --out {output:q} > {log:q} 2>&1"
