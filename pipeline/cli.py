@@ -10,14 +10,11 @@ and is listed in ``COMMANDS`` below (module imported only when its command runs)
 """
 from __future__ import annotations
 
-import argparse
-import ctypes
-import importlib
 import os
-import signal
 import sys
 
-from .errors import InputError
+# argparse, importlib and the stage modules only once this process runs a command itself (not
+# when it hands the command to the job server: pipeline/jobserver.py).
 
 # command -> (module, one-line help). Order is the data flow.
 COMMANDS = {
@@ -38,6 +35,8 @@ COMMANDS = {
 
 
 def _module_for(command: str):
+    import importlib
+
     module = importlib.import_module(COMMANDS[command][0])
     # A module serving several commands names them add_arguments_<cmd> / run_<cmd>.
     add = getattr(module, f"add_arguments_{command}", None) or module.add_arguments
@@ -56,6 +55,9 @@ def die_with_parent() -> None:
     go on to write its output afterwards (docs/reliability.md, "Workflow"). Outputs are written
     atomically (pipeline/atomic.py), so a stage killed here leaves no output that looks done.
     A no-op where prctl does not exist."""
+    import ctypes
+    import signal
+
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         prctl = libc.prctl
@@ -77,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
             status = forward(sys.argv[1:])
             if status is not None:
                 return status
+    import argparse
+
+    from .errors import InputError
+
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
