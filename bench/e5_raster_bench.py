@@ -59,9 +59,14 @@ rasterize(x[:10], y[:10], h[:10], m[:10], (ny, nx), spec["extent"], threads=1)  
 st = {}
 w, c = time.perf_counter(), time.process_time()
 mass, _ = rasterize(x, y, h, m, (ny, nx), spec["extent"], threads=spec["threads"], stats=st)
-print(json.dumps({"cpu_s": time.process_time() - c, "wall_s": time.perf_counter() - w,
-                  "contributions": int(st["contributions"]), "mass": float(mass.sum()),
-                  "module": pr.__file__}))
+out = {"cpu_s": time.process_time() - c, "wall_s": time.perf_counter() - w,
+       "contributions": int(st["contributions"]), "mass": float(mass.sum()), "module": pr.__file__}
+if spec.get("one_thread"):            # the same on one thread (what a core-second model charges)
+    del mass
+    c = time.process_time()
+    rasterize(x, y, h, m, (ny, nx), spec["extent"], threads=1)
+    out["cpu_s_one_thread"] = time.process_time() - c
+print(json.dumps(out))
 """
 
 
@@ -108,8 +113,11 @@ def deposits(particles: Path, shape):
     x0, x1, y0, y1 = loaded["extent"]
     dx = (x1 - x0) / nx
     hp = np.asarray(h) / dx
+    px, py = (np.asarray(x) - x0) / dx, (np.asarray(y) - y0) / dx
+    cut = (px - hp < 0) | (px + hp > nx) | (py - hp < 0) | (py + hp > ny)
     return (np.asarray(x), np.asarray(y), np.asarray(h), np.asarray(m), loaded["extent"],
             {"deposits": int(len(hp)), "median_support_px": float(np.median(hp)),
+             "cut_by_the_frame_edges": float(cut.mean()),
              "c_footprint": float(np.pi * np.sum(hp * hp) / (ny * nx)),
              "support_px_quantiles": np.quantile(hp, np.linspace(0, 1, 101)).tolist()})
 
@@ -213,20 +221,24 @@ def main(argv=None) -> int:
             for k, v in zip("xyhm", (x, y, h, m)):
                 np.save(d / f"{k}.npy", v)
             rows = args.base_rows if 0 < args.base_rows < ny else ny
-            spec = json.dumps({"shape": [rows, nx], "threads": args.threads,
+            spec = json.dumps({"shape": [rows, nx], "threads": args.threads, "one_thread": 1,
                                "extent": list(extent) if rows == ny else
                                cut_extent(extent, rows, ny)})
             out["core_same_deposits"]["rows"] = rows
             print("the two cores alone, identical deposits (this checkout's), "
                   + ("whole frame:" if rows == ny else f"the central {rows} rows:"))
             for name, root in checkouts.items():
+                if name == "base":            # its one-thread run would double the baseline's
+                    spec = json.dumps({**json.loads(spec), "one_thread": 0})
                 res = subprocess.run([sys.executable, "-c", CORE_WORKER, str(root), str(d), spec],
                                      capture_output=True, text=True, check=True, cwd=root)
                 r = json.loads(res.stdout.strip().splitlines()[-1])
                 assert str(r.pop("module")).startswith(str(root)), "wrong checkout imported"
                 out["core_same_deposits"][name] = r
                 print(f"  core {name:5s}: {r['cpu_s']:8.1f} CPU s {r['wall_s']:8.1f} s wall, "
-                      f"{r['contributions'] / (rows * nx):.0f} contributions per pixel", flush=True)
+                      f"{r['contributions'] / (rows * nx):.0f} contributions per pixel"
+                      + (f"; one thread {r['cpu_s_one_thread']:.1f} CPU s"
+                         if "cpu_s_one_thread" in r else ""), flush=True)
             c = out["core_same_deposits"]
             c["speedup_cpu"] = c["base"]["cpu_s"] / c["ours"]["cpu_s"]
             c["speedup_wall"] = c["base"]["wall_s"] / c["ours"]["wall_s"]

@@ -246,6 +246,9 @@ def e5_real_frame_check(raster_e5: dict) -> dict | None:
     return {"frame": f"{nx}x{ny}", "deposits": n, "model_core_s": model,
             "measured_stage_cpu_s": res["stage"]["ours"]["cpu_s"],
             "measured_core_cpu_s": res.get("core_same_deposits", {}).get("ours", {}).get("cpu_s"),
+            "measured_core_cpu_s_one_thread":
+                res.get("core_same_deposits", {}).get("ours", {}).get("cpu_s_one_thread"),
+            "cut_by_the_frame_edges": res["frame"].get("cut_by_the_frame_edges"),
             "measured_threads": res["threads"],
             "note": "model: one thread, windows of the E5 job's band height; measured: the "
                     "whole raster stage (reading, periodic images, writing the maps too)"}
@@ -365,11 +368,17 @@ def report(out: dict) -> str:
         lines.append(f"\nModel check on the measured E5 frame ({check['frame']}, "
                      f"{check['deposits']} deposits, bench/results/e5_raster.json): model "
                      f"{check['model_core_s']:.1f} core-s of raster; measured "
+                     + (f"{check['measured_core_cpu_s_one_thread']:.1f} CPU s for the core "
+                        "alone on one thread, "
+                        if check.get("measured_core_cpu_s_one_thread") else "")
                      + (f"{check['measured_core_cpu_s']:.1f} CPU s for the core alone and "
                         if check.get("measured_core_cpu_s") else "")
                      + f"{check['measured_stage_cpu_s']:.1f} CPU s for the whole stage "
                      f"({check['measured_threads']} threads; the stage also reads the "
-                     "particles, makes their periodic images and writes the maps).")
+                     "particles, makes their periodic images and writes the maps)"
+                     + (f"; {check['cut_by_the_frame_edges']:.1%} of its deposits are cut by the "
+                        "frame's edges, which the model leaves out" if
+                        check.get("cut_by_the_frame_edges") is not None else "") + ".")
     return "\n".join(lines) + "\n"
 
 
