@@ -8,9 +8,12 @@ from an empty output folder. Target: the 300-frame run within 10 minutes on this
     .venv/bin/python bench/many_frames_bench.py --frames 300   # the target run
 
 Prints the wall and CPU seconds of the whole run (Snakemake and every job: the CPU time of all
-its processes), the per-frame figures and the 300-frame extrapolation of a short run, and the CPU
-seconds per rule from the jobs' benchmark files (what is left is Snakemake's own: DAG, scheduler,
-bookkeeping). Writes bench/results/many_frames.json (or --out).
+its processes), the per-frame figures and the 300-frame extrapolation of a short run; per rule
+the jobs' wall seconds (their benchmark files) and the CPU seconds of the commands the job server
+ran (pipeline/jobserver.py: exact, from wait4); the rest is Snakemake's own process (DAG,
+scheduler, bookkeeping, the run: rules frame_meta and frame_list), the jobs' bash and the small
+processes that hand commands to the server. (A benchmark file's CPU time is sampled once a second,
+so it misses most of a short job's.) Writes bench/results/many_frames.json (or --out).
 """
 from __future__ import annotations
 
@@ -44,15 +47,9 @@ def bench_config(out: Path, frames: int, n: int, width: int, threads: int) -> di
     return config
 
 
-# run: rules: with the profile's force-use-threads they run in a thread of Snakemake's process,
-# whose whole CPU time their benchmark files then show; counted as Snakemake's own here.
-IN_PROCESS = ("frame_meta", "frame_list")
-
-
 def rule_seconds(out: Path) -> dict[str, dict[str, float]]:
-    """Per rule: jobs, wall seconds and CPU seconds summed over its benchmark files, plus the
-    CPU seconds of its commands in the job server (pipeline/jobserver.py) where one ran them:
-    a job's benchmark then sees only the small client process."""
+    """Per rule: jobs and wall seconds summed over its benchmark files, and the CPU seconds of
+    its commands in the job server (pipeline/jobserver.py)."""
     rules = {}
     for path in glob.glob(str(out / "benchmarks" / "*" / "*.tsv")):
         rule = Path(path).parent.name
@@ -61,9 +58,6 @@ def rule_seconds(out: Path) -> dict[str, dict[str, float]]:
         entry = rules.setdefault(rule, {"jobs": 0, "seconds": 0.0, "cpu_seconds": 0.0})
         entry["jobs"] += 1
         entry["seconds"] += float(row["s"])
-        cpu = row.get("cpu_time", "NA")
-        if rule not in IN_PROCESS and cpu not in ("NA", ""):
-            entry["cpu_seconds"] += float(cpu)
     server = out / "benchmarks" / "jobserver" / "jobserver.json"
     if server.exists():
         for command, stats in json.loads(server.read_text()).items():
@@ -125,7 +119,7 @@ def main(argv=None) -> int:
         "jobs": jobs,
         "cpu_seconds_per_job": round(cpu / max(1, jobs), 3),
         "rules": rules,
-        "snakemake_own_cpu_seconds": round(cpu - job_cpu, 1),
+        "rest_cpu_seconds": round(cpu - job_cpu, 1),
         "load_average_at_start": round(load, 2),
         "load_average_at_end": round(os.getloadavg()[0], 2),
         "machine": f"{platform.node()} ({os.cpu_count()} cores, shared with other work)",
@@ -141,11 +135,11 @@ def main(argv=None) -> int:
               f"(target <= {TARGET_SECONDS} s)")
     else:
         print(f"  target <= {TARGET_SECONDS} s: {'met' if seconds <= TARGET_SECONDS else 'NOT met'}")
-    print(f"  {'rule':12s} {'jobs':>5s} {'wall s':>8s} {'CPU s':>8s}")
+    print(f"  {'rule':12s} {'jobs':>5s} {'wall s':>8s} {'CPU s in the job server':>8s}")
     for rule, r in rules.items():
         print(f"  {rule:12s} {r['jobs']:5d} {r['seconds']:8.1f} {r['cpu_seconds']:8.1f}")
-    print(f"  Snakemake's own CPU (the rest, with {', '.join(IN_PROCESS)} in its process): "
-          f"{result['snakemake_own_cpu_seconds']:.1f} s")
+    print(f"  the rest (Snakemake's process with frame_meta and frame_list, bash, the jobs' "
+          f"client processes): {result['rest_cpu_seconds']:.1f} CPU s")
     print(f"  {result['job_server']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -175,3 +175,45 @@ def job_server_stop():
         _JOBS["server"] = None
         print(f"job server: {sum(s['commands'] for s in stats.values())} job(s) started warm, "
               f"{sum(s['cpu_seconds'] for s in stats.values()):.1f} CPU s in them", file=sys.stderr)
+
+
+# --- one pending re-evaluation timer (snakemake/snakemake#3804) ------------------------------
+# Snakemake 9's scheduler ends every round that leaves ready jobs waiting with a new 1 s
+# threading.Timer (the job rate limiter's re-evaluation), and each timer's round starts another:
+# the timers never stop while jobs wait for cores, one more chain per finished job, so with
+# hundreds of waiting frames the main process runs thousands of rounds a second (its threads
+# and CPU grow with the jobs done; bench/many_frames_bench.py). One pending timer gives the same
+# re-evaluation. Only where the private method is as expected; otherwise Snakemake is unchanged.
+def _one_pending_reevaluation():
+    import inspect
+    import threading
+
+    try:
+        from snakemake.scheduling.job_scheduler import JobScheduler
+    except ImportError:
+        return
+    original = getattr(JobScheduler, "_schedule_reevalutation", None)
+    if original is None or list(inspect.signature(original).parameters) != ["self", "delay"]:
+        return
+
+    def schedule_reevaluation(self, delay):
+        lock = self.__dict__.setdefault("_gaepsi_timer_lock", threading.Lock())
+        with lock:
+            if self.__dict__.get("_gaepsi_timer_pending"):
+                return
+            self._gaepsi_timer_pending = True
+
+        def fire():
+            with lock:
+                self._gaepsi_timer_pending = False
+            self._open_jobs.release()
+
+        timer = threading.Timer(delay, fire)
+        timer.daemon = True
+        timer.start()
+
+    JobScheduler._schedule_reevalutation = schedule_reevaluation
+
+
+if workflow.is_main_process:
+    _one_pending_reevaluation()
