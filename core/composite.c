@@ -49,30 +49,43 @@ static inline uint32_t mix32(uint32_t x)
     return x;
 }
 
+#define QBLOCK 256
+
 int gaepsi_quantize8(const float *pixels, int64_t nrows, int64_t nx, int channels, int64_t row0,
                      int dither, uint8_t *out, int threads)
 {
-    if (!pixels || !out || nrows < 0 || nx < 0 || channels < 1 || row0 < 0) return GAEPSI_EINVAL;
+    if (!pixels || !out || nrows < 0 || nx < 0 || channels < 1 || channels > 4 || row0 < 0)
+        return GAEPSI_EINVAL;
     const int nt = threads > 0 ? threads : omp_get_max_threads();
-    const float amp = dither ? 1.0f / 65536.0f : 0.0f;
+    const float amp = dither ? 1.0f / 65536.0f : 0.0f, off = dither ? 1.0f : 0.0f;
+    const int c = channels;
 #pragma omp parallel for schedule(static) num_threads(nt)
     for (int64_t j = 0; j < nrows; j++) {
         const uint32_t rowkey = mix32((uint32_t)(row0 + j) ^ 0x9e3779b9U);
-        const float *src = pixels + j * nx * channels;
-        uint8_t *dst = out + j * nx * channels;
+        const float *src = pixels + j * nx * c;
+        uint8_t *dst = out + j * nx * c;
+        float noise[QBLOCK], spread[4 * QBLOCK];
+        for (int64_t i0 = 0; i0 < nx; i0 += QBLOCK) {
+            const int n = nx - i0 < QBLOCK ? (int)(nx - i0) : QBLOCK;
+            /* one noise value per pixel, shared by its channels */
 #pragma omp simd
-        for (int64_t i = 0; i < nx; i++) {
-            const uint32_t h = mix32((uint32_t)i * 0x85ebca6bU + rowkey);
-            /* two 16-bit uniforms: (u1 + u2) / 65536 - 1 is triangular on (-1, 1) */
-            const float n = ((float)(h & 0xffffU) + (float)(h >> 16) + 1.0f) * amp
-                            - (dither ? 1.0f : 0.0f);
-            for (int c = 0; c < channels; c++) {
-                const float v = src[i * channels + c];
-                float q = floorf(v * 255.0f + 0.5f + n);
+            for (int i = 0; i < n; i++) {
+                const uint32_t h = mix32((uint32_t)(i0 + i) * 0x85ebca6bU + rowkey);
+                /* two 16-bit uniforms: (u1 + u2) / 65536 - 1 is triangular on (-1, 1) */
+                noise[i] = ((float)(h & 0xffffU) + (float)(h >> 16) + 1.0f) * amp - off;
+            }
+            for (int i = 0; i < n; i++)
+                for (int k = 0; k < c; k++) spread[i * c + k] = noise[i];
+            const float *s = src + i0 * c;
+            uint8_t *d = dst + i0 * c;
+#pragma omp simd
+            for (int k = 0; k < n * c; k++) {
+                const float v = s[k];
+                float q = floorf(v * 255.0f + 0.5f + spread[k]);
                 q = q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q);
                 q = v > 0.0f ? q : 0.0f;            /* 0, negative and NaN: black */
                 q = v >= 1.0f ? 255.0f : q;
-                dst[i * channels + c] = (uint8_t)q;
+                d[k] = (uint8_t)q;
             }
         }
     }

@@ -444,7 +444,17 @@ class LayerPlane:
 
     def __getitem__(self, rows: slice) -> np.ndarray:
         j0, j1, _ = rows.indices(self.shape[0])
-        out = np.empty((max(0, j1 - j0),) + self.shape[1:], self.dtype)
+        return self.read_into(j0, np.empty((max(0, j1 - j0),) + self.shape[1:], self.dtype))
+
+    def read_into(self, j0: int, out: np.ndarray) -> np.ndarray:
+        """Rows [j0, j0 + len(out)) read into ``out`` (a C-contiguous array of this dtype and
+        row shape, e.g. a reused stripe buffer); returns it."""
+        if out.shape[1:] != self.shape[1:] or out.dtype != self.dtype or not out.flags.c_contiguous:
+            raise InputError(f"buffer {out.dtype} {out.shape} does not fit rows {self.shape[1:]}",
+                             where=str(self.file))
+        j1 = j0 + len(out)
+        if not 0 <= j0 <= j1 <= self.shape[0]:
+            raise InputError(f"rows [{j0}, {j1}) outside [0, {self.shape[0]})", where=str(self.file))
         with open(self.file, "rb") as f:
             f.seek(self.offset + j0 * self.row_bytes)
             if f.readinto(memoryview(out).cast("B")) != out.nbytes:
@@ -490,6 +500,8 @@ def run_colormap(args) -> int:
     """Limits (a first pass over the maps, only for layers that compute their own), then each
     stripe of the maps shaded into the uint16 layers: memory is a few stripes, whatever the
     frame's size."""
+    from .images import passive_openmp
+    passive_openmp()
     from .scene import load, skipped_layers
     scene = load(args.scene).without(skipped_layers(args.maps))   # optional layers it lacks
     if not scene.sph_layers:

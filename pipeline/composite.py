@@ -92,13 +92,21 @@ def point_values(layer, fields: dict):
 
 
 def frame(scene, sph_rgba: dict, particles: dict, extent, shape, rows=None,
-          threads: int | None = None) -> np.ndarray:
+          threads: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Stack a scene's layers, bottom to top, over opaque black for rows [j0, j1) -> float32
     (rows, nx, 3) in [0, 1]. ``sph_rgba``: layer name -> RGBA stripe; ``particles``: particle type
-    -> {field: array} in the cuboid frame (a type absent or empty draws nothing)."""
+    -> {field: array} in the cuboid frame (a type absent or empty draws nothing). ``out``: a
+    float32 array of that shape to fill (its old contents are cleared), else a new one."""
     ny, nx = shape
     j0, j1 = rows if rows is not None else (0, ny)
-    rgb = np.zeros((j1 - j0, nx, 3), dtype=np.float32)
+    if out is None:
+        rgb = np.zeros((j1 - j0, nx, 3), dtype=np.float32)
+    else:
+        if out.shape != (j1 - j0, nx, 3) or out.dtype != np.float32:
+            raise InputError(f"out must be float32 ({j1 - j0}, {nx}, 3)", where="frame",
+                             value=(out.dtype, out.shape))
+        rgb = out
+        rgb.fill(0.0)
     for layer in scene.layers:
         if layer.kind == "sph":
             over(rgb, sph_rgba[layer.name], threads)
@@ -161,6 +169,8 @@ def run(args) -> int:
     into the same rows, quantised (8 bits: dithered) and appended to the frame file."""
     from .colormap import _attr, read_layers
     from .images import FrameWriter
+    from .images import passive_openmp
+    passive_openmp()
     from .scene import load, skipped_layers
     scene = load(args.scene).without(skipped_layers(args.layers))   # optional layers it lacks
     if not scene.sph_layers:
@@ -181,13 +191,18 @@ def run(args) -> int:
     rows = max(1, STRIPE_BYTES // (nx * (12 + 8 * len(scene.sph_layers) + 4)))
     out = FrameWriter(args.out, ny, nx, 3, bits=args.bits, threads=args.threads)
     progress = Progress(f"composite {args.out}", ny * nx, "px")
+    # one set of stripe buffers, reused: fresh pages for every stripe would cost their zeroing
+    rgb = np.empty((min(rows, ny), nx, 3), np.float32)
+    sph_buf = {layer.name: np.empty((min(rows, ny), nx, 4), planes[layer.name].dtype)
+               for layer in scene.sph_layers}
     try:
         for j0 in range(0, ny, rows):
             j1 = min(ny, j0 + rows)
             progress.update((j1 - j0) * nx)
-            sph = {layer.name: planes[layer.name][j0:j1] for layer in scene.sph_layers}
+            sph = {name: planes[name].read_into(j0, buf[:j1 - j0])
+                   for name, buf in sph_buf.items()}
             out.write_rows(frame(scene, sph, particles, extent, (ny, nx), rows=(j0, j1),
-                                 threads=args.threads))
+                                 threads=args.threads, out=rgb[:j1 - j0]))
     except BaseException:
         out.abort()
         raise

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import struct
-import threading
 import zlib
 from pathlib import Path
 
@@ -20,6 +19,15 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
+
+
+def passive_openmp() -> None:
+    """Let the C core's idle OpenMP threads sleep instead of spinning (OMP_WAIT_POLICY=passive,
+    unless the environment says otherwise): the per-pixel stages alternate short parallel C
+    steps with serial Python and file work, and spinning threads would bill that time as CPU.
+    Call before the core is first loaded (the stage commands do)."""
+    import os
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 
 def _oiio():
@@ -130,67 +138,255 @@ class MapWriter(_RowsOut):
 
 
 
-# --- PNG encoding of small 8-bit images (pyramid tiles) -----------------------------------------
-# Rows unfiltered, one deflate stream at level 1, from libdeflate where the system has it (about
-# twice zlib's speed at level 1 on our tiles, bench/results/pyramid.json), else zlib.
+# --- PNG encoding (core/png.c): Sub filter, Huffman-only deflate with runs --------------------
+# One encoder for every PNG we write (frames and pyramid tiles). The rows go in groups of about
+# PNG_GROUP_BYTES, each group one IDAT chunk whose bytes depend on its rows only, so a frame
+# written stripe by stripe equals the whole image's bytes for any split and thread count.
+
+PNG_GROUP_BYTES = 256 << 10
+_PNG_COLOUR = {1: 0, 2: 4, 3: 2, 4: 6}          # grey, grey+alpha, RGB, RGBA
+
+
+# A private ancillary chunk (ignored by other readers) saying that every IDAT chunk between the
+# first (the zlib header) and the last (the final block and Adler-32) is one group of this many
+# rows that inflates on its own: what lets ``iter_stripes`` decode our frames group by group.
+GROUPS_CHUNK = b"gaGp"
+
+
+def _chunk(f, kind: bytes, data) -> None:
+    f.write(struct.pack(">I", len(data)) + kind)
+    f.write(data)
+    f.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xffffffff))
+
+
+class PngStream:
+    """A PNG (8 or 16 bits, 1-4 channels, alpha straight) written to an open binary file ``f``
+    row by row: ``write(rows)`` with (n, width, channels) uint8/uint16 rows, top to bottom, then
+    ``finish()``. Holds less than one group of rows between calls."""
+
+    def __init__(self, f, height: int, width: int, channels: int, bits: int = 8,
+                 threads: int | None = None):
+        from . import _core
+        self.f, self.width, self.channels, self.bits = f, width, channels, bits
+        self.dtype = np.dtype(">u2") if bits == 16 else np.dtype(np.uint8)
+        self.bpp = channels * self.dtype.itemsize
+        self.rowbytes = width * self.bpp
+        self.group = max(1, PNG_GROUP_BYTES // (self.rowbytes + 1))
+        self.threads = _core.threads(threads)
+        self._lib, self._ffi = _core.lib(), _core.ffi
+        self._cap = self._lib.gaepsi_png_group_bound(self.group, self.rowbytes)
+        self._adler = self._ffi.new("uint32_t *", 1)
+        self._buf = np.empty(0, np.uint8)
+        self._pending = None
+        f.write(b"\x89PNG\r\n\x1a\n")
+        _chunk(f, b"IHDR", struct.pack(">IIBBBBB", width, height, bits, _PNG_COLOUR[channels],
+                                       0, 0, 0))
+        _chunk(f, GROUPS_CHUNK, struct.pack(">I", self.group))
+        _chunk(f, b"IDAT", b"\x78\x01")                 # zlib header: deflate, 32 KiB window
+
+    def _encode(self, raw: np.ndarray) -> None:
+        """Deflate whole groups of ``raw`` ((n, rowbytes) uint8; the last group may be short)
+        and write one IDAT chunk per group."""
+        from . import _core
+        n = raw.shape[0]
+        if n == 0:
+            return
+        ngroups = -(-n // self.group)
+        if self._buf.size < ngroups * self._cap:
+            self._buf = np.empty(ngroups * self._cap, np.uint8)
+        sizes = np.empty(ngroups, np.int64)
+        raw = np.ascontiguousarray(raw)
+        code = self._lib.gaepsi_png_idat(_core.ptr(raw, "uint8_t *"), n, self.rowbytes, self.bpp,
+                                         self.group, _core.ptr(self._buf, "uint8_t *"),
+                                         _core.ptr(sizes, "int64_t *"), self._adler,
+                                         self.threads)
+        _core.check(code, "gaepsi_png_idat")
+        view = memoryview(self._buf)
+        for g in range(ngroups):
+            _chunk(self.f, b"IDAT", view[g * self._cap:g * self._cap + int(sizes[g])])
+
+    def write(self, rows) -> None:
+        rows = np.asarray(rows)
+        if rows.ndim == 2:
+            rows = rows[:, :, None]
+        raw = np.ascontiguousarray(rows, dtype=self.dtype).view(np.uint8).reshape(
+            rows.shape[0], self.rowbytes)
+        if self._pending is not None:
+            need = self.group - len(self._pending)
+            head = np.concatenate([self._pending, raw[:need]])
+            raw = raw[need:]
+            if len(head) < self.group:
+                self._pending = head
+                return
+            self._pending = None
+            self._encode(head)
+        whole = len(raw) // self.group * self.group
+        self._encode(raw[:whole])
+        if whole < len(raw):
+            self._pending = raw[whole:].copy()
+
+    def finish(self) -> None:
+        if self._pending is not None:
+            self._encode(self._pending)
+            self._pending = None
+        _chunk(self.f, b"IDAT", b"\x03\x00" + struct.pack(">I", self._adler[0]))
+        _chunk(self.f, b"IEND", b"")
 
 
 @functools.lru_cache(maxsize=1)
 def _libdeflate():
+    """The system's libdeflate (ctypes), for inflating our frames' groups fast; None if absent."""
     import ctypes
     import ctypes.util
     for name in ("libdeflate.so.0", ctypes.util.find_library("deflate")):
-        if not name:
-            continue
         try:
-            lib = ctypes.CDLL(name)
+            lib = ctypes.CDLL(name) if name else None
         except OSError:
             continue
-        lib.libdeflate_alloc_compressor.restype = ctypes.c_void_p
-        lib.libdeflate_alloc_compressor.argtypes = [ctypes.c_int]
-        lib.libdeflate_zlib_compress.restype = ctypes.c_size_t
-        lib.libdeflate_zlib_compress.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
-                                                 ctypes.c_void_p, ctypes.c_size_t]
-        lib.libdeflate_zlib_compress_bound.restype = ctypes.c_size_t
-        lib.libdeflate_zlib_compress_bound.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
+        if lib is None:
+            continue
+        lib.libdeflate_alloc_decompressor.restype = ctypes.c_void_p
+        lib.libdeflate_deflate_decompress.restype = ctypes.c_int
+        lib.libdeflate_deflate_decompress.argtypes = [
+            ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+            ctypes.POINTER(ctypes.c_size_t)]
         return lib
     return None
 
 
-_COMPRESSORS = threading.local()   # a libdeflate compressor is not shared between threads
-
-
-def _deflate(raw: np.ndarray) -> bytes:
-    """zlib stream (RFC 1950) of a contiguous uint8 array at level 1."""
+def _png_group_stripes(path, stripe: int):
+    """Rows of one of our PNGs (with GROUPS_CHUNK), ``stripe`` at a time, each group inflated
+    by libdeflate on its own and unfiltered by the core; None (nothing read) where the file is
+    not such a PNG or libdeflate is missing: the caller then decodes it the usual way."""
+    import ctypes
+    from . import _core
     lib = _libdeflate()
-    if lib is None:
-        return zlib.compress(memoryview(raw).cast("B"), 1)
-    comp = getattr(_COMPRESSORS, "c", None)
-    if comp is None:
-        comp = _COMPRESSORS.c = lib.libdeflate_alloc_compressor(1)
-    bound = lib.libdeflate_zlib_compress_bound(comp, raw.nbytes)
-    out = np.empty(bound, np.uint8)
-    n = lib.libdeflate_zlib_compress(comp, raw.ctypes.data, raw.nbytes, out.ctypes.data, bound)
-    if n == 0:
-        return zlib.compress(memoryview(raw).cast("B"), 1)
-    return out[:n].tobytes()
+    if lib is None or Path(path).suffix.lower() != ".png":
+        return None
+    f = open(path, "rb")
+
+    def chunk():
+        head = f.read(8)
+        if len(head) != 8:
+            raise InputError("truncated PNG chunk", where=str(path))
+        n, kind = struct.unpack(">I", head[:4])[0], head[4:]
+        data = f.read(n)
+        crc = f.read(4)
+        if len(data) != n or len(crc) != 4 or \
+                struct.unpack(">I", crc)[0] != zlib.crc32(data, zlib.crc32(kind)) & 0xffffffff:
+            raise InputError(f"bad or truncated {kind!r} chunk", where=str(path))
+        return kind, data
+
+    try:
+        if f.read(8) != b"\x89PNG\r\n\x1a\n":
+            f.close()
+            return None
+        kind, ihdr = chunk()
+        kind2, groups = chunk()
+        if kind != b"IHDR" or kind2 != GROUPS_CHUNK or len(groups) != 4:
+            f.close()
+            return None
+        width, height, bits, colour, _, _, interlace = struct.unpack(">IIBBBBB", ihdr)
+        channels = {0: 1, 4: 2, 2: 3, 6: 4}.get(colour)
+        group = struct.unpack(">I", groups)[0]
+        if channels is None or bits not in (8, 16) or interlace or group < 1 or \
+                chunk() != (b"IDAT", b"\x78\x01"):
+            f.close()
+            return None
+    except BaseException:
+        f.close()
+        raise
+    dtype = np.dtype(">u2") if bits == 16 else np.dtype(np.uint8)
+    bpp = channels * dtype.itemsize
+    rowbytes = width * bpp
+
+    def rows_of_file():
+        core, ffi = _core.lib(), _core.ffi
+        dec = lib.libdeflate_alloc_decompressor()
+        filtered = np.empty(group * (rowbytes + 1), np.uint8)
+        prev, done = None, 0
+        actual = ctypes.c_size_t()
+        try:
+            while done < height:
+                kind, data = chunk()
+                if kind != b"IDAT":
+                    raise InputError(f"{kind!r} chunk inside the image data", where=str(path))
+                n = min(group, height - done)
+                src = np.frombuffer(data + b"\x03\x00", np.uint8)
+                if lib.libdeflate_deflate_decompress(
+                        dec, src.ctypes.data, src.size, filtered.ctypes.data,
+                        n * (rowbytes + 1), ctypes.byref(actual)) != 0 or \
+                        actual.value != n * (rowbytes + 1):
+                    raise InputError(f"bad image data at row {done}", where=str(path))
+                out = np.empty((n, rowbytes), np.uint8)
+                code = core.gaepsi_png_unfilter(
+                    _core.ptr(filtered, "uint8_t *"), n, rowbytes, bpp,
+                    ffi.NULL if prev is None else _core.ptr(prev, "uint8_t *"),
+                    _core.ptr(out, "uint8_t *"))
+                if code == core.GAEPSI_EINPUT:
+                    raise InputError(f"unknown PNG filter near row {done}", where=str(path))
+                _core.check(code, "gaepsi_png_unfilter")
+                prev = out[-1]
+                done += n
+                yield out
+        finally:
+            f.close()
+            lib.libdeflate_free_decompressor(ctypes.c_void_p(dec))
+
+    def stripes():
+        parts, have, left = [], 0, height
+        for rows in rows_of_file():
+            parts.append(rows)
+            have += len(rows)
+            while have >= stripe or (have and have == left):
+                buf = np.concatenate(parts) if len(parts) > 1 else parts[0]
+                take = min(stripe, have)
+                pixels = buf[:take].view(dtype).reshape(take, width, channels)
+                yield pixels if bits == 8 else pixels.astype(np.uint16)
+                parts = [buf[take:]] if take < have else []
+                have, left = have - take, left - take
+
+    return stripes()
 
 
-def png_bytes(pixels: np.ndarray) -> bytes:
-    """A PNG file of an (h, w, 1|2|3|4) uint8 image (grey, grey+alpha, RGB, RGBA; alpha
-    straight), rows unfiltered, deflated at level 1."""
+def png_bytes(pixels: np.ndarray, threads: int | None = 1) -> bytes:
+    """A PNG file of an (h, w, 1|2|3|4) uint8 or uint16 image (grey, grey+alpha, RGB, RGBA;
+    alpha straight): ``PngStream``'s bytes."""
+    import io
+    pixels = np.asarray(pixels)
+    if pixels.ndim == 2:
+        pixels = pixels[:, :, None]
     h, w, c = pixels.shape
-    raw = np.empty((h, 1 + w * c), np.uint8)
-    raw[:, 0] = 0                                                    # filter type None
-    raw[:, 1:] = pixels.reshape(h, w * c)
+    f = io.BytesIO()
+    png = PngStream(f, h, w, c, 16 if pixels.dtype == np.uint16 else 8, threads)
+    png.write(pixels)
+    png.finish()
+    return f.getvalue()
 
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return (struct.pack(">I", len(data)) + kind + data
-                + struct.pack(">I", zlib.crc32(kind + data) & 0xffffffff))
 
-    colour = {1: 0, 2: 4, 3: 2, 4: 6}[c]
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour, 0, 0, 0))
-            + chunk(b"IDAT", _deflate(raw)) + chunk(b"IEND", b""))
+class _PngOut:
+    """PngStream behind the OpenImageIO output calls _RowsOut and FrameWriter make."""
+
+    def __init__(self, path, height, width, channels, bits, threads):
+        self._f = open(path, "wb")
+        self.png = PngStream(self._f, height, width, channels, bits, threads)
+        self.finished = False
+
+    def write_scanlines(self, j0, j1, z, pixels) -> bool:
+        self.png.write(pixels)
+        return True
+
+    def close(self) -> bool:
+        if self._f.closed:
+            return True
+        try:
+            self.png.finish()
+        finally:
+            self._f.close()
+        return True
+
+    def geterror(self) -> str:
+        return ""
 
 
 def write_maps(path, channels: dict, attributes: dict | None = None, tile: int = 0,
@@ -247,6 +443,10 @@ def write_image(path, pixels, bits: int = 8) -> None:
     elif pixels.dtype != dtype:
         raise InputError(f"integer frame dtype {pixels.dtype} does not match bits={bits}",
                          where=str(path))
+    if Path(path).suffix.lower() == ".png":
+        with atomic_path(path) as tmp:
+            Path(tmp).write_bytes(png_bytes(pixels, threads=None))
+        return
     ny, nx, nc = pixels.shape
     spec = oiio.ImageSpec(nx, ny, nc, fmt)
     spec.attribute("oiio:UnassociatedAlpha", 1)
@@ -287,28 +487,36 @@ class FrameWriter(_RowsOut):
     """Write a frame (PNG or TIFF, 8 or 16 bits) stripe by stripe, top to bottom, from float
     (rows, nx, c) arrays in [0, 1]: 8 bits dithered by ``quantize`` with the stripe's global row,
     so the file equals ``write_image`` of the whole frame. Only one stripe is in memory; the file
-    appears (atomically) at ``close()``. PNG: zlib level 1, no row filter (bench/scene_bench.py)."""
+    appears (atomically) at ``close()``. PNG through ``PngStream`` (core/png.c), TIFF through
+    OpenImageIO (ZIP)."""
 
     def __init__(self, path, height: int, width: int, channels: int = 3, bits: int = 8,
                  threads: int | None = None):
-        oiio = _oiio()
         if bits not in (8, 16):
             raise InputError("bits must be 8 or 16", where=str(path), value=bits)
         self.path, self.height, self.width, self.bits = Path(path), height, width, bits
         self.threads, self.rows = threads, 0
-        spec = oiio.ImageSpec(width, height, channels, oiio.UINT8 if bits == 8 else oiio.UINT16)
-        spec.attribute("oiio:UnassociatedAlpha", 1)
-        if self.path.suffix.lower() in (".tif", ".tiff"):
-            spec.attribute("compression", "zip")
-        else:
-            spec.attribute("png:compressionLevel", 1)
-            spec.attribute("png:filter", 0x08)           # PNG_FILTER_NONE
         self._ctx = atomic_path(self.path)
         self._tmp = self._ctx.__enter__()
-        self._out = oiio.ImageOutput.create(str(self._tmp))
-        if self._out is None or not self._out.open(str(self._tmp), spec):
+        if self.path.suffix.lower() in (".tif", ".tiff"):
+            oiio = _oiio()
+            spec = oiio.ImageSpec(width, height, channels,
+                                  oiio.UINT8 if bits == 8 else oiio.UINT16)
+            spec.attribute("oiio:UnassociatedAlpha", 1)
+            spec.attribute("compression", "zip")
+            self._out = oiio.ImageOutput.create(str(self._tmp))
+            if self._out is None or not self._out.open(str(self._tmp), spec):
+                self._ctx.__exit__(OSError, OSError(), None)
+                raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+        elif self.path.suffix.lower() == ".png":
+            try:
+                self._out = _PngOut(self._tmp, height, width, channels, bits, threads)
+            except BaseException:
+                self._ctx.__exit__(OSError, OSError(), None)
+                raise
+        else:
             self._ctx.__exit__(OSError, OSError(), None)
-            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+            raise InputError("a frame is .png or .tif", where=str(path))
 
     def write_rows(self, pixels) -> None:
         pixels = np.asarray(pixels)
@@ -321,7 +529,6 @@ class FrameWriter(_RowsOut):
         if not self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels)):
             raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
         self.rows += n
-
 
 
 class MapReader:
@@ -394,7 +601,12 @@ def iter_stripes(path, stripe: int):
     """Yield a frame's rows top to bottom, ``stripe`` rows at a time, as (rows, nx, nc) arrays
     in the file's integer type, from ONE open file read sequentially. Use this, not repeated
     ``read_image(rows=...)``, to walk a whole PNG: PNG has no random access, so each separate
-    stripe read decodes from the top again. Only one stripe is in memory at a time."""
+    stripe read decodes from the top again. Only one stripe is in memory at a time. Our own PNGs
+    (``PngStream``) are inflated group by group through libdeflate where the system has it."""
+    ours = _png_group_stripes(path, stripe)
+    if ours is not None:
+        yield from ours
+        return
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path), _straight_alpha())
     if inp is None:

@@ -76,8 +76,8 @@ def downsample2(rows: np.ndarray, threads: int | None = 1) -> np.ndarray:
 
 
 def write_tile(path, tile: np.ndarray, format: str, quality: int = 90) -> None:
-    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (rows unfiltered,
-    deflate level 1: ``images.png_bytes``), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
+    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (``images.png_bytes``:
+    Sub-filtered rows, Huffman-coded, core/png.c), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
     composited over black."""
     if format == "png":
         Path(path).write_bytes(png_bytes(np.ascontiguousarray(tile, dtype=np.uint8)))
@@ -411,6 +411,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from .images import passive_openmp
+    passive_openmp()
     dz = build(args.frame, args.out, args.tile_size, args.overlap, args.format, args.quality,
                args.stripe, args.threads)
     print(f"{args.out}: {dz.width}x{dz.height}, {dz.max_level + 1} levels, {dz.tiles_written} tiles")
