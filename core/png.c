@@ -459,6 +459,23 @@ int gaepsi_png_unfilter(const uint8_t *in, int64_t nrows, int64_t rowbytes, int 
             memcpy(dst, src, (size_t)rowbytes);
             break;
         case 1:
+            if (rowbytes % bpp == 0 && (bpp == 1 || bpp == 2 || bpp == 3 || bpp == 4 ||
+                                        bpp == 6 || bpp == 8)) {
+                uint8_t run[8] = {0};                   /* the running pixel, in registers */
+#define SUB_ROW(B)                                                                       \
+    for (int64_t i = 0; i < rowbytes; i += (B))                                          \
+        for (int k = 0; k < (B); k++) dst[i + k] = run[k] = (uint8_t)(run[k] + src[i + k])
+                switch (bpp) {
+                case 1: SUB_ROW(1); break;
+                case 2: SUB_ROW(2); break;
+                case 3: SUB_ROW(3); break;
+                case 4: SUB_ROW(4); break;
+                case 6: SUB_ROW(6); break;
+                default: SUB_ROW(8); break;
+                }
+#undef SUB_ROW
+                break;
+            }
             for (int64_t i = 0; i < bpp; i++) dst[i] = src[i];
             for (int64_t i = bpp; i < rowbytes; i++) dst[i] = (uint8_t)(src[i] + dst[i - bpp]);
             break;

@@ -139,21 +139,34 @@ def compute_limits(layer, mass, means, pixel_area: float = 1.0, depth: float = 1
 
 
 def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
-          threads: int | None = None, dtype=np.float32) -> np.ndarray:
+          threads: int | None = None, dtype=np.float32, out: np.ndarray | None = None
+          ) -> np.ndarray:
     """Straight-alpha RGBA ``(rows, nx, 4) float32`` of one sph layer on any stripe of rows
     (``dtype=np.uint16``: the same colours as round(c · 65535), the stage's stored form).
 
     ``mass``: the mass map M (snapshot mass units per pixel); ``means``: field name -> mass-
     weighted mean map; ``limits`` from ``compute_limits`` (or a limits file); ``pixel_area`` =
     dx·dy and ``depth`` = L3 (the cuboid depth) make density = M / (pixel_area · depth).
+    float32 maps (as the raster stage stores them) are read as they are, others as float64.
+    ``out``: a C-contiguous (rows, nx, 4) array of ``dtype`` to fill (a reused stripe buffer).
     """
-    mass = np.ascontiguousarray(mass, dtype=np.float64)
+    value = layer_value(layer, mass, means)
+    same = value is mass                       # a density layer: the core takes one logarithm
+    f32 = np.asarray(mass).dtype == np.float32 and np.asarray(value).dtype == np.float32
+    mass = np.ascontiguousarray(mass, dtype=np.float32 if f32 else np.float64)
+    value = mass if same else np.ascontiguousarray(value, dtype=mass.dtype)
     ny, nx = mass.shape
-    rgba = np.zeros((ny, nx, 4), dtype=dtype)
+    if out is None:
+        rgba = np.zeros((ny, nx, 4), dtype=dtype)
+    else:
+        if out.shape != (ny, nx, 4) or out.dtype != np.dtype(dtype) or not out.flags.c_contiguous:
+            raise InputError(f"out must be C-contiguous {np.dtype(dtype)} {(ny, nx, 4)}",
+                             where=f"layer {layer.name!r}", value=(out.dtype, out.shape))
+        rgba = out
     intensity = layer.mode == "intensity"
     if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
+        rgba.fill(0)
         return rgba  # nothing positive to show: transparent
-    value = np.ascontiguousarray(layer_value(layer, mass, means), dtype=np.float64)
     if value.shape != mass.shape:
         raise InputError(f"map shape {value.shape} differs from the mass map's {mass.shape}",
                          where=f"layer {layer.name!r}")
@@ -162,12 +175,19 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     ins = layer.intensity
     lib = _core.lib()
     u16 = np.dtype(dtype) == np.uint16
-    code = (lib.gaepsi_colormap_u16 if u16 else lib.gaepsi_colormap)(
-        _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
-        _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
-        limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-        layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
-        _core.threads(threads))
+    if f32:
+        code = lib.gaepsi_colormap_f32in(
+            _core.ptr(value, "float *"), scale, _core.ptr(mass, "float *"), ny, nx,
+            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
+            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
+            layer.opacity, _core.ptr(rgba, "void *"), int(u16), _core.threads(threads))
+    else:
+        code = (lib.gaepsi_colormap_u16 if u16 else lib.gaepsi_colormap)(
+            _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
+            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
+            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
+            layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
+            _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
@@ -518,14 +538,17 @@ def run_colormap(args) -> int:
                              geometry["shape"], attrs, limits)
         ny, nx = geometry["shape"]
         progress = Progress(f"colormap {args.out}", ny * nx, "px")
+        buf = None      # one stripe of layer colours, reused (fresh pages would be zeroed first)
         try:
             for j0, j1, mass, means in maps.stripes():
                 progress.update((j1 - j0) * nx)
+                if buf is None or len(buf) < j1 - j0:
+                    buf = np.empty((j1 - j0, nx, 4), LAYER_DTYPE)
                 for layer in scene.sph_layers:
                     writer.write(layer.name, j0, shade(
                         layer, mass[layer.species], means[layer.species], limits[layer.name],
                         geometry["pixel_area"], geometry["depth"], threads=args.threads,
-                        dtype=LAYER_DTYPE))
+                        dtype=LAYER_DTYPE, out=buf[:j1 - j0]))
         except BaseException:
             writer.abort()
             raise

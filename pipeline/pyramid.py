@@ -381,7 +381,7 @@ def to_uint8(pixels: np.ndarray) -> np.ndarray:
 
 
 def build(frame, dzi_path, tile_size: int = 254, overlap: int = 1, format: str = "png",
-          quality: int = 90, stripe: int = 1024, threads: int | None = None) -> DeepZoomWriter:
+          quality: int = 90, stripe: int = 256, threads: int | None = None) -> DeepZoomWriter:
     """Cut a frame file (PNG/TIFF, 8 or 16 bit) into a Deep Zoom pyramid, reading it in stripes."""
     if not Path(frame).is_file():
         raise InputError("no such frame", where=str(frame))
@@ -406,7 +406,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--overlap", type=int, default=1)
     parser.add_argument("--format", choices=FORMATS, default="png")
     parser.add_argument("--quality", type=int, default=90, help="JPEG quality")
-    parser.add_argument("--stripe", type=int, default=1024, help="rows read from the frame at a time")
+    parser.add_argument("--stripe", type=int, default=256, help="rows read from the frame at a "
+                        "time (small enough for the allocator to reuse their memory)")
     parser.add_argument("--threads", type=int, default=None, help="tile encoding threads")
 
 

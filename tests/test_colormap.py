@@ -213,7 +213,23 @@ def test_colormap_stage_streams_stripes_into_the_whole_frame_colours(tmp_path, m
                      str(tmp_path / "l")]) == 0
     planes, meta = colormap.read_layers(tmp_path / "l")
     lay = scene.load(sc).layers[0]
-    m32 = mass.astype(np.float32).astype(np.float64)       # what the EXR file holds
+    m32 = mass.astype(np.float32)                           # what the EXR file holds
     lim = compute_limits(lay, m32, {}, 2.0 * 3.0, 5.0)
     assert meta["limits"]["g"] == lim
     assert np.array_equal(planes["g"][:], shade(lay, m32, {}, lim, 6.0, 5.0, dtype=np.uint16))
+
+
+@pytest.mark.parametrize("mode", ["simple", "intensity"])
+def test_float32_maps_shade_as_the_reference(maps, mode):
+    """float32 maps (the raster stage's, shaded with no conversion: float logarithms) against
+    the numpy reference in float64, for a density layer (one logarithm) and a field layer."""
+    mass, means = maps
+    mass = mass.astype(np.float32)
+    temp = means["Temperature"].astype(np.float32)
+    for field, value in (("density", mass / (0.5 * 3.0)), ("Temperature", temp)):
+        lay = layer(field=field, mode=mode, intensity={"a": 0.1, "b": 0.9, "gamma": 0.7})
+        lim = compute_limits(lay, mass, {"Temperature": temp}, 0.5, 3.0)
+        got = shade(lay, mass, {"Temperature": temp}, lim, 0.5, 3.0)
+        want = reference_shade(lay, value.astype(np.float64), mass.astype(np.float64), lim)
+        np.testing.assert_allclose(got, want, atol=2e-5)
+        assert np.array_equal(got[..., 3] == 0, want[..., 3] == 0)   # the same pixels transparent
