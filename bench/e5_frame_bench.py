@@ -4,7 +4,7 @@ own process as a Slurm job would run it, with its peak RSS against the 8 GB job 
 the point is the per-pixel stages' memory, not the raster's speed.
 
     .venv/bin/python bench/e5_frame_bench.py [--n 16] [--shape 20480x36570] [--threads 2]
-        [--work DIR]
+        [--work DIR] [--smooth-maps]    # --smooth-maps: only the per-pixel stages (minutes)
 
 Needs ~12 GB of disk under --work (maps 4 B, layers 8 B per pixel; removed at the end) and
 about 2 GB of memory per stage. Prints a table; writes bench/results/e5_frame.json.
@@ -35,6 +35,9 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--work", default=None, help="folder for the stage files (default: a "
                         "temporary folder, removed)")
+    parser.add_argument("--smooth-maps", action="store_true", help="skip synth, remap and raster "
+                        "(~40 min at this size): write a smooth log-normal maps file as "
+                        "bench/scene_bench.py does and run the per-pixel stages on it")
     args = parser.parse_args(argv)
     ny, nx = (int(v) for v in args.shape.lower().split("x"))
     px = ny * nx
@@ -58,8 +61,17 @@ def main(argv=None) -> int:
                            "--out", f"{f}.png"],
         "pyramid": py + ["pyramid", f"{f}.png", "--out", f"{f}.dzi", *th],
     }
+    if args.smooth_maps:
+        from pipeline.images import write_maps
+        from scene_bench import smooth_field
+        for name in ("synth", "remap", "raster"):
+            del steps[name]
+        write_maps(f"{f}.maps.exr", {"PartType0.mass": smooth_field(ny, nx)},
+                   attributes={"extent": json.dumps([0.0, float(nx), 0.0, float(ny)]),
+                               "sides": json.dumps([float(nx), float(ny), 100.0])})
     out = {"shape": [ny, nx], "pixels": px, "n": args.n, "threads": args.threads,
-           "job_mib": JOB_MIB, "stages": {}}
+           "job_mib": JOB_MIB, "maps": "smooth log-normal field" if args.smooth_maps else
+           f"synthetic {args.n}^3 rendered by the raster stage", "stages": {}}
     print(f"{nx}x{ny} frame ({px / 1e9:.2f} Gpx), {args.n}^3 particles, {args.threads} threads")
     print(f"{'stage':10s} {'wall s':>8s} {'CPU s':>8s} {'px/CPU s':>10s} {'peak RSS':>10s}")
     t0 = time.perf_counter()
@@ -89,6 +101,10 @@ def main(argv=None) -> int:
         if not args.work:
             shutil.rmtree(work, ignore_errors=True)
     res = ROOT / "bench" / "results" / "e5_frame.json"
+    if args.smooth_maps and res.exists():     # keep the last full run's raster figures beside
+        previous = json.loads(res.read_text())
+        previous = previous.get("full_run", previous)
+        out["full_run"] = previous
     res.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {res}")
     return 0

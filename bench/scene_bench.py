@@ -7,6 +7,7 @@ second (user + system of the process) and peak RSS, against the targets of docs/
 
     .venv/bin/python bench/scene_bench.py [--size 2048] [--stars 1000000] [--repeat 3]
         [--frame 1536x2744] [--threads 2]      # --frame 16384x9175: the 150 Mpx frame of E5 tests
+        [--baseline DIR]      # another checkout (core built): its stage commands in the same run
 
 The frame's maps are a smooth log-normal density field written as the raster stage writes them
 (pipeline.images.write_maps), so the raster itself is not timed. Ratios within one run; the
@@ -61,6 +62,9 @@ def main(argv=None) -> int:
                         "(16384x9175: the 150 Mpx frame); 0 skips it")
     parser.add_argument("--threads", type=int, default=2, help="threads of the stage commands")
     parser.add_argument("--keep", default=None, help="folder to keep the stage files in")
+    parser.add_argument("--baseline", default=None, help="another checkout of the project (its "
+                        "core built) whose stage commands run in the same run, each right before "
+                        "ours on the same maps: the before/after figures of a change")
     args = parser.parse_args(argv)
     n = args.size
     rng = np.random.default_rng(0)
@@ -163,11 +167,11 @@ print(json.dumps({"rc": os.waitstatus_to_exitcode(status), "text": text[-4000:],
 """
 
 
-def _child(cmd) -> dict:
+def _child(cmd, env=None) -> dict:
     """Run one stage command in its own process: its wall and CPU seconds and peak RSS."""
     import subprocess
     done = subprocess.run([sys.executable, "-c", _LAUNCH, *cmd], capture_output=True, text=True,
-                          check=True)
+                          check=True, env=env)
     r = json.loads(done.stdout)
     if r.pop("rc"):
         raise SystemExit(f"{' '.join(map(str, cmd))} failed:\n{r['text']}")
@@ -195,25 +199,44 @@ def stages(args) -> dict:
               f"{time.perf_counter() - t0:.1f} s; stage commands, {args.threads} threads each")
         py = [sys.executable, "-m", "pipeline"]
         th = ["--threads", str(args.threads)]
-        runs = {
-            "limits": py + ["limits", maps, "--scene", "e5", "--out", work / "limits.json"],
-            "colormap": py + ["colormap", maps, "--scene", "e5", "--limits", work / "limits.json",
-                              *th, "--out", work / "f.layers"],
-            "composite": py + ["composite", work / "f.layers", "--scene", "e5", *th,
-                               "--out", work / "f.png"],
-            "pyramid": py + ["pyramid", work / "f.png", "--out", work / "f.dzi", *th],
-        }
+
+        def commands(f):
+            return {
+                "limits": py + ["limits", maps, "--scene", "e5", "--out", work / "limits.json"],
+                "colormap": py + ["colormap", maps, "--scene", "e5", "--limits",
+                                  work / "limits.json", *th, "--out", work / f"{f}.layers"],
+                "composite": py + ["composite", work / f"{f}.layers", "--scene", "e5", *th,
+                                   "--out", work / f"{f}.png"],
+                "pyramid": py + ["pyramid", work / f"{f}.png", "--out", work / f"{f}.dzi", *th],
+            }
+        runs, base_runs = commands("f"), commands("b")
+        base_env = None
+        if args.baseline:
+            import os
+            base_env = dict(os.environ, PYTHONPATH=str(Path(args.baseline).resolve()))
         out = {"shape": [ny, nx], "threads": args.threads, "pixels": px,
                "rss_target_mib": (16 * px + (1 << 30)) / 2**20, "rate_target": 3e7}
         print(f"{'stage':10s} {'wall s':>8s} {'CPU s':>8s} {'px/CPU s':>10s} {'peak RSS':>9s}"
-              f" {'B/px':>6s}")
+              f" {'B/px':>6s}" + ("   baseline px/CPU s, peak RSS; ratio" if base_env else ""))
         for name, cmd in runs.items():
+            line = ""
+            if base_env is not None and name != "limits":
+                b = _child([str(c) for c in base_runs[name]], env=base_env)
+                b["px_per_cpu_s"] = px / b["cpu_s"]
+                out.setdefault("baseline", {"checkout": str(args.baseline)})[name] = b
             r = _child([str(c) for c in cmd])
             r["px_per_cpu_s"] = px / r["cpu_s"]
             r["rss_bytes_per_px"] = r["peak_rss_mib"] * 2**20 / px
+            r["meets_rate_target"] = r["px_per_cpu_s"] >= out["rate_target"]
             out[name] = r
+            if base_env is not None and name != "limits":
+                r["speedup_over_baseline"] = b["cpu_s"] / r["cpu_s"]
+                line = (f"   {b['px_per_cpu_s']:10.3g} {b['peak_rss_mib']:7.0f} M;"
+                        f" {r['speedup_over_baseline']:.2f}x")
             print(f"{name:10s} {r['wall_s']:8.2f} {r['cpu_s']:8.2f} {r['px_per_cpu_s']:10.3g} "
-                  f"{r['peak_rss_mib']:7.0f} M {r['rss_bytes_per_px']:6.2f}")
+                  f"{r['peak_rss_mib']:7.0f} M {r['rss_bytes_per_px']:6.2f}" + line, flush=True)
+        if base_env is not None:        # the baseline uses the limits file this run made
+            out["baseline"]["bytes_per_px"] = {"frame": (work / "b.png").stat().st_size / px}
         sizes = {"maps": maps.stat().st_size,
                  "layers": sum(f.stat().st_size for f in (work / "f.layers").iterdir()),
                  "frame": (work / "f.png").stat().st_size}

@@ -300,51 +300,44 @@ def _png_group_stripes(path, stripe: int):
     bpp = channels * dtype.itemsize
     rowbytes = width * bpp
 
-    def rows_of_file():
+    def stripes():
+        """Stripes of whole groups (near ``stripe`` rows), each group inflated and unfiltered
+        straight into its rows of the stripe."""
         core, ffi = _core.lib(), _core.ffi
         dec = lib.libdeflate_alloc_decompressor()
         filtered = np.empty(group * (rowbytes + 1), np.uint8)
+        per = max(1, stripe // group) * group
         prev, done = None, 0
         actual = ctypes.c_size_t()
         try:
             while done < height:
-                kind, data = chunk()
-                if kind != b"IDAT":
-                    raise InputError(f"{kind!r} chunk inside the image data", where=str(path))
-                n = min(group, height - done)
-                src = np.frombuffer(data + b"\x03\x00", np.uint8)
-                if lib.libdeflate_deflate_decompress(
-                        dec, src.ctypes.data, src.size, filtered.ctypes.data,
-                        n * (rowbytes + 1), ctypes.byref(actual)) != 0 or \
-                        actual.value != n * (rowbytes + 1):
-                    raise InputError(f"bad image data at row {done}", where=str(path))
-                out = np.empty((n, rowbytes), np.uint8)
-                code = core.gaepsi_png_unfilter(
-                    _core.ptr(filtered, "uint8_t *"), n, rowbytes, bpp,
-                    ffi.NULL if prev is None else _core.ptr(prev, "uint8_t *"),
-                    _core.ptr(out, "uint8_t *"))
-                if code == core.GAEPSI_EINPUT:
-                    raise InputError(f"unknown PNG filter near row {done}", where=str(path))
-                _core.check(code, "gaepsi_png_unfilter")
-                prev = out[-1]
-                done += n
-                yield out
+                out = np.empty((min(per, height - done), rowbytes), np.uint8)
+                for j in range(0, len(out), group):
+                    kind, data = chunk()
+                    if kind != b"IDAT":
+                        raise InputError(f"{kind!r} chunk inside the image data", where=str(path))
+                    n = min(group, len(out) - j)
+                    src = np.frombuffer(data + b"\x03\x00", np.uint8)
+                    if lib.libdeflate_deflate_decompress(
+                            dec, src.ctypes.data, src.size, filtered.ctypes.data,
+                            n * (rowbytes + 1), ctypes.byref(actual)) != 0 or \
+                            actual.value != n * (rowbytes + 1):
+                        raise InputError(f"bad image data at row {done + j}", where=str(path))
+                    code = core.gaepsi_png_unfilter(
+                        _core.ptr(filtered, "uint8_t *"), n, rowbytes, bpp,
+                        ffi.NULL if prev is None else _core.ptr(prev, "uint8_t *"),
+                        _core.ptr(out[j:], "uint8_t *"))
+                    if code == core.GAEPSI_EINPUT:
+                        raise InputError(f"unknown PNG filter near row {done + j}",
+                                         where=str(path))
+                    _core.check(code, "gaepsi_png_unfilter")
+                    prev = out[j + n - 1]
+                done += len(out)
+                pixels = out.view(dtype).reshape(len(out), width, channels)
+                yield pixels if bits == 8 else pixels.astype(np.uint16)
         finally:
             f.close()
             lib.libdeflate_free_decompressor(ctypes.c_void_p(dec))
-
-    def stripes():
-        parts, have, left = [], 0, height
-        for rows in rows_of_file():
-            parts.append(rows)
-            have += len(rows)
-            while have >= stripe or (have and have == left):
-                buf = np.concatenate(parts) if len(parts) > 1 else parts[0]
-                take = min(stripe, have)
-                pixels = buf[:take].view(dtype).reshape(take, width, channels)
-                yield pixels if bits == 8 else pixels.astype(np.uint16)
-                parts = [buf[take:]] if take < have else []
-                have, left = have - take, left - take
 
     return stripes()
 
