@@ -65,6 +65,8 @@ def main(argv=None) -> int:
     parser.add_argument("--baseline", default=None, help="another checkout of the project (its "
                         "core built) whose stage commands run in the same run, each right before "
                         "ours on the same maps: the before/after figures of a change")
+    parser.add_argument("--baseline-name", default="", help="what the baseline is (e.g. its "
+                        "commit; `git archive COMMIT | tar -x -C DIR && make -C DIR/core`)")
     args = parser.parse_args(argv)
     n = args.size
     rng = np.random.default_rng(0)
@@ -167,11 +169,11 @@ print(json.dumps({"rc": os.waitstatus_to_exitcode(status), "text": text[-4000:],
 """
 
 
-def _child(cmd, env=None) -> dict:
+def _child(cmd, env=None, cwd=None) -> dict:
     """Run one stage command in its own process: its wall and CPU seconds and peak RSS."""
     import subprocess
     done = subprocess.run([sys.executable, "-c", _LAUNCH, *cmd], capture_output=True, text=True,
-                          check=True, env=env)
+                          check=True, env=env, cwd=cwd)
     r = json.loads(done.stdout)
     if r.pop("rc"):
         raise SystemExit(f"{' '.join(map(str, cmd))} failed:\n{r['text']}")
@@ -221,7 +223,7 @@ def stages(args) -> dict:
         for name, cmd in runs.items():
             line = ""
             if base_env is not None and name != "limits":
-                b = _child([str(c) for c in base_runs[name]], env=base_env)
+                b = _child([str(c) for c in base_runs[name]], env=base_env, cwd=args.baseline)
                 b["px_per_cpu_s"] = px / b["cpu_s"]
                 out.setdefault("baseline", {"checkout": str(args.baseline)})[name] = b
             r = _child([str(c) for c in cmd])
@@ -237,6 +239,7 @@ def stages(args) -> dict:
                   f"{r['peak_rss_mib']:7.0f} M {r['rss_bytes_per_px']:6.2f}" + line, flush=True)
         if base_env is not None:        # the baseline uses the limits file this run made
             out["baseline"]["bytes_per_px"] = {"frame": (work / "b.png").stat().st_size / px}
+            out["baseline"]["name"] = args.baseline_name
         sizes = {"maps": maps.stat().st_size,
                  "layers": sum(f.stat().st_size for f in (work / "f.layers").iterdir()),
                  "frame": (work / "f.png").stat().st_size}

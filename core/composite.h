@@ -9,7 +9,7 @@
  *   q = clip(floor(255 c + 1/2 + n), 0, 255),  c <= 0 (or NaN) -> 0,  c >= 1 -> 255,
  * n triangular noise on (-1, 1) (the sum of two uniforms), one value per pixel shared by its
  * channels, from an integer hash of the pixel's global (row0 + j, i): the same bytes for any
- * stripe split and thread count. dither = 0 rounds instead (n = 0).
+ * stripe split and thread count. dither = 0 rounds instead (n = 0). channels: 1 to 4.
  */
 #ifndef GAEPSI_COMPOSITE_H
 #define GAEPSI_COMPOSITE_H
