@@ -76,8 +76,8 @@ def downsample2(rows: np.ndarray, threads: int | None = 1) -> np.ndarray:
 
 
 def write_tile(path, tile: np.ndarray, format: str, quality: int = 90) -> None:
-    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (rows unfiltered,
-    deflate level 1: ``images.png_bytes``), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
+    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (``images.png_bytes``:
+    Sub-filtered rows, Huffman-coded, core/png.c), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
     composited over black."""
     if format == "png":
         Path(path).write_bytes(png_bytes(np.ascontiguousarray(tile, dtype=np.uint8)))
@@ -381,7 +381,7 @@ def to_uint8(pixels: np.ndarray) -> np.ndarray:
 
 
 def build(frame, dzi_path, tile_size: int = 254, overlap: int = 1, format: str = "png",
-          quality: int = 90, stripe: int = 1024, threads: int | None = None) -> DeepZoomWriter:
+          quality: int = 90, stripe: int = 256, threads: int | None = None) -> DeepZoomWriter:
     """Cut a frame file (PNG/TIFF, 8 or 16 bit) into a Deep Zoom pyramid, reading it in stripes."""
     if not Path(frame).is_file():
         raise InputError("no such frame", where=str(frame))
@@ -406,11 +406,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--overlap", type=int, default=1)
     parser.add_argument("--format", choices=FORMATS, default="png")
     parser.add_argument("--quality", type=int, default=90, help="JPEG quality")
-    parser.add_argument("--stripe", type=int, default=1024, help="rows read from the frame at a time")
+    parser.add_argument("--stripe", type=int, default=256, help="rows read from the frame at a "
+                        "time (small enough for the allocator to reuse their memory)")
     parser.add_argument("--threads", type=int, default=None, help="tile encoding threads")
 
 
 def run(args) -> int:
+    from .images import passive_openmp
+    passive_openmp()
     dz = build(args.frame, args.out, args.tile_size, args.overlap, args.format, args.quality,
                args.stripe, args.threads)
     print(f"{args.out}: {dz.width}x{dz.height}, {dz.max_level + 1} levels, {dz.tiles_written} tiles")
