@@ -8,12 +8,26 @@
  *   channels != 4: (a + b + c + d + 2) >> 2 per channel (opaque);
  *   channels == 4: premultiplied: S = sum of alphas, colour = (sum(colour * alpha) + S/2) / S
  *                  (0 where S = 0), alpha = (S + 2) / 4 (integer divisions).
+ *
+ * gaepsi_png_tile_row encodes the tiles of one tile row as whole PNG files, the bytes that
+ * pipeline/images.py's PngStream writes for each tile on its own (8 bits, groups of
+ * max(1, group_bytes / (rowbytes + 1)) rows, core/png.c): rows is (nrows, width, channels)
+ * uint8; tile t is columns [left[t], right[t]) of every row; its file goes to out + offsets[t]
+ * (room: gaepsi_png_file_bound(nrows, right[t] - left[t], channels, group_bytes)), its length
+ * to sizes[t]. Tiles are encoded in parallel (threads), each by one thread: the bytes do not
+ * depend on the thread count.
  */
 #ifndef GAEPSI_PYRAMID_H
 #define GAEPSI_PYRAMID_H
 #include "common.h"
+#include "png.h"
 
 /* CDEF BEGIN */
+int64_t gaepsi_png_file_bound(int64_t height, int64_t width, int channels, int64_t group_bytes);
+int gaepsi_png_tile_row(const uint8_t *rows, int64_t nrows, int64_t width, int channels,
+                        const int64_t *left, const int64_t *right, int64_t ntiles,
+                        int64_t group_bytes, uint8_t *out, const int64_t *offsets,
+                        int64_t *sizes, int threads);
 int gaepsi_downsample2(const uint8_t *in, int64_t nrows, int64_t width, int channels,
                        uint8_t *out, int threads);
 /* CDEF END */

@@ -6,8 +6,9 @@ prints at planning (``snakemake -n``) both come from ``Budget``. Byte counts per
 
 * maps (raster → colormap/limits): 4 B per channel (uncompressed float32 EXR, images.MapWriter);
 * layers (colormap → composite): 8 B per sph layer (uint16 RGBA, colormap.LayerWriter);
-* the frame PNG and its pyramid: ~1.2 B and ~1.6 B (bench/results/scene_bench.json; they depend
-  on the picture);
+* the frame PNG and its pyramid: ``FRAME_PNG_B`` and ``PYRAMID_B`` below (the frame's bytes per
+  pixel measured by bench/scene_bench.py, bench/results/scene_bench.json, "bytes_per_px"; the
+  pyramid is the frame's bytes times ``PYRAMID_OVER_FRAME``; both depend on the picture);
 * a stage holds ~64 MB stripes (colormap, composite), ~1 GiB bands (raster) or ~2 tile rows
   (pyramid); percentile limits also keep 8 B per pixel for the value and 8 B for the mass.
 """
@@ -20,8 +21,9 @@ MIB = 2**20
 BASE_MB = 500                 # a job's interpreter, numpy, OpenImageIO and the C core
 STRIPE_MB = 64                # colormap/composite stripe (colormap.RasterMaps, composite.STRIPE_BYTES)
 RASTER_BAND_MB = 1024         # raster.BAND_BYTES
-FRAME_PNG_B = 1.2             # per frame pixel (bench/results/scene_bench.json)
-PYRAMID_B = 1.6               # per frame pixel, all levels
+FRAME_PNG_B = 0.65            # per frame pixel: core/png.c's encoder (bench/results/scene_bench.json)
+PYRAMID_OVER_FRAME = 1.5      # all levels' tiles (4/3 of the pixels, overlap, coarse levels denser)
+PYRAMID_B = FRAME_PNG_B * PYRAMID_OVER_FRAME   # per frame pixel, all levels
 PARTICLE_B = 48               # per particle in {snap}.particles (positions float64, h, m, a field)
 
 

@@ -16,8 +16,9 @@ mean colour, so transparent pixels do not darken their neighbours. RGB frames ar
 
 ``DeepZoomWriter`` never holds the whole image: rows arrive top to bottom in full-width stripes of
 any height, each level keeps only the rows of the tile row it is filling (T + 2·O rows, plus one
-pending row for the next 2 × 2 step), so memory is O(W × T) for all levels together. Finished
-tile rows are encoded (OpenImageIO) by a small thread pool while the next stripe is read.
+pending row for the next 2 × 2 step), so memory is O(W × T) for all levels together. A finished
+tile row is encoded whole: PNG tiles by one core call per tile row (core/pyramid.c), JPEG tiles
+(OpenImageIO) by a small thread pool while the next stripe is read.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import InputError
-from .images import encode, image_size, iter_stripes, png_bytes, read_image
+from .images import PNG_GROUP_BYTES, encode, image_size, iter_stripes, png_bytes, read_image
 from .progress import Progress
 
 DZI_NS = "http://schemas.microsoft.com/deepzoom/2008"
@@ -92,18 +93,57 @@ def write_tile(path, tile: np.ndarray, format: str, quality: int = 90) -> None:
 
 
 class TileQueue:
-    """Tiles ``folder/<level>/<col>_<row>.<format>`` encoded by a thread pool (``write_tile``)."""
+    """Tiles ``folder/<level>/<col>_<row>.<format>``, given a tile row at a time (``submit_row``).
+
+    PNG: the whole row's tile files are encoded by one core call (core/pyramid.c,
+    gaepsi_png_tile_row: ``png_bytes``' bytes for each tile, tiles in parallel on ``threads``)
+    and written here. JPEG: each tile by ``write_tile`` in a thread pool (OpenImageIO)."""
 
     def __init__(self, folder, format: str, quality: int, threads: int):
         self.folder, self.format, self.quality = Path(folder), format, quality
         self.threads = threads
         self.written = 0
-        self._pool = concurrent.futures.ThreadPoolExecutor(threads)
+        self._pool = (concurrent.futures.ThreadPoolExecutor(threads) if format != "png" else None)
         self._futures: list[concurrent.futures.Future] = []
+        self._buf = np.empty(0, np.uint8)
 
-    def submit(self, level: int, col: int, row: int, tile: np.ndarray) -> None:
-        path = self.folder / str(level) / f"{col}_{row}.{self.format}"
-        self._futures.append(self._pool.submit(write_tile, path, tile, self.format, self.quality))
+    def submit_row(self, level: int, row: int, pixels: np.ndarray, lefts, rights) -> None:
+        """Tiles (col, row) of ``level``: columns [lefts[col], rights[col]) of ``pixels``
+        ((n, width, c) uint8, C-contiguous)."""
+        folder = self.folder / str(level)
+        if self._pool is not None:
+            for col, (left, right) in enumerate(zip(lefts, rights)):
+                path = folder / f"{col}_{row}.{self.format}"
+                self._futures.append(self._pool.submit(
+                    write_tile, path, np.ascontiguousarray(pixels[:, left:right]), self.format,
+                    self.quality))
+            return
+        from . import _core
+        lib = _core.lib()
+        n, _, c = pixels.shape
+        lefts = np.asarray(lefts, np.int64)
+        rights = np.asarray(rights, np.int64)
+        widths = rights - lefts
+        bounds = np.array([lib.gaepsi_png_file_bound(n, int(w), c, PNG_GROUP_BYTES)
+                           for w in np.unique(widths)], np.int64)
+        bound = dict(zip(np.unique(widths).tolist(), bounds.tolist()))
+        room = np.array([bound[w] for w in widths.tolist()], np.int64)
+        offsets = np.concatenate([[0], np.cumsum(room)[:-1]]).astype(np.int64)
+        total = int(room.sum())
+        if self._buf.size < total:
+            self._buf = np.empty(total, np.uint8)
+        sizes = np.empty(len(lefts), np.int64)
+        code = lib.gaepsi_png_tile_row(
+            _core.ptr(pixels, "uint8_t *"), n, pixels.shape[1], c, _core.ptr(lefts, "int64_t *"),
+            _core.ptr(rights, "int64_t *"), len(lefts), PNG_GROUP_BYTES,
+            _core.ptr(self._buf, "uint8_t *"), _core.ptr(offsets, "int64_t *"),
+            _core.ptr(sizes, "int64_t *"), self.threads)
+        _core.check(code, "gaepsi_png_tile_row")
+        view = memoryview(self._buf)
+        for col, (at, size) in enumerate(zip(offsets.tolist(), sizes.tolist())):
+            with open(folder / f"{col}_{row}.png", "wb") as f:
+                f.write(view[at:at + size])
+        self.written += len(lefts)
 
     def queued(self) -> int:
         return len(self._futures)
@@ -119,15 +159,16 @@ class TileQueue:
         self.written += len(done)
 
     def shutdown(self, cancel: bool = False) -> None:
-        self._pool.shutdown(cancel_futures=cancel)
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=cancel)
 
 
 class LevelStream:
     """One pyramid level filled from the top: buffers only the rows of the tile row being filled.
 
     Level rows arrive in order from row ``start`` on. Each tile row in ``tile_rows`` = [first,
-    end) (default: all of the level) is cut, once its rows (with overlap) are in, into tiles given
-    to ``emit(index, col, row, tile)``. With ``down``, the arriving rows also go to the next
+    end) (default: all of the level) is given, once its rows (with overlap) are in, to
+    ``emit(index, row, pixels, lefts, rights)``: tile ``col`` is columns [lefts[col], rights[col]). With ``down``, the arriving rows also go to the next
     coarser level as ``down(downsample2(rows))`` in pairs, an odd row waiting for the next push;
     ``finish(at_image_end=True)`` sends that last odd row down on its own.
     """
@@ -166,11 +207,11 @@ class LevelStream:
             self._downsample(rows)
 
     def _emit_row(self, pixels: np.ndarray) -> None:
-        """Cut the tile row ``self.tile_row`` (its rows already include the overlap) into tiles."""
+        """Give the tile row ``self.tile_row`` (its rows already include the overlap) to ``emit``."""
         T, O = self.tile_size, self.overlap
-        for col in range(-(-self.width // T)):
-            left, right = max(0, col * T - O), min(self.width, (col + 1) * T + O)
-            self.emit(self.index, col, self.tile_row, np.ascontiguousarray(pixels[:, left:right]))
+        cols = range(-(-self.width // T))
+        self.emit(self.index, self.tile_row, np.ascontiguousarray(pixels),
+                  [max(0, col * T - O) for col in cols], [min(self.width, (col + 1) * T + O) for col in cols])
 
     def _downsample(self, rows: np.ndarray) -> None:
         if self.pending is not None:
@@ -229,7 +270,7 @@ class DeepZoomWriter:
         for k in range(self.max_level + 1):
             down = self._levels[k - 1].push if k > 0 else None
             self._levels.append(LevelStream(k, *level_size(self.width, self.height, k), self.tile_size,
-                                            self.overlap, self._tiles.submit, down))
+                                            self.overlap, self._tiles.submit_row, down))
             (self._tmp / str(k)).mkdir()
         self._closed = False
 

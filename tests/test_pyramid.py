@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import cli
 from pipeline.errors import InputError
-from pipeline.images import write_image
+from pipeline.images import png_bytes, write_image
 from pipeline.pyramid import DZI_NS, DeepZoom, DeepZoomWriter, downsample2, files_dir, level_size, read_tile
 
 
@@ -61,6 +62,32 @@ def test_tiles_equal_the_whole_image_pyramid(tmp_path, shape, tile, overlap, hei
                 np.testing.assert_array_equal(got, want, err_msg=f"level {k} tile {col}_{row}")
                 count += 1
     assert dz.tiles_written == count
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_tile_files_are_png_bytes_of_their_tile_for_any_threads_and_split(tmp_path, channels):
+    """A tile row is encoded by one core call (gaepsi_png_tile_row): each file must be exactly
+    png_bytes of its tile, whatever the thread count and stripe split."""
+    rng = np.random.default_rng(3)
+    # smooth + noisy halves: long runs (match codes) and incompressible bytes (stored blocks)
+    img = np.repeat(rng.integers(0, 256, (203, 1, channels), dtype=np.uint8), 297, axis=1)
+    img[:, 150:] = rng.integers(0, 256, (203, 147, channels), dtype=np.uint8)
+    ref = reference_levels(img)
+    trees = []
+    for name, threads, heights in (("a", 1, [203]), ("b", 3, [1, 60, 2, 140])):
+        write_in_stripes(tmp_path / f"{name}.dzi", img, heights, tile_size=64, overlap=2,
+                         threads=threads)
+        root = files_dir(tmp_path / f"{name}.dzi")
+        trees.append({p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")})
+    assert trees[0] == trees[1]
+    assert len(trees[0]) == sum(math.ceil(lv.shape[0] / 64) * math.ceil(lv.shape[1] / 64) for lv in ref)
+    for k, level in enumerate(ref):
+        h, w = level.shape[:2]
+        for row in range(math.ceil(h / 64)):
+            for col in range(math.ceil(w / 64)):
+                top, left = max(0, row * 64 - 2), max(0, col * 64 - 2)
+                want = level[top:min(h, (row + 1) * 64 + 2), left:min(w, (col + 1) * 64 + 2)]
+                assert trees[0][Path(str(k), f"{col}_{row}.png")] == png_bytes(want), (k, col, row)
 
 
 def test_descriptor_is_deep_zoom_xml(tmp_path):

@@ -13,7 +13,7 @@ boundary, so rank r writes exactly the tiles whose rows lie in its stripe, from 
   stripe and ending E rows below it (clipped to the image): those few extra rows, rendered
   bit-identically by the neighbouring ranks too, are the tile overlaps (O pixels at every local
   level), so no halo needs to be exchanged. Each local level is a ``pipeline.pyramid.LevelStream``
-  restricted to the stripe's tile rows, and tiles are encoded by ``pipeline.pyramid.write_tile``,
+  restricted to the stripe's tile rows, and tiles are encoded by ``pipeline.pyramid.TileQueue``,
   so the bytes are those of the single-process pyramid.
 * Level K (the first non-local one, 1/4^K of the pixels) is kept for the rank's stripe only and
   sent to rank 0, which feeds the rows of all ranks in order into an ordinary
@@ -126,7 +126,7 @@ class StripePyramid:
         T = self.tile_size
         first_row = self.a >> k                    # owned rows [first_row, end_row)
         end_row = min(height, -(-self.b // (1 << k)))
-        return LevelStream(index, width, height, T, self.overlap, self._tiles.submit, down,
+        return LevelStream(index, width, height, T, self.overlap, self._tiles.submit_row, down,
                            start=self.start >> k, tile_rows=(first_row // T, -(-end_row // T)))
 
     @property
