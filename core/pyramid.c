@@ -5,6 +5,17 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The two-column blocks of an RGB row pair, the channel count a constant (so it vectorises). */
+static void opaque_blocks3(const uint8_t *restrict r0, const uint8_t *restrict r1, int64_t full,
+                           uint8_t *restrict dst)
+{
+    for (int64_t x = 0; x < full; x++)
+        for (int k = 0; k < 3; k++) {
+            const int64_t i0 = 6 * x + k, i1 = i0 + 3;
+            dst[3 * x + k] = (uint8_t)((r0[i0] + r0[i1] + r1[i0] + r1[i1] + 2) >> 2);
+        }
+}
+
 int gaepsi_downsample2(const uint8_t *in, int64_t nrows, int64_t width, int channels,
                        uint8_t *out, int threads)
 {
@@ -18,11 +29,14 @@ int gaepsi_downsample2(const uint8_t *in, int64_t nrows, int64_t width, int chan
         uint8_t *dst = out + y * wo * c;
         if (c != 4) {
             const int64_t full = width / 2;          /* blocks with two columns */
-            for (int64_t x = 0; x < full; x++)
-                for (int64_t k = 0; k < c; k++) {
-                    const int64_t i0 = 2 * x * c + k, i1 = i0 + c;
-                    dst[x * c + k] = (uint8_t)((r0[i0] + r0[i1] + r1[i0] + r1[i1] + 2) >> 2);
-                }
+            if (c == 3)
+                opaque_blocks3(r0, r1, full, dst);
+            else
+                for (int64_t x = 0; x < full; x++)
+                    for (int64_t k = 0; k < c; k++) {
+                        const int64_t i0 = 2 * x * c + k, i1 = i0 + c;
+                        dst[x * c + k] = (uint8_t)((r0[i0] + r0[i1] + r1[i0] + r1[i1] + 2) >> 2);
+                    }
             if (wo > full)                            /* odd width: the last column twice */
                 for (int64_t k = 0; k < c; k++) {
                     const int64_t i0 = 2 * full * c + k;

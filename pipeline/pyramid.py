@@ -109,14 +109,13 @@ class TileQueue:
 
     def submit_row(self, level: int, row: int, pixels: np.ndarray, lefts, rights) -> None:
         """Tiles (col, row) of ``level``: columns [lefts[col], rights[col]) of ``pixels``
-        ((n, width, c) uint8, C-contiguous)."""
+        ((n, width, c) uint8, C-contiguous; a buffer the caller reuses once this returns)."""
         folder = self.folder / str(level)
         if self._pool is not None:
             for col, (left, right) in enumerate(zip(lefts, rights)):
                 path = folder / f"{col}_{row}.{self.format}"
-                self._futures.append(self._pool.submit(
-                    write_tile, path, np.ascontiguousarray(pixels[:, left:right]), self.format,
-                    self.quality))
+                self._futures.append(self._pool.submit(     # a copy: the rows' buffer is reused
+                    write_tile, path, pixels[:, left:right].copy(), self.format, self.quality))
             return
         from . import _core
         lib = _core.lib()
@@ -140,9 +139,15 @@ class TileQueue:
             _core.ptr(sizes, "int64_t *"), self.threads)
         _core.check(code, "gaepsi_png_tile_row")
         view = memoryview(self._buf)
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
         for col, (at, size) in enumerate(zip(offsets.tolist(), sizes.tolist())):
-            with open(folder / f"{col}_{row}.png", "wb") as f:
-                f.write(view[at:at + size])
+            fd = os.open(folder / f"{col}_{row}.png", flags, 0o666)    # no file object: cheaper
+            try:
+                while size:
+                    n = os.write(fd, view[at:at + size])
+                    at, size = at + n, size - n
+            finally:
+                os.close(fd)
         self.written += len(lefts)
 
     def queued(self) -> int:
@@ -168,8 +173,10 @@ class LevelStream:
 
     Level rows arrive in order from row ``start`` on. Each tile row in ``tile_rows`` = [first,
     end) (default: all of the level) is given, once its rows (with overlap) are in, to
-    ``emit(index, row, pixels, lefts, rights)``: tile ``col`` is columns [lefts[col], rights[col]). With ``down``, the arriving rows also go to the next
-    coarser level as ``down(downsample2(rows))`` in pairs, an odd row waiting for the next push;
+    ``emit(index, row, pixels, lefts, rights)``: tile ``col`` is columns [lefts[col],
+    rights[col]); ``pixels`` is a view of the level's one row buffer, reused after ``emit``
+    returns. With ``down``, the arriving rows also go to the next coarser level as
+    ``down(downsample2(rows))`` in pairs, an odd row waiting for the next push;
     ``finish(at_image_end=True)`` sends that last odd row down on its own.
     """
 
@@ -179,29 +186,43 @@ class LevelStream:
         self.tile_size, self.overlap = tile_size, overlap
         self.emit, self.down = emit, down
         self.tile_row, self.tile_end = tile_rows or (0, -(-height // tile_size))  # next, end
-        self.chunks = []         # rows [buf_start, received) of this level, as arrived
+        self.buf = None          # rows [buf_start, received) of this level at its top, reused
         self.buf_start = self.received = start
         self.pending = None      # an unpaired row waiting for the 2 × 2 step to the next level
 
+    @property
+    def held(self) -> int:
+        """Bytes this level buffers (its row buffer, whatever it holds now)."""
+        return 0 if self.buf is None else self.buf.nbytes
+
     def push(self, rows: np.ndarray) -> None:
-        if rows.shape[0] == 0:
+        n = rows.shape[0]
+        if n == 0:
             return
-        self.chunks.append(rows)
-        self.received += rows.shape[0]
+        if self.tile_row < self.tile_end:        # keep the rows while tile rows remain
+            have = self.received - self.buf_start
+            if self.buf is None or have + n > self.buf.shape[0]:
+                grown = np.empty((max(have + n, self.tile_size + 2 * self.overlap + n),)
+                                 + rows.shape[1:], np.uint8)
+                if have:
+                    grown[:have] = self.buf[:have]
+                self.buf = grown
+            self.buf[have:have + n] = rows
+        self.received += n
         T, O = self.tile_size, self.overlap
         while self.tile_row < self.tile_end:
             top = max(0, self.tile_row * T - O)
             bottom = min(self.height, (self.tile_row + 1) * T + O)
             if self.received < bottom:
                 break
-            buf = self.chunks[0] if len(self.chunks) == 1 else np.concatenate(self.chunks)
-            self._emit_row(buf[top - self.buf_start:bottom - self.buf_start])
+            self._emit_row(self.buf[top - self.buf_start:bottom - self.buf_start])
             self.tile_row += 1
-            keep = max(self.buf_start, self.tile_row * T - O)
-            self.chunks = [buf[keep - self.buf_start:].copy()]     # a copy: frees the rows above
+            keep = min(self.received, max(self.buf_start, self.tile_row * T - O))
+            left = self.received - keep                # rows kept for the next tile row: to the top
+            self.buf[:left] = self.buf[keep - self.buf_start:self.received - self.buf_start]
             self.buf_start = keep
         if self.tile_row >= self.tile_end:       # nothing more to write here: drop what is left
-            self.chunks = []
+            self.buf = None
             self.buf_start = self.received
         if self.down is not None:
             self._downsample(rows)

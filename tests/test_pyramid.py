@@ -112,6 +112,12 @@ def test_levels_are_premultiplied_means():
     # opaque RGB: plain means; an odd edge averages only the pixels it has
     rgb = np.array([[[10, 20, 30], [30, 40, 50], [100, 100, 100]]], np.uint8)
     np.testing.assert_array_equal(downsample2(rgb), [[[20, 30, 40], [100, 100, 100]]])
+    # 1-3 channels on larger rows (the RGB path is its own vectorised loop): (a+b+c+d+2) >> 2
+    for c in (1, 2, 3):
+        img = np.random.default_rng(c).integers(0, 256, (7, 101, c), dtype=np.uint8)
+        pad = np.pad(img, ((0, 1), (0, 1), (0, 0)), mode="edge").astype(int)
+        want = (pad[0::2, 0::2] + pad[0::2, 1::2] + pad[1::2, 0::2] + pad[1::2, 1::2] + 2) >> 2
+        np.testing.assert_array_equal(downsample2(img, threads=2), want)
 
 
 def test_memory_stays_a_few_tile_rows(tmp_path):
@@ -122,9 +128,7 @@ def test_memory_stays_a_few_tile_rows(tmp_path):
     peak = 0
     for j in range(0, height, stripe):
         dz.write_rows(row[:min(stripe, height - j)])
-        held = {id(c.base if c.base is not None else c): (c.base if c.base is not None else c).nbytes
-                for lv in dz._levels for c in lv.chunks}        # the arrays kept alive, views counted whole
-        peak = max(peak, sum(held.values()))
+        peak = max(peak, sum(lv.held for lv in dz._levels))
     dz.close()
     assert peak <= 2 * width * 3 * (tile + 2 + stripe)
     assert peak < width * height * 3 / 5
