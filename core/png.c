@@ -72,6 +72,7 @@ static int by_freq(const void *a, const void *b)
  * two symbols get a code (a complete code, as inflaters require), zero-frequency ones none. */
 static void code_lengths(const uint32_t *freq, int n, int maxbits, uint8_t *len)
 {
+    if (n <= 0 || n > MAXLIT) return;          /* callers pass 19, 30 or 286 symbols */
     leaf_t leaf[MAXLIT];
     int m = 0;
     for (int s = 0; s < n; s++)
