@@ -118,7 +118,8 @@ def test_two_snakemake_runs_on_one_output(tmp_path):
 def test_stage_dies_with_its_killed_wrapper(tmp_path):
     """Kill the shell wrapper of a running colormap job: the stage process goes at once (SIGTERM
     from PR_SET_PDEATHSIG), Snakemake records the failure, and no output appears afterwards."""
-    configfile = small_config(tmp_path, snapshots=1, width=4096, video=(512, 288))
+    # 12288 px wide (~80 Mpx): the colormap stage (one thread) runs for seconds, not a fraction of one
+    configfile = small_config(tmp_path, snapshots=1, width=12288, video=(512, 288))
     config = yaml.safe_load(configfile.read_text())
     config["synthetic"]["n"] = 24
     configfile.write_text(yaml.safe_dump(config))
@@ -139,7 +140,7 @@ def test_stage_dies_with_its_killed_wrapper(tmp_path):
         with open(f"/proc/{stage}/stat") as fh:
             wrapper = int(fh.read().rsplit(")", 1)[1].split()[1])
         assert "bash" in cmdline(wrapper) or "sh" in os.path.basename(cmdline(wrapper).split()[0])
-        time.sleep(0.5)                                   # past the stage's start: it is working now
+        time.sleep(0.2)                                   # past the stage's start: it is working now
         assert Path(f"/proc/{stage}").exists(), "the stage finished before it could be killed: make it bigger"
         os.kill(wrapper, signal.SIGKILL)
         t0 = time.monotonic()
