@@ -224,7 +224,7 @@ def main(argv=None):
     ap.add_argument("--base", default="/tmp/raster-base",
                     help="checkout of the baseline raster with its core built ('' for none)")
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--skip", default="", help="comma-separated: cost,real,c400,swift,accuracy")
+    ap.add_argument("--skip", default="", help="comma-separated: cost,real,c400,swift,accuracy (their figures in the results file stay those of the last run)")
     args = ap.parse_args(argv)
     base = Path(args.base) if args.base else None
     if base is not None and not (base / "core" / "build" / "libgaepsi.so").exists():
@@ -255,6 +255,8 @@ def main(argv=None):
         res["accuracy"] = accuracy(args.quick)
     RESULTS.mkdir(parents=True, exist_ok=True)
     name = "raster_levels_quick.json" if args.quick else "raster_levels.json"
+    if skip and (RESULTS / name).exists():          # --skip: the skipped sections stay the last run's
+        res = {**json.loads((RESULTS / name).read_text()), **res}
     (RESULTS / name).write_text(json.dumps(res, indent=1, default=str) + "\n")
     print(f"wrote {RESULTS / name}")
     return 0
