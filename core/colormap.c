@@ -205,7 +205,7 @@ static int setup(params *P, const double *value, const float *value32, double va
     return GAEPSI_OK;
 }
 
-#define SHADE_ROWS(STORE)                                                                  \
+#define SHADE_ROWS(OUT, STORE)                                                             \
     _Pragma("omp parallel for schedule(static) num_threads(nt)")                           \
     for (int64_t j = 0; j < ny; j++) {                                                     \
         double x[BLOCK];                                                                   \
@@ -213,9 +213,9 @@ static int setup(params *P, const double *value, const float *value32, double va
         for (int64_t i0 = 0; i0 < nx; i0 += BLOCK) {                                       \
             const int n = nx - i0 < BLOCK ? (int)(nx - i0) : BLOCK;                        \
             const int64_t p0 = j * nx + i0;                                                \
-            positions(&P, p0, n, x, f);                                                    \
-            lookup(&P, x, f, n, c);                                                        \
-            STORE(rgba + 4 * p0, c, 4 * n);                                                \
+            positions(P, p0, n, x, f);                                                     \
+            lookup(P, x, f, n, c);                                                         \
+            STORE((OUT) + 4 * p0, c, 4 * n);                                               \
         }                                                                                  \
     }
 
@@ -228,6 +228,19 @@ static int setup(params *P, const double *value, const float *value32, double va
             (out)[q] = (uint16_t)(clip01((double)(c)[q]) * 65535.0 + 0.5);                 \
     } while (0)
 
+/* Every row of the (ny, nx) maps set up in P into rgba: uint16 (u16) or float32. */
+static void shade(const params *P, int64_t ny, int64_t nx, void *rgba, int u16, int threads)
+{
+    const int nt = threads > 0 ? threads : omp_get_max_threads();
+    if (u16) {
+        uint16_t *out = rgba;
+        SHADE_ROWS(out, STORE_U16)
+    } else {
+        float *out = rgba;
+        SHADE_ROWS(out, STORE_F32)
+    }
+}
+
 int gaepsi_colormap(const double *value, double value_scale, const double *mass,
                     int64_t ny, int64_t nx, const float *table, int ntable,
                     double vmin, double vmax, int intensity, double mmin, double mmax,
@@ -238,8 +251,7 @@ int gaepsi_colormap(const double *value, double value_scale, const double *mass,
     const int code = setup(&P, value, NULL, value_scale, mass, NULL, ny, nx, table, ntable,
                            vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
     if (code) return code;
-    const int nt = threads > 0 ? threads : omp_get_max_threads();
-    SHADE_ROWS(STORE_F32)
+    shade(&P, ny, nx, rgba, 0, threads);
     return GAEPSI_OK;
 }
 
@@ -253,8 +265,7 @@ int gaepsi_colormap_u16(const double *value, double value_scale, const double *m
     const int code = setup(&P, value, NULL, value_scale, mass, NULL, ny, nx, table, ntable,
                            vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
     if (code) return code;
-    const int nt = threads > 0 ? threads : omp_get_max_threads();
-    SHADE_ROWS(STORE_U16)
+    shade(&P, ny, nx, rgba, 1, threads);
     return GAEPSI_OK;
 }
 
@@ -268,17 +279,6 @@ int gaepsi_colormap_f32in(const float *value, double value_scale, const float *m
     const int code = setup(&P, NULL, value, value_scale, NULL, mass, ny, nx, table, ntable,
                            vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
     if (code) return code;
-    const int nt = threads > 0 ? threads : omp_get_max_threads();
-    if (u16) {
-        uint16_t *out = rgba;
-#define rgba out
-        SHADE_ROWS(STORE_U16)
-#undef rgba
-    } else {
-        float *out = rgba;
-#define rgba out
-        SHADE_ROWS(STORE_F32)
-#undef rgba
-    }
+    shade(&P, ny, nx, rgba, u16, threads);
     return GAEPSI_OK;
 }
