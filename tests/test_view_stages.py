@@ -90,17 +90,22 @@ def test_stages_give_renders_maps(universe, tmp_path, region):
         assert mem.sum() == pytest.approx(total, rel=1e-6)
 
 
-def test_non_periodic_snapshot_is_framed_around_its_particles(tmp_path, capsys):
-    """BoxSize 0 (an isolated galaxy): no remap, the frame encloses every kernel, the mass is
-    whole; a given centre and size frame that region instead; a remap is refused."""
-    rng = np.random.default_rng(4)
-    n = 2000
+def isolated_galaxy(tmp_path, n, seed):
+    """An HDF5 snapshot with BoxSize 0: n unit-mass gas particles, Gaussian (σ 5) around 0."""
+    rng = np.random.default_rng(seed)
     gas = {"Coordinates": rng.normal(0, 5.0, (n, 3)).astype(np.float32),
            "Masses": np.ones(n, np.float32),
            "SmoothingLength": rng.uniform(0.3, 1.5, n).astype(np.float32),
            "InternalEnergy": np.full(n, 100.0, np.float32)}
-    path = snapshot.write(tmp_path / "iso", {0: gas}, {"BoxSize": 0.0, "Time": 1.0},
+    return snapshot.write(tmp_path / "iso", {0: gas}, {"BoxSize": 0.0, "Time": 1.0},
                           format="hdf5")[0]
+
+
+def test_non_periodic_snapshot_is_framed_around_its_particles(tmp_path, capsys):
+    """BoxSize 0 (an isolated galaxy): no remap, the frame encloses every kernel, the mass is
+    whole; a given centre and size frame that region instead; a remap is refused."""
+    n = 2000
+    path = isolated_galaxy(tmp_path, n, seed=4)
     from pipeline.frame import open_frame, raster_maps, read_particles
     from pipeline.scene import from_dict
     from pipeline.view import Region
@@ -158,16 +163,10 @@ def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_pat
     with `region: {size}` the shape is the region's and a run frames the galaxy, every gram in."""
     import yaml
     from test_workflow_util import SCENE, snakemake, started_jobs
-    rng = np.random.default_rng(7)
     n = 1500
-    gas = {"Coordinates": rng.normal(0, 5.0, (n, 3)).astype(np.float32),
-           "Masses": np.ones(n, np.float32),
-           "SmoothingLength": rng.uniform(0.3, 1.5, n).astype(np.float32),
-           "InternalEnergy": np.full(n, 100.0, np.float32)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        path = snapshot.write(tmp_path / "iso", {0: gas}, {"BoxSize": 0.0, "Time": 1.0},
-                              format="hdf5")[0]
+        path = isolated_galaxy(tmp_path, n, seed=7)
     base = {"output": "out", "snapshots": [str(path)], "scene": SCENE,
             "resolution": {"width": 120}, "threads": 1,
             "timemachine": {"video_width": 64, "video_height": 64, "fps": 4, "encoders": 1}}
