@@ -21,7 +21,7 @@ import pytest
 
 from pipeline.pyramid import DeepZoom
 from pipeline.serve import serve_in_thread
-from test_viewer import CHROMIUM, FLAGS, NFRAMES, H, W, browser, psnr, site  # noqa: F401  (fixtures)
+from test_viewer import NFRAMES, H, W, browser, psnr, site  # noqa: F401  (browser, site: fixtures)
 
 pytestmark = pytest.mark.browser
 
@@ -93,15 +93,9 @@ def createlab(tmp_path_factory):
 
 def shown(page) -> np.ndarray:
     """The viewer's WebGL view as (VIEW_H, VIEW_W, 3) uint8, from a screenshot of the page."""
-    import OpenImageIO as oiio
+    from PIL import Image          # matplotlib's dependency
     png = page.screenshot(clip={"x": 0, "y": 0, "width": VIEW_W, "height": VIEW_H})
-    path = Path(os.environ.get("TMPDIR", "/tmp")) / f"gaepsi-createlab-{os.getpid()}.png"
-    path.write_bytes(png)
-    try:
-        buf = oiio.ImageBuf(str(path))
-        return buf.get_pixels(oiio.UINT8)[..., :3]
-    finally:
-        path.unlink()
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
 def test_our_time_machine_plays_in_createlab_viewer_from_another_origin(createlab, browser, site):  # noqa: F811
