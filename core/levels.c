@@ -8,23 +8,37 @@
 
 #include "levels.h"
 
-/* 256 x the deviation of the right child's mass from M/2, from the five stencil pixels' masses,
- * for the pixel at offset off in its stencil (2: centred; 0, 1, 3, 4 at the plane's edges): the
- * cell integrals of the quartic through the five pixels' masses. */
-static const double STENCIL[5][5] = {
-    {-65.0, 122.0, -88.0, 38.0, -7.0},
-    {-7.0, -30.0, 52.0, -18.0, 3.0},
-    {3.0, -22.0, 0.0, 22.0, -3.0},
-    {-3.0, 18.0, -52.0, 30.0, 7.0},
-    {7.0, -38.0, 88.0, -122.0, 65.0},
+/* STENCIL_DEN x the deviation of the right child's mass from M/2, from the seven stencil pixels'
+ * masses, for the pixel at offset off in its stencil (3: centred; 0..2, 4..6 at the plane's
+ * edges): the right half's integral of the sextic whose cell integrals are the seven pixels'
+ * masses (exact rationals; each row sums to 0). */
+#define STENCIL_DEN 2048.0
+static const double STENCIL[STENCIL_W][STENCIL_W] = {
+    {-595.0, 1384.0, -1619.0, 1384.0, -761.0, 240.0, -33.0},
+    {-33.0, -364.0, 691.0, -464.0, 229.0, -68.0, 9.0},
+    {9.0, -96.0, -175.0, 376.0, -149.0, 40.0, -5.0},
+    {-5.0, 44.0, -201.0, 0.0, 201.0, -44.0, 5.0},
+    {5.0, -40.0, 149.0, -376.0, 175.0, 96.0, -9.0},
+    {-9.0, 68.0, -229.0, 464.0, -691.0, 364.0, 33.0},
+    {33.0, -240.0, 761.0, -1384.0, 1619.0, -1384.0, 595.0},
 };
+#define STENCIL_MID (STENCIL_W / 2)
 
 /* The first pixel of pixel c's stencil on an axis of n >= LEVEL_MIN pixels. */
 static inline int64_t stencil_start(int64_t c, int64_t n)
 {
-    int64_t s = c - 2;
-    if (s > n - 5) s = n - 5;
+    int64_t s = c - STENCIL_MID;
+    if (s > n - STENCIL_W) s = n - STENCIL_W;
     return s > 0 ? s : 0;
+}
+
+/* The stencil sum D = sum_j k[j] p[j st] (the last pixel's mass times g), in order: the one
+ * definition that stencil4 vectorises (the same operations, so the same bits). */
+static inline double stencil_sum(const double *p, int64_t st, const double *k, double g)
+{
+    double D = k[0] * p[0] + k[1] * p[st];
+    for (int j = 2; j < STENCIL_W - 1; j++) D = D + k[j] * p[j * st];
+    return D + k[STENCIL_W - 1] * (p[(STENCIL_W - 1) * st] * g);
 }
 
 int levels_max(int64_t nx, int64_t ny)
@@ -38,7 +52,7 @@ int levels_max(int64_t nx, int64_t ny)
 void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo, int64_t *hi)
 {
     *lo = stencil_start(flo >> 1, ny_coarse);
-    *hi = stencil_start((fhi - 1) >> 1, ny_coarse) + 5;
+    *hi = stencil_start((fhi - 1) >> 1, ny_coarse) + STENCIL_W;
 }
 
 /* The right child of a pixel of mass p[off * st] from its stencil p[0], p[st], ..., p[4 st]; g:
@@ -46,10 +60,8 @@ void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo, int64
  * stands for a whole pixel's in the stencil). */
 static inline double right_mass(const double *p, int64_t st, int off, double g)
 {
-    const double *c = STENCIL[off], M = p[off * st];
-    double D = (((c[0] * p[0] + c[1] * p[st]) + c[2] * p[2 * st]) + c[3] * p[3 * st]) +
-               c[4] * (p[4 * st] * g);
-    double r = 0.5 * M + D * (1.0 / 256.0);
+    const double M = p[off * st], D = stencil_sum(p, st, STENCIL[off], g);
+    double r = 0.5 * M + D * (1.0 / STENCIL_DEN);
     r = r > 0.0 ? r : 0.0;
     return r < M ? r : M;
 }
@@ -60,9 +72,9 @@ static inline double right_mass(const double *p, int64_t st, int off, double g)
 static inline void field_children(const double *a, const double *q, int64_t st, int off, double g,
                                   double ml, double mr, double *al, double *ar)
 {
-    const double *c = STENCIL[off], A = a[off * st];
+    const double A = a[off * st];
     double lo = INFINITY, hi = -INFINITY;
-    for (int j = 0; j < 5; j++) {
+    for (int j = 0; j < STENCIL_W; j++) {
         const double v = q[j * st];         /* NaN (no mass) leaves them */
         lo = v < lo ? v : lo;
         hi = v > hi ? v : hi;
@@ -71,9 +83,8 @@ static inline void field_children(const double *a, const double *q, int64_t st, 
         *al = *ar = 0.0;
         return;
     }
-    double D = (((c[0] * a[0] + c[1] * a[st]) + c[2] * a[2 * st]) + c[3] * a[3 * st]) +
-               c[4] * (a[4 * st] * g);
-    double r = 0.5 * A + D * (1.0 / 256.0), l = A - r;
+    const double D = stencil_sum(a, st, STENCIL[off], g);
+    double r = 0.5 * A + D * (1.0 / STENCIL_DEN), l = A - r;
     r = r > lo * mr ? r : lo * mr;
     r = r < hi * mr ? r : hi * mr;
     l = l > lo * ml ? l : lo * ml;
@@ -88,7 +99,7 @@ static inline double mean_or_nan(double a, double m) { return m > 0.0 ? a / m : 
  * stencil ends on a cut last pixel, else 1. */
 static inline double cut_gain(int64_t s, int64_t n, double w)
 {
-    return s + 4 == n - 1 && w < 1.0 ? 1.0 / w : 1.0;
+    return s + STENCIL_W - 1 == n - 1 && w < 1.0 ? 1.0 / w : 1.0;
 }
 
 /* The right child's mass of pixel c (of n, the last one w wide, g = cut_gain): right_mass, except
@@ -96,10 +107,8 @@ static inline double cut_gain(int64_t s, int64_t n, double w)
 static inline double split_right_k(const double *p, int64_t st, int off, double g, int cut)
 {
     if (!cut) return right_mass(p, st, off, g);
-    const double *k = STENCIL[off], M = p[off * st];
-    double D = (((k[0] * p[0] + k[1] * p[st]) + k[2] * p[2 * st]) + k[3] * p[3 * st]) +
-               k[4] * (p[4 * st] * g);
-    double l = 0.5 * (M * g) - D * (1.0 / 256.0);
+    const double M = p[off * st], D = stencil_sum(p, st, STENCIL[off], g);
+    double l = 0.5 * (M * g) - D * (1.0 / STENCIL_DEN);
     l = l > 0.0 ? l : 0.0;
     l = l < M ? l : M;
     return M - l;
@@ -112,27 +121,27 @@ static inline double split_right(const double *p, int64_t st, int off, int64_t c
 }
 
 #if defined(__AVX2__)
-/* The stencil sums D of right_mass (and field_children) for four lanes: p[l], p[st + l], ...,
- * p[4 st + l] with coefficients k and g, the same operations in the same order (so the same
- * bits). */
+/* stencil_sum for four lanes: p[l], p[st + l], ..., p[6 st + l] with coefficients k and g, the
+ * same operations in the same order (so the same bits). */
 static inline __m256d stencil4(const double *p, int64_t st, const double *k, __m256d g)
 {
     __m256d D = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(k[0]), _mm256_loadu_pd(p)),
                               _mm256_mul_pd(_mm256_set1_pd(k[1]), _mm256_loadu_pd(p + st)));
-    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[2]), _mm256_loadu_pd(p + 2 * st)));
-    D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[3]), _mm256_loadu_pd(p + 3 * st)));
-    return _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[4]),
-                                          _mm256_mul_pd(_mm256_loadu_pd(p + 4 * st), g)));
+    for (int j = 2; j < STENCIL_W - 1; j++)
+        D = _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[j]), _mm256_loadu_pd(p + j * st)));
+    return _mm256_add_pd(D, _mm256_mul_pd(_mm256_set1_pd(k[STENCIL_W - 1]),
+                                          _mm256_mul_pd(_mm256_loadu_pd(p + (STENCIL_W - 1) * st),
+                                                        g)));
 }
 
 /* right_mass for four consecutive pixels with centred stencils and g = 1, lanes of p[0..3] (its
- * stencils p[-2..5]). */
+ * stencils p[-3..6]). */
 static inline __m256d right4(const double *p, __m256d *M)
 {
     *M = _mm256_loadu_pd(p);
-    const __m256d D = stencil4(p - 2, 1, STENCIL[2], _mm256_set1_pd(1.0));
+    const __m256d D = stencil4(p - STENCIL_MID, 1, STENCIL[STENCIL_MID], _mm256_set1_pd(1.0));
     __m256d r = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(0.5), *M),
-                              _mm256_mul_pd(D, _mm256_set1_pd(1.0 / 256.0)));
+                              _mm256_mul_pd(D, _mm256_set1_pd(1.0 / STENCIL_DEN)));
     r = _mm256_max_pd(r, _mm256_setzero_pd());          /* r > 0 ? r : 0 */
     return _mm256_min_pd(r, *M);                        /* r < M ? r : M */
 }
@@ -156,8 +165,10 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, 
     const double *m = C->mass + (p - C->lo) * n;
     for (int64_t c = 0; c < n; c++) {
 #if defined(__AVX2__)
-        /* centred stencils, whole pixels (2 <= c <= n - 4): four at a time, the same operations */
-        for (; c >= 2 && c + 3 <= n - 4; c += 4) split4_interleaved(m + c, xm + 2 * c);
+        /* centred stencils of whole pixels (the last, maybe cut, pixel outside them): four at
+         * a time, the same operations */
+        for (; c >= STENCIL_MID && c + 3 + STENCIL_MID <= n - 2; c += 4)
+            split4_interleaved(m + c, xm + 2 * c);
 #endif
         const int64_t s = stencil_start(c, n);
         const int off = (int)(c - s);
@@ -187,24 +198,24 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, 
 }
 
 /* The right children's masses RM[i] of the fnx pixels i of a coarse row split along y: pixel i's
- * stencil is xm[i], xm[fnx + i], ..., xm[4 fnx + i], the row at offset off in it (split_right;
+ * stencil is xm[i], xm[fnx + i], ..., xm[6 fnx + i], the row at offset off in it (split_right;
  * cut: the row is the plane's cut last one). */
 static void split_columns(const double *xm, int64_t fnx, int off, double g, int cut, double *RM)
 {
     int64_t i = 0;
 #if defined(__AVX2__)
     const __m256d vg = _mm256_set1_pd(g), half = _mm256_set1_pd(0.5),
-                  i256 = _mm256_set1_pd(1.0 / 256.0), zero = _mm256_setzero_pd();
+                  iden = _mm256_set1_pd(1.0 / STENCIL_DEN), zero = _mm256_setzero_pd();
     for (; i + 4 <= fnx; i += 4) {
         const __m256d M = _mm256_loadu_pd(xm + i + off * fnx);
         const __m256d D = stencil4(xm + i, fnx, STENCIL[off], vg);
         if (!cut) {
-            __m256d r = _mm256_add_pd(_mm256_mul_pd(half, M), _mm256_mul_pd(D, i256));
+            __m256d r = _mm256_add_pd(_mm256_mul_pd(half, M), _mm256_mul_pd(D, iden));
             r = _mm256_min_pd(_mm256_max_pd(r, zero), M);
             _mm256_storeu_pd(RM + i, r);
         } else {
             __m256d l = _mm256_sub_pd(_mm256_mul_pd(half, _mm256_mul_pd(M, vg)),
-                                      _mm256_mul_pd(D, i256));
+                                      _mm256_mul_pd(D, iden));
             l = _mm256_min_pd(_mm256_max_pd(l, zero), M);
             _mm256_storeu_pd(RM + i, _mm256_sub_pd(M, l));
         }
@@ -235,10 +246,10 @@ static void field_rows(const double *a, const double *mq, const double *M, const
     int64_t i = 0;
 #if defined(__AVX2__)
     const __m256d vg = _mm256_set1_pd(g), half = _mm256_set1_pd(0.5),
-                  i256 = _mm256_set1_pd(1.0 / 256.0);
+                  iden = _mm256_set1_pd(1.0 / STENCIL_DEN);
     for (; i + 4 <= fnx; i += 4) {
         __m256d lo = _mm256_set1_pd(INFINITY), hi = _mm256_set1_pd(-INFINITY);
-        for (int j = 0; j < 5; j++) {
+        for (int j = 0; j < STENCIL_W; j++) {
             const __m256d v = _mm256_loadu_pd(mq + j * fnx + i);
             lo = _mm256_min_pd(v, lo);          /* v < lo ? v : lo (NaN v: lo) */
             hi = _mm256_max_pd(v, hi);
@@ -246,7 +257,7 @@ static void field_rows(const double *a, const double *mq, const double *M, const
         const __m256d has = _mm256_cmp_pd(lo, hi, _CMP_LE_OQ);
         const __m256d A = _mm256_loadu_pd(a + i + off * fnx);
         const __m256d D = stencil4(a + i, fnx, STENCIL[off], vg);
-        __m256d r = _mm256_add_pd(_mm256_mul_pd(half, A), _mm256_mul_pd(D, i256)), v;
+        __m256d r = _mm256_add_pd(_mm256_mul_pd(half, A), _mm256_mul_pd(D, iden)), v;
         if (right) {
             const __m256d mr = _mm256_loadu_pd(RM + i);
             v = _mm256_min_pd(_mm256_max_pd(r, _mm256_mul_pd(lo, mr)), _mm256_mul_pd(hi, mr));
@@ -271,7 +282,7 @@ static void field_rows(const double *a, const double *mq, const double *M, const
 int prolong_add(const level_grid *C, const level_grid *F, int threads)
 {
     const int nf = C->nfields;
-    const int64_t fnx = F->nx, xrows = BLOCK_ROWS / 2 + 6;
+    const int64_t fnx = F->nx, xrows = BLOCK_ROWS / 2 + STENCIL_W + 1;
     const int64_t nblocks = (F->hi - F->lo + BLOCK_ROWS - 1) / BLOCK_ROWS;
     const size_t plane = (size_t)xrows * (size_t)fnx;
     int failed = 0;
@@ -291,7 +302,7 @@ int prolong_add(const level_grid *C, const level_grid *F, int threads)
             const int64_t r0 = F->lo + b * BLOCK_ROWS;
             const int64_t r1 = r0 + BLOCK_ROWS < F->hi ? r0 + BLOCK_ROWS : F->hi;
             const int64_t p0 = stencil_start(r0 >> 1, C->ny);
-            const int64_t p1 = stencil_start((r1 - 1) >> 1, C->ny) + 5;
+            const int64_t p1 = stencil_start((r1 - 1) >> 1, C->ny) + STENCIL_W;
             for (int64_t p = p0; p < p1; p++) {
                 double *pa[64], *pq[64];
                 for (int k = 0; k < nf; k++) {

@@ -9,8 +9,8 @@
  *
  * The prolongation splits each pixel's mass M between its two children along one axis, then the
  * other: right child = clamp(M/2 + D, 0, M), left child = M - right child, with D the deviation
- * of the quartic that has the five nearest pixels' masses as its cell integrals (a one-sided
- * stencil at the plane's edges): fifth order for smooth maps, no mass created or lost, no pixel
+ * of the sextic that has the seven nearest pixels' masses as its cell integrals (a one-sided
+ * stencil at the plane's edges): seventh order for smooth maps, no mass created or lost, no pixel
  * negative. A field's mass-weighted sum is split by the same stencil, then held between the least
  * and the greatest mean of the stencil's pixels times the child's mass, so that a mean never leaves
  * the range of the means it comes from. Every value depends only on the level's pixels, not on
@@ -21,7 +21,8 @@
 #include "common.h"
 
 #define LEVEL_MAX 40      /* levels 1..LEVEL_MAX at most */
-#define LEVEL_MIN 5       /* pixels per axis of a level at least (one stencil) */
+#define STENCIL_W 7       /* pixels of a prolongation stencil */
+#define LEVEL_MIN STENCIL_W   /* pixels per axis of a level at least (one stencil) */
 
 /* Rows [lo, hi) of an ny x nx level (row stride nx): its mass and nfields accumulators; wx, wy:
  * the widths of its last column and row inside the plane (1 unless the plane's edge cuts them). */

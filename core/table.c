@@ -2,6 +2,7 @@
 #include <math.h>
 #include <pthread.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "quadrature.h"
 #include "table.h"
@@ -138,7 +139,10 @@ static int sep_build(int kernel, int N, int R, sep_table *T)
     double d = 2.0 / N;
     double *M = malloc(sizeof(double) * (size_t)n * n);
     double *vec = malloc(sizeof(double) * (size_t)R * n);
-    double *E = calloc((size_t)(N + 1) * 2 * RP, sizeof(double));
+    /* each corner's 2 RP values (64 bytes at rank 4) in one cache line: one line per lookup */
+    const size_t ne = (size_t)(N + 1) * 2 * RP, nbytes = (ne * sizeof(double) + 63) & ~(size_t)63;
+    double *E = aligned_alloc(64, nbytes);
+    if (E) memset(E, 0, nbytes);
     double *lam = calloc((size_t)RP, sizeof(double));
     if (!M || !vec || !E || !lam) goto fail;
     /* quadrant cells (one octant by quadrature, the rest by symmetry) */

@@ -17,7 +17,7 @@ bench/results/raster_levels.json; their bounds are tested in tests/test_raster_l
 * ``"fast"``    — 128² summed-area table in rank-2 factored form, centre value × area above
   24 px; supports of 12 px or more on coarse levels (S = 6), L1 ≤ 1e-2;
 * ``"default"`` — 512² summed-area table in rank-4 factored form, 2×2 Gauss points per pixel
-  above 64 px; supports of 20 px or more on coarse levels (S = 10), L1 ≤ 1e-3;
+  above 64 px; supports of 16 px or more on coarse levels (S = 8), L1 ≤ 1e-3;
 * ``"fine"``    — rank 6 up to 16 px, 2×2 Gauss points beyond; coarse levels from 32 px
   (S = 16), L1 ≤ 1e-4;
 * ``"exact"``   — every pixel by quadrature of the closed-form projected kernel, no coarse levels.
@@ -61,7 +61,7 @@ class Accuracy:
     rank: int = 4
     large_support: float = 64.0
     large_points: int = 2
-    coarse_support: float = 10.0
+    coarse_support: float = 8.0
     exact: bool = False
 
 
@@ -251,12 +251,18 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     return mass, means
 
 
+# Plane pixels per 2^k that a level-k particle's deposits may move beyond its support: its level
+# footprint's rounding (2^k) and, on each level j <= k, a stencil of STENCIL_W = 7 pixels (at most
+# 6 of level j's pixels from the one split, at the plane's edges): 2^k + 6 (2 + ... + 2^k) < 13·2^k.
+REACH_LEVEL = 14.0
+
+
 def reach(h, dx, dy, accuracy="default"):
     """How far from its position, in plane pixels, a particle of support h (units of the
     extent; array) can change pixels: h / min(dx, dy), plus for one on a coarse level k
-    (core/levels.h) that level's rounding and the prolongation stencils, 10·2^k pixels. A row
-    window needs every particle whose reach meets it (huge mode's stripes: bit-identical to the
-    whole plane's rows)."""
+    (core/levels.h) that level's rounding and the prolongation stencils, REACH_LEVEL·2^k
+    pixels. A row window needs every particle whose reach meets it (huge mode's stripes:
+    bit-identical to the whole plane's rows)."""
     acc = resolve_accuracy(accuracy)
     hp = np.asarray(h, dtype=np.float64) / min(dx, dy)
     S = float(acc.coarse_support)
@@ -264,7 +270,7 @@ def reach(h, dx, dy, accuracy="default"):
         return hp
     with np.errstate(all="ignore"):
         k = np.frexp(np.where(np.isfinite(hp) & (hp >= 2 * S), hp / S, 1.0))[1] - 1
-    return hp + np.where(k > 0, 10.0 * np.exp2(np.maximum(k, 0)), 0.0)
+    return hp + np.where(k > 0, REACH_LEVEL * np.exp2(np.maximum(k, 0)), 0.0)
 
 
 # ------------------------------------------------------------------------------------ stage CLI
