@@ -156,19 +156,23 @@ static inline void split4_interleaved(const double *p, double *out)
 }
 #endif
 
-/* Row p of coarse, split along x into the 2 nx-or-fewer columns of the finer level: xm (mass),
- * xa[k] (field sums) and xq[k] (their means), each fnx wide. q: scratch of coarse->nx per field. */
-static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, double **xa,
-                       double **xq, double *q)
+/* Row p of coarse, split along x for its columns [c0, c1): the finer level's columns 2 c0 ..
+ * min(2 c1, fnx) - 1 (fnx: its width), at index (column - 2 c0) of xm (mass), xa[k] (field sums)
+ * and xq[k] (their means). q: scratch of coarse->nx (the stencil pixels' means, by column). */
+static void refine_row(const level_grid *C, int64_t p, int64_t fnx, int64_t c0, int64_t c1,
+                       double *xm, double **xa, double **xq, double *q)
 {
-    const int64_t n = C->nx, nf = C->nfields;
+    const int64_t n = C->nx, nf = C->nfields, b = 2 * c0;
+    const int64_t e = 2 * c1 < fnx ? 2 * c1 : fnx;          /* fine columns b .. e - 1 */
     const double *m = C->mass + (p - C->lo) * n;
-    for (int64_t c = 0; c < n; c++) {
+    xm -= b;                                                  /* indexed by fine column */
+    for (int64_t c = c0; c < c1; c++) {
 #if defined(__AVX2__)
         /* centred stencils of whole pixels (the last, maybe cut, pixel outside them): four at
          * a time, the same operations */
-        for (; c >= STENCIL_MID && c + 3 + STENCIL_MID <= n - 2; c += 4)
+        for (; c >= STENCIL_MID && c + 3 + STENCIL_MID <= n - 2 && c + 4 <= c1; c += 4)
             split4_interleaved(m + c, xm + 2 * c);
+        if (c >= c1) break;
 #endif
         const int64_t s = stencil_start(c, n);
         const int off = (int)(c - s);
@@ -180,20 +184,22 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, double *xm, 
         xm[2 * c] = m[c] - r;
         xm[2 * c + 1] = r;
     }
+    if (!nf) return;
+    const int64_t q0 = stencil_start(c0, n), q1 = stencil_start(c1 - 1, n) + STENCIL_W;
     for (int k = 0; k < nf; k++) {
         const double *a = C->acc[k] + (p - C->lo) * n;
-        for (int64_t c = 0; c < n; c++) q[c] = mean_or_nan(a[c], m[c]);
-        for (int64_t c = 0; c < n; c++) {
+        double *fa = xa[k] - b, *fq = xq[k] - b;
+        for (int64_t c = q0; c < q1; c++) q[c] = mean_or_nan(a[c], m[c]);
+        for (int64_t c = c0; c < c1; c++) {
             const int64_t s = stencil_start(c, n);
             if (2 * c + 1 >= fnx) {
-                xa[k][2 * c] = a[c];
+                fa[2 * c] = a[c];
                 continue;
             }
             field_children(a + s, q + s, 1, (int)(c - s), cut_gain(s, n, C->wx), xm[2 * c],
-                           xm[2 * c + 1],
-                           &xa[k][2 * c], &xa[k][2 * c + 1]);
+                           xm[2 * c + 1], &fa[2 * c], &fa[2 * c + 1]);
         }
-        for (int64_t i = 0; i < fnx; i++) xq[k][i] = mean_or_nan(xa[k][i], xm[i]);
+        for (int64_t i = b; i < e; i++) fq[i] = mean_or_nan(fa[i], xm[i]);
     }
 }
 
@@ -224,30 +230,37 @@ static void split_columns(const double *xm, int64_t fnx, int off, double g, int 
     for (; i < fnx; i++) RM[i] = split_right_k(xm + i, fnx, off, g, cut);
 }
 
-/* fm[i] += the right (right = 1) or left child of M[i]: RM[i] or M[i] - RM[i]. */
-static void add_child(double *fm, const double *M, const double *RM, int64_t fnx, int right)
+/* fm[i] = (set) or += the right (right = 1) or left child of M[i]: RM[i] or M[i] - RM[i]. */
+static void put_child(double *fm, const double *M, const double *RM, int64_t n, int right,
+                      int set)
 {
     int64_t i = 0;
 #if defined(__AVX2__)
-    for (; i + 4 <= fnx; i += 4) {
+    for (; i + 4 <= n; i += 4) {
         __m256d r = _mm256_loadu_pd(RM + i);
         if (!right) r = _mm256_sub_pd(_mm256_loadu_pd(M + i), r);
-        _mm256_storeu_pd(fm + i, _mm256_add_pd(_mm256_loadu_pd(fm + i), r));
+        _mm256_storeu_pd(fm + i, set ? r : _mm256_add_pd(_mm256_loadu_pd(fm + i), r));
     }
 #endif
-    for (; i < fnx; i++) fm[i] += right ? RM[i] : M[i] - RM[i];
+    for (; i < n; i++) {
+        const double v = right ? RM[i] : M[i] - RM[i];
+        fm[i] = set ? v : fm[i] + v;
+    }
 }
 
-/* A field's children sums (field_children) added to its fine row fa: a, mq the stencil's sums and
- * means (row stride fnx), M the row's masses, RM their right children. */
+/* A field's children sums (field_children) put (set or added) into its fine row fa for the n
+ * pixels from i0: a, mq the stencil's sums and means (row stride fnx), M the row's masses, RM
+ * their right children. */
 static void field_rows(const double *a, const double *mq, const double *M, const double *RM,
-                       int64_t fnx, int off, double g, int right, double *fa)
+                       int64_t fnx, int64_t i0, int64_t n, int off, double g, int right, int set,
+                       double *fa)
 {
-    int64_t i = 0;
+    int64_t i = i0;
+    const int64_t end = i0 + n;
 #if defined(__AVX2__)
     const __m256d vg = _mm256_set1_pd(g), half = _mm256_set1_pd(0.5),
                   iden = _mm256_set1_pd(1.0 / STENCIL_DEN);
-    for (; i + 4 <= fnx; i += 4) {
+    for (; i + 4 <= end; i += 4) {
         __m256d lo = _mm256_set1_pd(INFINITY), hi = _mm256_set1_pd(-INFINITY);
         for (int j = 0; j < STENCIL_W; j++) {
             const __m256d v = _mm256_loadu_pd(mq + j * fnx + i);
@@ -267,85 +280,91 @@ static void field_rows(const double *a, const double *mq, const double *M, const
             v = _mm256_min_pd(_mm256_max_pd(v, _mm256_mul_pd(lo, ml)), _mm256_mul_pd(hi, ml));
         }
         v = _mm256_and_pd(v, has);              /* no mass in the stencil: 0 */
-        _mm256_storeu_pd(fa + i, _mm256_add_pd(_mm256_loadu_pd(fa + i), v));
+        double *o = fa + (i - i0);
+        _mm256_storeu_pd(o, set ? v : _mm256_add_pd(_mm256_loadu_pd(o), v));
     }
 #endif
-    for (; i < fnx; i++) {
+    for (; i < end; i++) {
         double al, ar;
         field_children(a + i, mq + i, fnx, off, g, M[i] - RM[i], RM[i], &al, &ar);
-        fa[i] += right ? ar : al;
+        const double v = right ? ar : al;
+        fa[i - i0] = set ? v : fa[i - i0] + v;
     }
 }
 
 #define BLOCK_ROWS 32     /* finer rows per block of work */
 
-int prolong_add(const level_grid *C, const level_grid *F, int threads)
+int prolong_scratch_alloc(prolong_scratch *s, const level_grid *C, int64_t width)
 {
     const int nf = C->nfields;
-    const int64_t fnx = F->nx, xrows = BLOCK_ROWS / 2 + STENCIL_W + 1;
-    const int64_t nblocks = (F->hi - F->lo + BLOCK_ROWS - 1) / BLOCK_ROWS;
-    const size_t plane = (size_t)xrows * (size_t)fnx;
-    int failed = 0;
-    #pragma omp parallel num_threads(threads)
-    {
-        double *X = malloc(sizeof(double) * plane * (size_t)(1 + 2 * nf));
-        double *q = malloc(sizeof(double) * (size_t)C->nx);
-        double *RM = malloc(sizeof(double) * (size_t)fnx);
-        double *xa[64], *xq[64];
-        if (!X || !q || !RM) {
-            #pragma omp atomic write
-            failed = 1;
-        }
-        #pragma omp for schedule(static)
-        for (int64_t b = 0; b < nblocks; b++) {
-            if (!X || !q || !RM) continue;
-            const int64_t r0 = F->lo + b * BLOCK_ROWS;
-            const int64_t r1 = r0 + BLOCK_ROWS < F->hi ? r0 + BLOCK_ROWS : F->hi;
-            const int64_t p0 = stencil_start(r0 >> 1, C->ny);
-            const int64_t p1 = stencil_start((r1 - 1) >> 1, C->ny) + STENCIL_W;
-            for (int64_t p = p0; p < p1; p++) {
-                double *pa[64], *pq[64];
-                for (int k = 0; k < nf; k++) {
-                    pa[k] = X + plane * (size_t)(1 + k) + (size_t)(p - p0) * fnx;
-                    pq[k] = X + plane * (size_t)(1 + nf + k) + (size_t)(p - p0) * fnx;
-                }
-                refine_row(C, p, fnx, X + (size_t)(p - p0) * fnx, pa, pq, q);
-            }
-            for (int k = 0; k < nf; k++) {
-                xa[k] = X + plane * (size_t)(1 + k);
-                xq[k] = X + plane * (size_t)(1 + nf + k);
-            }
-            int64_t have = -1;                 /* the coarse row whose splits RM holds */
-            for (int64_t r = r0; r < r1; r++) {
-                const int64_t c = r >> 1, s = stencil_start(c, C->ny);
-                const int off = (int)(c - s), single = 2 * c + 1 >= F->ny, right = (int)(r & 1);
-                const double *xm = X + (size_t)(s - p0) * fnx;
-                const double g = cut_gain(s, C->ny, C->wy);
-                const int cut = c == C->ny - 1 && C->wy < 1.0;
-                double *fm = F->mass + (r - F->lo) * fnx;
-                if (single) {
-                    for (int64_t i = 0; i < fnx; i++) fm[i] += xm[off * fnx + i];
-                    for (int k = 0; k < nf; k++) {
-                        const double *a = xa[k] + (size_t)(s - p0) * fnx + off * fnx;
-                        double *fa = F->acc[k] + (r - F->lo) * fnx;
-                        for (int64_t i = 0; i < fnx; i++) fa[i] += a[i];
-                    }
-                    continue;
-                }
-                if (have != c) {               /* both children rows of c share its splits */
-                    split_columns(xm, fnx, off, g, cut, RM);
-                    have = c;
-                }
-                add_child(fm, xm + off * fnx, RM, fnx, right);
-                for (int k = 0; k < nf; k++)
-                    field_rows(xa[k] + (size_t)(s - p0) * fnx, xq[k] + (size_t)(s - p0) * fnx,
-                               xm + off * fnx, RM, fnx, off, g, right,
-                               F->acc[k] + (r - F->lo) * fnx);
-            }
-        }
-        free(X);
-        free(q);
-        free(RM);
+    s->width = width + 2;                     /* a range's coarse columns may add one each side */
+    s->rows = BLOCK_ROWS / 2 + STENCIL_W + 1;
+    s->X = malloc(sizeof(double) * (size_t)(s->rows * s->width) * (size_t)(1 + 2 * nf));
+    s->q = malloc(sizeof(double) * (size_t)(nf ? C->nx : 1));
+    s->RM = malloc(sizeof(double) * (size_t)s->width);
+    return s->X && s->q && s->RM;
+}
+
+void prolong_scratch_free(prolong_scratch *s)
+{
+    free(s->X);
+    free(s->q);
+    free(s->RM);
+    s->X = s->q = s->RM = NULL;
+}
+
+void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t r1, int64_t f0,
+                  int64_t f1, int set, prolong_scratch *s)
+{
+    const int nf = C->nfields;
+    const int64_t c0 = f0 >> 1, c1 = ((f1 - 1) >> 1) + 1;
+    const int64_t b = 2 * c0, lw = (2 * c1 < F->nx ? 2 * c1 : F->nx) - b;   /* local columns */
+    const int64_t i0 = f0 - b, n = f1 - f0;                                 /* the rect's */
+    const size_t plane = (size_t)s->rows * (size_t)lw;
+    double *X = s->X, *xa[64], *xq[64];
+    for (int k = 0; k < nf; k++) {
+        xa[k] = X + plane * (size_t)(1 + k);
+        xq[k] = X + plane * (size_t)(1 + nf + k);
     }
-    return !failed;
+    for (int64_t ra = r0; ra < r1; ra += BLOCK_ROWS) {
+        const int64_t rb = ra + BLOCK_ROWS < r1 ? ra + BLOCK_ROWS : r1;
+        const int64_t p0 = stencil_start(ra >> 1, C->ny);
+        const int64_t p1 = stencil_start((rb - 1) >> 1, C->ny) + STENCIL_W;
+        for (int64_t p = p0; p < p1; p++) {
+            double *pa[64], *pq[64];
+            for (int k = 0; k < nf; k++) {
+                pa[k] = xa[k] + (size_t)(p - p0) * lw;
+                pq[k] = xq[k] + (size_t)(p - p0) * lw;
+            }
+            refine_row(C, p, F->nx, c0, c1, X + (size_t)(p - p0) * lw, pa, pq, s->q);
+        }
+        int64_t have = -1;                     /* the coarse row whose splits RM holds */
+        for (int64_t r = ra; r < rb; r++) {
+            const int64_t c = r >> 1, st = stencil_start(c, C->ny);
+            const int off = (int)(c - st), single = 2 * c + 1 >= F->ny, right = (int)(r & 1);
+            const double *xm = X + (size_t)(st - p0) * lw;
+            const double g = cut_gain(st, C->ny, C->wy);
+            const int cut = c == C->ny - 1 && C->wy < 1.0;
+            double *fm = F->mass + (r - F->lo) * F->nx + f0;
+            if (single) {                      /* the plane's last row, a coarse row's only child */
+                const double *src = xm + off * lw + i0;
+                for (int64_t i = 0; i < n; i++) fm[i] = set ? src[i] : fm[i] + src[i];
+                for (int k = 0; k < nf; k++) {
+                    const double *a = xa[k] + (size_t)(st - p0) * lw + off * lw + i0;
+                    double *fa = F->acc[k] + (r - F->lo) * F->nx + f0;
+                    for (int64_t i = 0; i < n; i++) fa[i] = set ? a[i] : fa[i] + a[i];
+                }
+                continue;
+            }
+            if (have != c) {                   /* both children rows of c share its splits */
+                split_columns(xm, lw, off, g, cut, s->RM);
+                have = c;
+            }
+            put_child(fm, xm + off * lw + i0, s->RM + i0, n, right, set);
+            for (int k = 0; k < nf; k++)
+                field_rows(xa[k] + (size_t)(st - p0) * lw, xq[k] + (size_t)(st - p0) * lw,
+                           xm + off * lw, s->RM, lw, i0, n, off, g, right, set,
+                           F->acc[k] + (r - F->lo) * F->nx + f0);
+        }
+    }
 }

@@ -45,7 +45,14 @@ static inline int64_t level_size(int64_t n, int k) { return ((n - 1) >> k) + 1; 
 GAEPSI_HIDDEN void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo,
                                int64_t *hi);
 
-/* Add to the rows of fine (the next finer level, or the plane) the prolongation of coarse, whose
- * rows must be those levels_rows gives. Returns 0 when out of memory. */
-GAEPSI_HIDDEN int prolong_add(const level_grid *coarse, const level_grid *fine, int threads);
+/* Scratch of one thread for prolong_rect: ranges of up to width fine columns, coarse level C. */
+typedef struct { double *X, *q, *RM; int64_t width, rows; } prolong_scratch;
+GAEPSI_HIDDEN int prolong_scratch_alloc(prolong_scratch *s, const level_grid *C, int64_t width);
+GAEPSI_HIDDEN void prolong_scratch_free(prolong_scratch *s);
+
+/* Rows [r0, r1) x columns [f0, f1) of fine (the next finer level, or the plane): set (set = 1)
+ * or add the prolongation of coarse, whose rows must be those levels_rows gives for fine's. Each
+ * value depends only on coarse's pixels, never on the rectangle asked for. */
+GAEPSI_HIDDEN void prolong_rect(const level_grid *coarse, const level_grid *fine, int64_t r0,
+                                int64_t r1, int64_t f0, int64_t f1, int set, prolong_scratch *s);
 #endif

@@ -500,6 +500,8 @@ static inline int single_tile(const footprint *f, const tile_span *t, int64_t j0
 typedef struct {
     const plane *P;
     const gaepsi_particles *in;
+    const level_grid *coarse;   /* the next coarser level (NULL: none): its prolongation is each */
+    level_grid fine;            /* tile's start instead of zeros; fine: the window as a level */
     int64_t j0, j1, ntc, ntiles;
     int fast4, nchunks;
     double *wm;
@@ -720,9 +722,11 @@ static void raster_bin(const job *J, int t)
     }
 }
 
-/* Step 3 for tile k: zero its pixels of out, then render its particles in order. Returns the
- * particle-pixel pairs visited. s: scratch for a tile's width. */
-static int64_t raster_render_tile(const job *J, int64_t k, const target *out, scratch *s)
+/* Step 3 for tile k: its pixels of out start as zeros or, with a coarser level, as its
+ * prolongation (written, not added); then its particles are rendered in order. Returns the
+ * particle-pixel pairs visited. s, ps: scratch for a tile's width. */
+static int64_t raster_render_tile(const job *J, int64_t k, const target *out, scratch *s,
+                                  prolong_scratch *ps)
 {
     const plane *P = J->P;
     const int nfields = out->nfields;
@@ -734,11 +738,14 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
     const int64_t cl = tc * TILE_COLS, ch = cl + TILE_COLS < nx ? cl + TILE_COLS : nx;
     double *mass = out->mass, **means = out->acc, wa[FIELDS_MAX];
     int64_t total = 0;
-    for (int64_t j = lo; j < hi; j++) {    /* zeroed here: the rows stay in cache */
-        memset(mass + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
-        for (int q = 0; q < nfields; q++)
-            memset(means[q] + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
-    }
+    if (J->coarse)                         /* started here: the rows stay in cache */
+        prolong_rect(J->coarse, &J->fine, lo, hi, cl, ch, 1, ps);
+    else
+        for (int64_t j = lo; j < hi; j++) {
+            memset(mass + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+            for (int q = 0; q < nfields; q++)
+                memset(means[q] + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+        }
     for (int64_t e = e0; e < e1; e++) {
         if (nfields && e + PREFETCH < e1)   /* fields: in input order */
             for (int q = 0; q < nfields; q++) __builtin_prefetch(fields[q] + list[e + PREFETCH].i);
@@ -810,14 +817,19 @@ static void raster_means(const target *out, int64_t npix, int threads)
             out->acc[k][p] = out->mass[p] > 0.0 ? out->acc[k][p] / out->mass[p] : NAN;
 }
 
-/* Steps 1-3 (see the layout at the top) of the particles in onto rows [j0, j1) of plane P, into
- * out (whose rows are those of the window). */
-static int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1,
-                        int threads, const target *out, int64_t *contributions)
+/* The window [j0, j1) of plane P as a level (levels.h) over out's maps. */
+static level_grid window_grid(const plane *P, int64_t j0, int64_t j1, const target *out)
 {
-    const int64_t n = in->n, nx = P->nx, nrows = j1 - j0;
-    *contributions = 0;
-    if (n == 0) {                  /* else each tile zeroes its own pixels just before its render */
+    return (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
+                        P->xe - (double)(P->nx - 1), P->ye - (double)(P->ny - 1)};
+}
+
+/* Without particles: the window is zeros or the prolongation of coarse. */
+static int raster_empty(const plane *P, int64_t j0, int64_t j1, int threads, const target *out,
+                        const level_grid *coarse)
+{
+    const int64_t nx = P->nx, nrows = j1 - j0;
+    if (!coarse) {
         #pragma omp parallel for num_threads(threads) schedule(static)
         for (int64_t j = 0; j < nrows; j++) {
             memset(out->mass + j * nx, 0, sizeof(double) * (size_t)nx);
@@ -826,8 +838,38 @@ static int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, 
         }
         return GAEPSI_OK;
     }
+    const level_grid F = window_grid(P, j0, j1, out);
+    int failed = 0;
+    #pragma omp parallel num_threads(threads)
+    {
+        prolong_scratch ps;
+        const int ok = prolong_scratch_alloc(&ps, coarse, nx);
+        if (!ok) {
+            #pragma omp atomic write
+            failed = 1;
+        }
+        #pragma omp for schedule(static)
+        for (int64_t j = j0; j < j1; j += TILE_ROWS)
+            if (ok) prolong_rect(coarse, &F, j, j + TILE_ROWS < j1 ? j + TILE_ROWS : j1, 0, nx, 1,
+                                 &ps);
+        prolong_scratch_free(&ps);
+    }
+    return failed ? GAEPSI_ENOMEM : GAEPSI_OK;
+}
+
+/* Steps 1-3 (see the layout at the top) of the particles in onto rows [j0, j1) of plane P, into
+ * out (whose rows are those of the window), which starts as the prolongation of coarse (the next
+ * coarser level; NULL: zeros). */
+static int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1,
+                        int threads, const target *out, const level_grid *coarse,
+                        int64_t *contributions)
+{
+    const int64_t n = in->n, nx = P->nx, nrows = j1 - j0;
+    *contributions = 0;
+    if (n == 0) return raster_empty(P, j0, j1, threads, out, coarse);
     const int64_t ntr = (nrows + TILE_ROWS - 1) / TILE_ROWS, ntc = (nx + TILE_COLS - 1) / TILE_COLS;
-    job J = {P, in, j0, j1, ntc, ntr * ntc, 0, 1, NULL, NULL, NULL, NULL, NULL, NULL};
+    job J = {P, in, coarse, window_grid(P, j0, j1, out), j0, j1, ntc, ntr * ntc, 0, 1,
+             NULL, NULL, NULL, NULL, NULL, NULL};
     J.fast4 = !P->exact && nx < (1 << 30) && P->ny < (1 << 30) && J.ntiles <= INT32_MAX;
     J.wm = pool_get(sizeof(double) * (size_t)n);
     J.tile = pool_get(sizeof(int32_t) * (size_t)n);
@@ -880,15 +922,18 @@ static int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, 
     #pragma omp parallel num_threads(threads) reduction(+ : total)
     {
         scratch s;
-        int ok = scratch_alloc(&s, TILE_COLS, P->T.rp, P->gpts, TILE_ROWS);
+        prolong_scratch ps = {NULL, NULL, NULL, 0, 0};
+        int ok = scratch_alloc(&s, TILE_COLS, P->T.rp, P->gpts, TILE_ROWS) &&
+                 (!coarse || prolong_scratch_alloc(&ps, coarse, TILE_COLS));
         if (!ok) {
             #pragma omp atomic write
             failed = 1;
         }
         #pragma omp for schedule(dynamic, 1)
         for (int64_t k = 0; k < J.ntiles; k++)
-            if (ok) total += raster_render_tile(&J, k, out, &s);
+            if (ok) total += raster_render_tile(&J, k, out, &s, &ps);
         scratch_free(&s);
+        prolong_scratch_free(&ps);
     }
     free(J.start);
     pool_put(J.list);
@@ -981,7 +1026,7 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
 {
     const int K = S > 0.0 && !P->exact ? levels_max(P->nx, P->ny) : 0;
     *contributions = 0;
-    if (K == 0) return raster_plane(P, in, j0, j1, threads, out, contributions);
+    if (K == 0) return raster_plane(P, in, j0, j1, threads, out, NULL, contributions);
     const int64_t n = in->n;
     uint8_t *lev = pool_get((size_t)(n ? n : 1));
     if (!lev) return GAEPSI_ENOMEM;
@@ -998,7 +1043,7 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
     while (top > 0 && count[top] == 0) top--;
     if (top == 0) {
         pool_put(lev);
-        return raster_plane(P, in, j0, j1, threads, out, contributions);
+        return raster_plane(P, in, j0, j1, threads, out, NULL, contributions);
     }
     level_sets ls;
     int ok = level_sets_make(in, lev, count, top, &ls);
@@ -1026,10 +1071,9 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
         }
         const target t = {g.mass, g.acc, g.nx, g.lo, g.nfields};
         int64_t c = 0;
-        code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, threads, &t, &c);
+        code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, threads, &t, prev.mass ? &prev : NULL,
+                            &c);
         *contributions += c;
-        if (code == GAEPSI_OK && prev.mass && !prolong_add(&prev, &g, threads))
-            code = GAEPSI_ENOMEM;
         pool_put(prev.mass);
         prev = k ? g : (level_grid){NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0};
         if (code != GAEPSI_OK && k) pool_put(g.mass);
