@@ -72,9 +72,9 @@ deposit_k(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw
 }
 
 static inline void deposit(double *restrict q, int64_t ldq, const double *restrict w, int64_t ldw,
-                           int64_t nrow, int64_t n, double s)
+                           int64_t nrow, int64_t n, double s, int plain)
 {
-    if (n > 0) deposit_k(q, ldq, w, ldw, nrow, n, s, 0, 0);
+    if (n > 0) deposit_k(q, ldq, w, ldw, nrow, n, s, 0, plain && isfinite(s));
 }
 
 /* ---------------------------------------------------------------- one particle */
@@ -113,8 +113,10 @@ typedef struct { int64_t ra, rb, ca, cb; } rect;   /* pixel rows ra..rb, columns
 typedef struct { double *mass; double **acc; int64_t nx, j0; int nfields; } target;
 
 /* What a particle deposits per unit weight: wm (its mass times its normalisation) into the mass
- * map and wa[k] = wm * A_k into field k's accumulator. */
-typedef struct { double wm; const double *wa; } load;
+ * map and wa[k] = wm * A_k into field k's accumulator; room: the columns from the range's first
+ * that the caller owns (0 when unknown), so that table weights (+0 up to their row's 4-column
+ * block end) may be added in whole blocks. */
+typedef struct { double wm; const double *wa; int64_t room; } load;
 
 #define IH_MAX 1e300     /* inverse support in pixels^-1 at most: 1 / h overflows for subnormal h */
 
@@ -236,14 +238,18 @@ static void scratch_free(scratch *s)
 }
 
 /* Add ld's wm * w (and wa[k] * w to each field accumulator) on nrow rows of ncol pixels from
- * window row j, column c of out, the weights at w (row stride ldw). */
+ * window row j, column c of out, the weights at w (row stride ldw). padded: w is +0 from ncol to
+ * its row's 4-column block end (table weights), so where ld->room allows, whole blocks are added
+ * (those pixels keep their bits) instead of masking the last one. */
 static inline void deposit_rows(const target *out, int64_t j, int64_t c, const load *ld,
-                                const double *w, int64_t ldw, int64_t nrow, int64_t ncol)
+                                const double *w, int64_t ldw, int64_t nrow, int64_t ncol,
+                                int padded)
 {
     int64_t off = (j - out->j0) * out->nx + c;
-    deposit(out->mass + off, out->nx, w, ldw, nrow, ncol, ld->wm);
+    const int plain = padded && ld->room >= ((ncol + 3) & ~(int64_t)3);
+    deposit(out->mass + off, out->nx, w, ldw, nrow, ncol, ld->wm, plain);
     for (int k = 0; k < out->nfields; k++)
-        deposit(out->acc[k] + off, out->nx, w, ldw, nrow, ncol, ld->wa[k]);
+        deposit(out->acc[k] + off, out->nx, w, ldw, nrow, ncol, ld->wa[k], plain);
 }
 
 /* Table weights of a particle on pixels r (at most ROW_CHUNK rows at a time): row j's weights go
@@ -263,7 +269,7 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
         sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
         sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S);
-        if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol);
+        if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol, 1);
     }
     return sep_total(S);
 }
@@ -377,7 +383,7 @@ static double table_range(const sep_table *T, const footprint *f, const rect *r,
 {
 #if defined(__AVX2__)
     int done;
-    const small_job jb = {out, out ? *ld : (load){0.0, NULL}, 0, NULL, 0, 0};
+    const small_job jb = {out, out ? *ld : (load){0.0, NULL, 0}, 0, NULL, 0, out ? ld->room : 0};
     double S = table_small(T, f, r, s, &jb, &done);
     if (done) return S;
 #endif
@@ -441,7 +447,7 @@ static void render_particle(const plane *P, const footprint *f, const load *ld, 
                 w[c] = gauss_pixel(g, P->tau, s->cu + c * g, s->cv, area);
                 if (wc * wr != 1.0) w[c] *= wc * wr;
             }
-            deposit_rows(out, j, ca, ld, w, 0, 1, ncol);
+            deposit_rows(out, j, ca, ld, w, 0, 1, ncol, 0);
         }
     } else {
         for (int64_t j = r->ra; j <= r->rb; j++) {
@@ -454,7 +460,7 @@ static void render_particle(const plane *P, const footprint *f, const load *ld, 
                 double u1 = (e1 - f->px) * f->ihx;
                 w[c] = quad_box(P->kernel, u0, u1, v0, v1);
             }
-            deposit_rows(out, j, ca, ld, w, 0, 1, ncol);
+            deposit_rows(out, j, ca, ld, w, 0, 1, ncol, 0);
         }
     }
 }
@@ -788,7 +794,7 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
             }
 #if defined(__AVX2__)
             int done;
-            const small_job jb = {out, {p->wm, NULL}, 1, fields, i, ch - r.ca};
+            const small_job jb = {out, {p->wm, NULL, 0}, 1, fields, i, ch - r.ca};
             table_small(&P->T, &f, &r, s, &jb, &done);
             if (done) continue;
 #endif
@@ -796,12 +802,12 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
             double wmp = p->wm * table_scale(fraction_inside(P->kernel, &f), S);
             int64_t ncol = f.i1 - f.i0 + 1, lda = (ncol + 3) & ~(int64_t)3;
             for (int q = 0; q < nfields; q++) wa[q] = wmp * fields[q][i];
-            const load ld = {wmp, wa};
-            deposit_rows(out, r.ra, r.ca, &ld, s->w, lda, r.rb - r.ra + 1, ncol);
+            const load ld = {wmp, wa, ch - r.ca};
+            deposit_rows(out, r.ra, r.ca, &ld, s->w, lda, r.rb - r.ra + 1, ncol, 1);
             continue;
         }
         for (int q = 0; q < nfields; q++) wa[q] = p->wm * fields[q][i];
-        const load ld = {p->wm, wa};
+        const load ld = {p->wm, wa, ch - r.ca};
         render_particle(P, &f, &ld, &r, out, s);
     }
     return total;
