@@ -254,6 +254,26 @@ def e5_real_frame_check(raster_e5: dict) -> dict | None:
                     "whole raster stage (reading, periodic images, writing the maps too)"}
 
 
+def calibrate(mbs: list, e5s: list, check: dict | None, a: dict) -> dict | None:
+    """The c = 386 totals with the raster's part scaled by the real E5 frame's measured / model
+    ratio (the core alone, one thread): what the model leaves out (deposits cut by the frame's
+    edges, the tiles' and levels' overheads) charged to MassiveBlack and E5 alike."""
+    if not check or not check.get("measured_core_cpu_s_one_thread"):
+        return None
+    f = check["measured_core_cpu_s_one_thread"] / check["model_core_s"]
+    mb = [m for m in mbs if m["c"] == 386.0 and m["cores"] == a["paper_table2"]["cores"]]
+    e = [m for m in e5s if m["c"] == 386.0]
+    if not mb or not e:
+        return None
+    mb, e = mb[0], e[0]
+    e5_raster_h = e["split_core_seconds_per_frame"]["raster"] * a["e5"]["frames"] / 3600
+    return {"factor": f,
+            "massiveblack_core_hours": mb["core_hours"] + (f - 1) * mb["split_core_hours"]["raster"],
+            "massiveblack_raster_core_hours": f * mb["split_core_hours"]["raster"],
+            "e5_core_hours": e["core_hours"] + (f - 1) * e5_raster_h,
+            "e5_raster_core_hours": f * e5_raster_h}
+
+
 def main(argv=None) -> int:
     import argparse
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -284,13 +304,14 @@ def main(argv=None) -> int:
            for n in (21, 128)]
     e5s = [e5(r, raster["e5"], a, c, n) for c in C_VALUES for n in (16, 128)]
     check = e5_real_frame_check(raster["e5"])
+    calibrated = calibrate(mbs, e5s, check, a)
     paper = a["paper_table2"]
     out = {"machine": info, "measured_cpu_s": measured or time.process_time() - t0,
            "method": "raster: rates of this checkout's core measured in this run (one thread, "
                      "CPU seconds); other rates: bench/results/huge.json and e5_frame.json",
            "windows_rows": windows, "massiveblack_width_px": mb_nx, "raster_rates": raster,
            "rates": r, "assumptions": a, "massiveblack": mbs, "e5": e5s,
-           "e5_real_frame_check": check,
+           "e5_real_frame_check": check, "calibrated_at_c386": calibrated,
            "paper_core_hours": paper["hours"] * paper["cores"]}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "huge_scaling.json").write_text(json.dumps(out, indent=2) + "\n")
@@ -379,6 +400,13 @@ def report(out: dict) -> str:
                      + (f"; {check['cut_by_the_frame_edges']:.1%} of its deposits are cut by the "
                         "frame's edges, which the model leaves out" if
                         check.get("cut_by_the_frame_edges") is not None else "") + ".")
+    cal = out.get("calibrated_at_c386")
+    if cal:
+        lines.append(f"\n**Calibrated by that frame** (the raster's part × {cal['factor']:.2f}, the "
+                     "measured core over the model): MassiveBlack "
+                     f"{cal['massiveblack_core_hours']:.0f} core-hours at c = 386 (raster "
+                     f"{cal['massiveblack_raster_core_hours']:.0f}), E5 "
+                     f"{cal['e5_core_hours']:.0f} (raster {cal['e5_raster_core_hours']:.0f}).")
     return "\n".join(lines) + "\n"
 
 
