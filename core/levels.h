@@ -5,7 +5,8 @@
  * pixels merged 2^k x 2^k, ceil(nx / 2^k) x ceil(ny / 2^k) of them, the last column and row cut by
  * the plane's edge where 2^k does not divide nx or ny, with k the level where its support is S..2S
  * pixels (or the coarsest level, which keeps at least LEVEL_MIN pixels per axis). Each level is
- * then brought one level finer, down to the plane, by prolong_add: once per level and pixel.
+ * then brought one level finer, down to the plane, by prolong_rect: once per level and pixel, as
+ * the start of each tile of the finer level (raster.c), whose own particles are deposited on top.
  *
  * The prolongation splits each pixel's mass M between its two children along one axis, then the
  * other: right child = clamp(M/2 + D, 0, M), left child = M - right child, with D the deviation
@@ -40,7 +41,7 @@ GAEPSI_HIDDEN int levels_max(int64_t nx, int64_t ny);
 /* Pixels of level k along an axis of n plane pixels: ceil(n / 2^k). */
 static inline int64_t level_size(int64_t n, int k) { return ((n - 1) >> k) + 1; }
 
-/* The rows [*lo, *hi) of a level of ny_coarse rows that prolong_add needs to make the rows
+/* The rows [*lo, *hi) of a level of ny_coarse rows that prolong_rect needs to make the rows
  * [flo, fhi) of the next finer level. */
 GAEPSI_HIDDEN void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo,
                                int64_t *hi);

@@ -9,9 +9,9 @@
  *      render), its tile and footprint code, and the number of particles per tile;
  *   2. raster_bin (same chunks, order-preserving): copies of the particles into tiles of the
  *      window (entry: position, h, wm, index, code);
- *   3. raster_render_tile (parallel over tiles, each thread owns its tiles' pixels, zeroes them
- *      and renders them): every pixel receives its contributions in particle order; no
- *      per-thread image copy;
+ *   3. raster_render_tile (parallel over tiles, each thread owns its tiles' pixels, starts them
+ *      as zeros or as the next coarser level's prolongation (levels.h), and renders them): every
+ *      pixel receives its contributions in particle order; no per-thread image copy;
  *   4. raster_means: means = accumulated m*A*w / mass (NaN where mass = 0).
  * Lengths inside the kernel code are in units of h; positions relative to the plane in pixels,
  * in double (float32 inputs near 1e6 keep their sub-pixel offsets: Python converts to double).
