@@ -186,9 +186,13 @@ def accuracy(quick):
     from test_raster_levels import BOUND, _population, l1, reference  # noqa: E402
 
     from pipeline.raster import PRESETS, rasterize
-    sizes = [0.01, 0.03, 0.1, 0.3, 1, 3, 10, 19, 21, 30, 41, 64, 100, 200, 333, 600, 1000]
+    sizes = [0.01, 0.03, 0.1, 0.3, 1, 3, 10, 30, 64, 100, 200, 333, 600, 1000]
+    # each side of every preset's first two level boundaries (2S, 4S): the worst places
+    edges = sorted({round(f * 2 * PRESETS[p].coarse_support * m, 2)
+                    for p in ("fast", "default", "fine") for m in (1, 2) for f in (0.99, 1.01)})
+    sizes = sorted(set(sizes) | set(edges))
     if quick:
-        sizes = [0.01, 0.3, 3, 21, 100, 1000]
+        sizes = [0.01, 0.3, 3, edges[2], 100, 1000]
     out = {}
     rng = np.random.default_rng(9)
     refs = {}
