@@ -28,6 +28,11 @@ validate(config, "config/schema/config.schema.yaml")
 
 include: "workflow/rules/common.smk"
 
+# A second run on this output stops here, before its DAG reads the first one's files.
+from pipeline.lock import check_free_for_workflow
+
+check_free_for_workflow(workflow, config["output"])
+
 
 onstart:
     # One onstart per workflow (a second would replace this one). One run per output folder,

@@ -3,7 +3,8 @@
 Snakemake's own lock lives in the working directory's ``.snakemake/``, so two runs started from
 different directories with the same ``output`` both run and write the same frames. This lock lives
 in the output folder itself: ``OUTPUT/.pipeline.lock``, an ``flock`` held by the Snakemake process
-for as long as it runs (the Snakefile's ``onstart`` takes it; docs/reliability.md, "Workflow").
+for as long as it runs (the Snakefile's ``onstart`` takes it, and checks it when the Snakefile is
+parsed, before the DAG is built; docs/reliability.md, "Workflow").
 
 * The second run stops at once with an InputError naming the folder and the holder (pid, host,
   working directory, start time, read from the lock file).
@@ -75,8 +76,46 @@ def release(folder) -> None:
         os.close(fd)
 
 
+def check_free(folder) -> None:
+    """Raise the InputError that ``acquire`` would if another live process holds ``folder``'s
+    lock; hold nothing, create nothing (no folder or lock file yet: free)."""
+    key = os.path.realpath(folder)
+    if key in _held:
+        return
+    try:
+        fd = os.open(Path(key) / LOCK_NAME, os.O_RDWR | os.O_CLOEXEC)
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise InputError(f"the output folder is in use by another run: "
+                             f"{_holder(Path(key) / LOCK_NAME)}; wait for it to finish or choose "
+                             f"another output", where=str(folder)) from None
+    finally:
+        os.close(fd)                    # also drops the probe's own lock
+
+
+def _real_run(workflow) -> bool:
+    """The main Snakemake process of a run that executes jobs (not a dry run, not a process
+    running jobs). When the Snakefile is parsed the executor is not chosen yet: the dry-run flag
+    is then in the output settings."""
+    settings = getattr(workflow, "output_settings", None)
+    return (getattr(workflow, "is_main_process", True) and not getattr(workflow, "dryrun", False)
+            and not getattr(settings, "dryrun", False))
+
+
+def check_free_for_workflow(workflow, folder) -> None:
+    """When the Snakefile is parsed, before the DAG is built: a second run stops there, naming
+    the holder, instead of building its DAG from files the first run is writing and deleting
+    (Snakemake then fails on a vanished temp file). The lock itself is taken by onstart."""
+    if _real_run(workflow):
+        check_free(folder)
+
+
 def hold_for_workflow(workflow, folder) -> None:
     """The Snakefile's onstart hook: lock ``folder`` in the main Snakemake process of a real run
     (not in a dry run, and not in the Snakemake processes that run jobs)."""
-    if getattr(workflow, "is_main_process", True) and not getattr(workflow, "dryrun", False):
+    if _real_run(workflow):
         acquire(folder)

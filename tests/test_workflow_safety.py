@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from pipeline.errors import InputError
-from pipeline.lock import LOCK_NAME, acquire, release
+from pipeline.lock import LOCK_NAME, acquire, check_free, release
 from test_workflow_util import (cmdline, descendants, failed_jobs, small_config, snakemake, snakemake_command,
                                 started_jobs)
 
@@ -76,6 +76,28 @@ def test_lock_of_a_dead_process_is_taken_over(tmp_path):
     assert _lock_holder(out) == proc.pid                # its file stays behind, naming the dead pid
     acquire(out)
     assert _lock_holder(out) == os.getpid()
+    release(out)
+
+
+def test_check_free_names_the_holder_and_holds_nothing(tmp_path):
+    """The Snakefile's parse-time check: refused while another process holds the lock, silent
+    where there is no lock yet (creating nothing) or its holder is gone."""
+    out = tmp_path / "o"
+    check_free(out)                                     # no folder yet: free, nothing made
+    assert not out.exists()
+    proc = subprocess.Popen([sys.executable, "-c", "import time; from pipeline.lock import acquire; "
+                             f"acquire({str(out)!r}); print('held', flush=True); time.sleep(60)"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        with pytest.raises(InputError, match=f"in use by another run: pid {proc.pid} on "):
+            check_free(out)
+    finally:
+        proc.kill()
+        proc.wait()
+    check_free(out)                                     # its holder died: free
+    acquire(out)                                        # and the probe held nothing
+    check_free(out)                                     # this process's own lock: free
     release(out)
 
 
