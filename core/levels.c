@@ -2,6 +2,7 @@
 #include <math.h>
 #include <omp.h>
 #include <stdlib.h>
+#include <string.h>
 #if defined(__AVX2__)
 #include <immintrin.h>
 #endif
@@ -230,30 +231,25 @@ static void split_columns(const double *xm, int64_t fnx, int off, double g, int 
     for (; i < fnx; i++) RM[i] = split_right_k(xm + i, fnx, off, g, cut);
 }
 
-/* fm[i] = (set) or += the right (right = 1) or left child of M[i]: RM[i] or M[i] - RM[i]. */
-static void put_child(double *fm, const double *M, const double *RM, int64_t n, int right,
-                      int set)
+/* fm[i] = the right (right = 1) or left child of M[i]: RM[i] or M[i] - RM[i]. */
+static void put_child(double *fm, const double *M, const double *RM, int64_t n, int right)
 {
     int64_t i = 0;
 #if defined(__AVX2__)
     for (; i + 4 <= n; i += 4) {
         __m256d r = _mm256_loadu_pd(RM + i);
         if (!right) r = _mm256_sub_pd(_mm256_loadu_pd(M + i), r);
-        _mm256_storeu_pd(fm + i, set ? r : _mm256_add_pd(_mm256_loadu_pd(fm + i), r));
+        _mm256_storeu_pd(fm + i, r);
     }
 #endif
-    for (; i < n; i++) {
-        const double v = right ? RM[i] : M[i] - RM[i];
-        fm[i] = set ? v : fm[i] + v;
-    }
+    for (; i < n; i++) fm[i] = right ? RM[i] : M[i] - RM[i];
 }
 
-/* A field's children sums (field_children) put (set or added) into its fine row fa for the n
+/* A field's children sums (field_children) written to its fine row fa for the n
  * pixels from i0: a, mq the stencil's sums and means (row stride fnx), M the row's masses, RM
  * their right children. */
 static void field_rows(const double *a, const double *mq, const double *M, const double *RM,
-                       int64_t fnx, int64_t i0, int64_t n, int off, double g, int right, int set,
-                       double *fa)
+                       int64_t fnx, int64_t i0, int64_t n, int off, double g, int right, double *fa)
 {
     int64_t i = i0;
     const int64_t end = i0 + n;
@@ -280,15 +276,13 @@ static void field_rows(const double *a, const double *mq, const double *M, const
             v = _mm256_min_pd(_mm256_max_pd(v, _mm256_mul_pd(lo, ml)), _mm256_mul_pd(hi, ml));
         }
         v = _mm256_and_pd(v, has);              /* no mass in the stencil: 0 */
-        double *o = fa + (i - i0);
-        _mm256_storeu_pd(o, set ? v : _mm256_add_pd(_mm256_loadu_pd(o), v));
+        _mm256_storeu_pd(fa + (i - i0), v);
     }
 #endif
     for (; i < end; i++) {
         double al, ar;
         field_children(a + i, mq + i, fnx, off, g, M[i] - RM[i], RM[i], &al, &ar);
-        const double v = right ? ar : al;
-        fa[i - i0] = set ? v : fa[i - i0] + v;
+        fa[i - i0] = right ? ar : al;
     }
 }
 
@@ -314,7 +308,7 @@ void prolong_scratch_free(prolong_scratch *s)
 }
 
 void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t r1, int64_t f0,
-                  int64_t f1, int set, prolong_scratch *s)
+                  int64_t f1, prolong_scratch *s)
 {
     const int nf = C->nfields;
     const int64_t c0 = f0 >> 1, c1 = ((f1 - 1) >> 1) + 1;
@@ -348,11 +342,11 @@ void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t 
             double *fm = F->mass + (r - F->lo) * F->nx + f0;
             if (single) {                      /* the plane's last row, a coarse row's only child */
                 const double *src = xm + off * lw + i0;
-                for (int64_t i = 0; i < n; i++) fm[i] = set ? src[i] : fm[i] + src[i];
+                memcpy(fm, src, sizeof(double) * (size_t)n);
                 for (int k = 0; k < nf; k++) {
                     const double *a = xa[k] + (size_t)(st - p0) * lw + off * lw + i0;
                     double *fa = F->acc[k] + (r - F->lo) * F->nx + f0;
-                    for (int64_t i = 0; i < n; i++) fa[i] = set ? a[i] : fa[i] + a[i];
+                    memcpy(fa, a, sizeof(double) * (size_t)n);
                 }
                 continue;
             }
@@ -360,10 +354,10 @@ void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t 
                 split_columns(xm, lw, off, g, cut, s->RM);
                 have = c;
             }
-            put_child(fm, xm + off * lw + i0, s->RM + i0, n, right, set);
+            put_child(fm, xm + off * lw + i0, s->RM + i0, n, right);
             for (int k = 0; k < nf; k++)
                 field_rows(xa[k] + (size_t)(st - p0) * lw, xq[k] + (size_t)(st - p0) * lw,
-                           xm + off * lw, s->RM, lw, i0, n, off, g, right, set,
+                           xm + off * lw, s->RM, lw, i0, n, off, g, right,
                            F->acc[k] + (r - F->lo) * F->nx + f0);
         }
     }

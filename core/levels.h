@@ -51,9 +51,9 @@ typedef struct { double *X, *q, *RM; int64_t width, rows; } prolong_scratch;
 GAEPSI_HIDDEN int prolong_scratch_alloc(prolong_scratch *s, const level_grid *C, int64_t width);
 GAEPSI_HIDDEN void prolong_scratch_free(prolong_scratch *s);
 
-/* Rows [r0, r1) x columns [f0, f1) of fine (the next finer level, or the plane): set (set = 1)
- * or add the prolongation of coarse, whose rows must be those levels_rows gives for fine's. Each
- * value depends only on coarse's pixels, never on the rectangle asked for. */
+/* Rows [r0, r1) x columns [f0, f1) of fine (the next finer level, or the plane): written with
+ * the prolongation of coarse, whose rows must be those levels_rows gives for fine's. Each value
+ * depends only on coarse's pixels, never on the rectangle asked for. */
 GAEPSI_HIDDEN void prolong_rect(const level_grid *coarse, const level_grid *fine, int64_t r0,
-                                int64_t r1, int64_t f0, int64_t f1, int set, prolong_scratch *s);
+                                int64_t r1, int64_t f0, int64_t f1, prolong_scratch *s);
 #endif

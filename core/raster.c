@@ -745,7 +745,7 @@ static int64_t raster_render_tile(const job *J, int64_t k, const target *out, sc
     double *mass = out->mass, **means = out->acc, wa[FIELDS_MAX];
     int64_t total = 0;
     if (J->coarse)                         /* started here: the rows stay in cache */
-        prolong_rect(J->coarse, &J->fine, lo, hi, cl, ch, 1, ps);
+        prolong_rect(J->coarse, &J->fine, lo, hi, cl, ch, ps);
     else
         for (int64_t j = lo; j < hi; j++) {
             memset(mass + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
@@ -856,8 +856,7 @@ static int raster_empty(const plane *P, int64_t j0, int64_t j1, int threads, con
         }
         #pragma omp for schedule(static)
         for (int64_t j = j0; j < j1; j += TILE_ROWS)
-            if (ok) prolong_rect(coarse, &F, j, j + TILE_ROWS < j1 ? j + TILE_ROWS : j1, 0, nx, 1,
-                                 &ps);
+            if (ok) prolong_rect(coarse, &F, j, j + TILE_ROWS < j1 ? j + TILE_ROWS : j1, 0, nx, &ps);
         prolong_scratch_free(&ps);
     }
     return failed ? GAEPSI_ENOMEM : GAEPSI_OK;

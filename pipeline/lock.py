@@ -38,6 +38,14 @@ def _holder(path: Path) -> str:
         return "another process (its lock file names no holder)"
 
 
+_HELD_ELSEWHERE = (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES)   # flock: another holder
+
+
+def _in_use(path: Path, folder) -> InputError:
+    return InputError(f"the output folder is in use by another run: {_holder(path)}; wait for it "
+                      f"to finish or choose another output", where=str(folder))
+
+
 def acquire(folder) -> Path:
     """Lock ``folder`` (created if missing) for this process; returns the lock file's path.
     Re-entrant within one process. Raises InputError if another live process holds it."""
@@ -58,9 +66,8 @@ def acquire(folder) -> Path:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as err:
         os.close(fd)
-        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            raise InputError(f"the output folder is in use by another run: {_holder(path)}; wait for it "
-                             f"to finish or choose another output", where=str(folder)) from None
+        if err.errno in _HELD_ELSEWHERE:
+            raise _in_use(path, folder) from None
         raise InputError(f"cannot lock the output folder: {err.strerror}", where=str(folder)) from None
     info = {"pid": os.getpid(), "host": socket.gethostname(), "cwd": os.getcwd(), "started": time.time()}
     os.ftruncate(fd, 0)
@@ -89,10 +96,8 @@ def check_free(folder) -> None:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as err:
-        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            raise InputError(f"the output folder is in use by another run: "
-                             f"{_holder(Path(key) / LOCK_NAME)}; wait for it to finish or choose "
-                             f"another output", where=str(folder)) from None
+        if err.errno in _HELD_ELSEWHERE:
+            raise _in_use(Path(key) / LOCK_NAME, folder) from None
     finally:
         os.close(fd)                    # also drops the probe's own lock
 
