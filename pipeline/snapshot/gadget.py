@@ -62,9 +62,14 @@ class Entry:
 def detect(path) -> tuple[str, str] | None:
     """``("gadget1"|"gadget2", byteorder)`` from the first record marker, or None."""
     with open(path, "rb") as f:
-        head = f.read(4)
+        return detect_bytes(f.read(4))
+
+
+def detect_bytes(head: bytes) -> tuple[str, str] | None:
+    """``detect`` from a file's first bytes (at least 4)."""
     if len(head) < 4:
         return None
+    head = head[:4]
     for bo, order in (("<", "little"), (">", "big")):
         marker = int.from_bytes(head, order)
         if marker == HEADER_BYTES:

@@ -29,7 +29,7 @@ from ..errors import InputError
 from . import codes
 from .blocks import NTYPES, lookup
 
-SIGNATURE = b"\x89HDF\r\n\x1a\n"
+SIGNATURE = b"\x89HDF\r\n\x1a\n"   # a file's first 8 bytes (formats.py detects by it)
 _COSMOLOGY = ("Omega0", "OmegaLambda", "HubbleParam")
 _UNITS = ("UnitLength_in_cm", "UnitMass_in_g", "UnitVelocity_in_cm_per_s")
 _FLAGS = ("Flag_Sfr", "Flag_Feedback", "Flag_Cooling", "Flag_StellarAge", "Flag_Metals",
@@ -46,11 +46,6 @@ _FIELD_UNIT_ATTRS = ("Conversion factor to CGS (not including cosmological corre
                      "a-scale exponent", "h-scale exponent", "Expression for physical CGS units")
 MAX_TYPES = 64            # more particle types than any code defines: a damaged header
 MAX_FILES = 1 << 20       # NumFilesPerSnapshot beyond this is a damaged header
-
-
-def is_hdf5(path) -> bool:
-    with open(path, "rb") as f:
-        return f.read(8) == SIGNATURE
 
 
 class _Attrs:
