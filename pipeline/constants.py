@@ -20,6 +20,8 @@ BOLTZMANN_ERG_K = 1.380649e-16      # k_B, erg/K
 PROTON_MASS_G = 1.67262192e-24      # m_p, g
 MSUN_G = 1.98841e33                 # solar mass, g
 KPC_CM = 3.0856775814913673e21      # kiloparsec, cm
+MPC_CM = 3.085677581e24             # megaparsec, cm
+GYR_S = 3.15576e16                  # one Gyr in s (Julian years)
 MPC_KM_S_GYR = 977.792              # 1 Mpc / (1 km/s) in Gyr: the Hubble time is this / (100 h)
 
 # --- GADGET's default internal units ---------------------------------------------------------

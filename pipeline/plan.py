@@ -221,7 +221,7 @@ def frame_meta(path, matrix, box=None, region=None) -> dict:
     return {"snapshot": path, "box": remap.box if remap else 0.0,
             "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
             "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
-            "redshift": header.get("Redshift"), "time": header.get("Time"), "header": header,
+            **snap.time_meta(), "header": header,
             "length_unit_mpc_h": length_unit_mpc_h(snap)}
 
 
@@ -229,7 +229,7 @@ def length_unit_mpc_h(snap) -> float:
     """One coordinate length unit in comoving Mpc/h (the Time Machine's scale bar), from the
     units the file records (SWIFT ``Units``, GADGET/AREPO ``UnitLength_in_cm``; GADGET's kpc/h
     where it records none). Units without 1/h (SWIFT's) are multiplied by h."""
-    from .timemachine import MPC_CM
+    from .constants import MPC_CM
     unit = snap.units["length_cm"] / MPC_CM
     h = snap.header.get("HubbleParam") or 0.0
     return unit if snap.units.get("little_h") or not h > 0 else unit * h

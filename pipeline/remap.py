@@ -589,8 +589,7 @@ def run(args) -> int:
         meta = {"snapshot": str(args.snapshot), "box": remap.box if remap else 0.0,
                 "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
                 "sides": sides, "extent": list(view.extent),
-                "redshift": _jsonable(header.get("Redshift")), "time": _jsonable(header.get("Time")),
-                "header": _jsonable(header), "counts": counts,
+                **snap.time_meta(), "header": _jsonable(header), "counts": counts,
                 "remap": remap.meta() if remap else None, "view": _jsonable(view.meta()),
                 "skipped_layers": skipped, "kernel": of_snapshot(snap)}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")

@@ -9,28 +9,17 @@ Deep Zoom pyramid as ``still.dzi`` for the still viewer. ``tm.json`` is written 
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 from pathlib import Path
 
 from .atomic import write_text
+from .constants import KPC_CM, MPC_CM
 from .errors import InputError
 from .pyramid import files_dir
 from .video import Layout, add_shared_arguments, dataset_id, open_frames, parse_size
 
 VIEWER = Path(__file__).resolve().parent / "viewer"
-MPC_CM = 3.085677581e24          # one Mpc in cm
-GYR_S = 3.15576e16               # one Gyr in s (Julian years)
-
-
-def cosmic_time_gyr(a: float, omega_m: float, omega_l: float, h: float) -> float:
-    """Age of a flat ΛCDM universe at scale factor ``a`` in Gyr (matter + Λ, radiation neglected):
-    t = 2 / (3 H0 √ΩΛ) · asinh(√(ΩΛ/Ωm) · a^1.5), H0 = 100 h km/s/Mpc."""
-    hubble_time = MPC_CM / 1e5 / (100.0 * h) / GYR_S          # 1/H0 in Gyr
-    if omega_l <= 0:
-        return 2.0 / 3.0 * hubble_time * a ** 1.5 / math.sqrt(omega_m)
-    return 2.0 / (3.0 * math.sqrt(omega_l)) * hubble_time * math.asinh(math.sqrt(omega_l / omega_m) * a ** 1.5)
 
 
 def read_meta(paths, nframes: int) -> list[dict]:
@@ -47,24 +36,23 @@ def read_meta(paths, nframes: int) -> list[dict]:
         except json.JSONDecodeError as err:
             raise InputError(f"not JSON ({err})", where=where) from None
         header = meta.get("header") or {}
-        a = meta.get("time", header.get("Time"))
-        z = meta.get("redshift", header.get("Redshift"))
+        a, z = meta.get("a"), meta.get("redshift")   # the snapshot's time model (Snapshot.time_meta)
         if z is None and a is not None:
             z = 1.0 / a - 1.0
         if a is None and z is not None:
             a = 1.0 / (1.0 + z)
         if z is None:
-            raise InputError("neither redshift nor time", where=where)
+            raise InputError("neither scale factor a nor redshift (meta.json is written by the remap stage "
+                             "or the frame_meta rule from Snapshot.time_meta)", where=where)
         extent = meta.get("extent")
         if not (isinstance(extent, list) and len(extent) == 4):
             raise InputError("extent [x0, x1, y0, y1] missing", where=f"{where}: extent")
         unit_mpc = meta.get("length_unit_mpc_h")      # from the file's units (plan.length_unit_mpc_h)
         if unit_mpc is None:
-            unit_mpc = float(header.get("UnitLength_in_cm", 3.085677581e21)) / MPC_CM   # default kpc/h
+            unit_mpc = float(header.get("UnitLength_in_cm", KPC_CM)) / MPC_CM   # default kpc/h
         unit_mpc = float(unit_mpc)
-        omega_m, omega_l, h = (header.get(k) for k in ("Omega0", "OmegaLambda", "HubbleParam"))
-        t = cosmic_time_gyr(a, omega_m, omega_l, h) if None not in (omega_m, omega_l, h) and omega_m > 0 else None
-        out.append({"redshift": float(z), "a": float(a), "time_gyr": t,
+        t = meta.get("time_gyr")      # cosmic time of the snapshot's own cosmology (Snapshot.time)
+        out.append({"redshift": float(z), "a": float(a), "time_gyr": None if t is None else float(t),
                     "width_mpc_h": (extent[1] - extent[0]) * unit_mpc,
                     "height_mpc_h": (extent[3] - extent[2]) * unit_mpc})
     return out
@@ -73,7 +61,8 @@ def read_meta(paths, nframes: int) -> list[dict]:
 def capture_times(meta: list[dict], label: str) -> list[str]:
     if label == "time":
         if any(m["time_gyr"] is None for m in meta):
-            raise InputError("cosmic-time labels need Omega0, OmegaLambda, HubbleParam in the header",
+            raise InputError("time labels need each snapshot's cosmic time, which a snapshot whose file "
+                             "states no cosmology (Ω_m, h) or no time lacks (`pipeline inspect` says why)",
                              where="--label", value=label)
         return [f"t = {m['time_gyr']:.3f} Gyr" for m in meta]
     return [f"z = {m['redshift']:.2f}" for m in meta]

@@ -123,7 +123,7 @@ def test_frame_meta_from_the_header_equals_what_remap_writes(snaps, tmp_path):
                    capture_output=True, cwd=ROOT)
     remapped = json.loads((tmp_path / "p" / "meta.json").read_text())
     mine = json.loads(json.dumps(frame_meta(path, parse_matrix(MATRIX)), default=str))
-    for key in ("snapshot", "box", "matrix", "sides", "extent", "redshift", "time"):
+    for key in ("snapshot", "box", "matrix", "sides", "extent", "redshift", "a", "time_gyr", "cosmological"):
         assert mine[key] == remapped[key], key
 
 

@@ -43,7 +43,7 @@ def test_stage_writes_only_what_is_needed(tmp_path, fmt):
     r = Remap([[3, 1, 0], [2, 1, 0], [0, 2, 1]], BOX)
     assert meta["box"] == BOX and meta["matrix"] == r.matrix.tolist()
     assert meta["sides"] == pytest.approx(r.sides) and meta["extent"] == pytest.approx(r.extent)
-    assert meta["redshift"] == 3.0 and meta["time"] == 0.25 and meta["snapshot"] == str(snap)
+    assert meta["redshift"] == 3.0 and meta["a"] == 0.25 and meta["snapshot"] == str(snap)
     assert meta["header"]["BoxSize"] == BOX
     assert meta["counts"] == {"0": 2000, "4": 30}
     # Only the needed types and fields; nothing half-written beside the output.

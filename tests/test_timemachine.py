@@ -11,7 +11,8 @@ import pytest
 from pipeline import cli
 from pipeline.errors import InputError
 from pipeline.pyramid import DeepZoomWriter
-from pipeline.timemachine import assemble, cosmic_time_gyr
+from pipeline.snapshot.cosmology import Cosmology
+from pipeline.timemachine import assemble
 from pipeline.video import Layout, encode_row
 
 
@@ -42,13 +43,17 @@ def write_frames(folder, n: int, width: int, height: int) -> list:
     return paths
 
 
+LCDM = Cosmology(Omega_m=0.3, Omega_Lambda=0.7, h=0.7)
+
+
 def write_metas(folder, n: int, box_kpc: float = 25000.0, ratio: float = 0.75) -> list:
     """remap-like meta.json files: redshift 9 -> 0, a box of box_kpc (kpc/h) across."""
     paths = []
     for t in range(n):
         a = 0.1 + 0.9 * t / max(1, n - 1)
         path = folder / f"snap_{t:03d}.meta.json"
-        path.write_text(json.dumps({"redshift": 1 / a - 1, "time": a, "extent": [0, box_kpc, 0, box_kpc * ratio],
+        path.write_text(json.dumps({"redshift": 1 / a - 1, "a": a, "time_gyr": LCDM.age_gyr(a),
+                                    "extent": [0, box_kpc, 0, box_kpc * ratio],
                                     "header": {"Omega0": 0.3, "OmegaLambda": 0.7, "HubbleParam": 0.7,
                                                "BoxSize": box_kpc}}))
         paths.append(path)
@@ -94,20 +99,13 @@ def test_tm_and_r_json_carry_what_viewers_read(small_tm):
         assert (out / name).is_file(), name
 
 
-def test_cosmic_time_of_flat_lcdm():
-    # Planck-like: the age today is ~13.5-13.8 Gyr; matter-only limit t = 2/(3 H0) a^1.5
-    assert cosmic_time_gyr(1.0, 0.3, 0.7, 0.7) == pytest.approx(13.47, abs=0.02)
-    assert cosmic_time_gyr(1.0, 1.0, 0.0, 1.0) == pytest.approx(2 / 3 * 9.778, rel=1e-3)
-    assert cosmic_time_gyr(0.1, 0.3, 0.7, 0.7) < cosmic_time_gyr(0.5, 0.3, 0.7, 0.7)
-
-
 def test_time_labels_and_missing_pieces(small_tm, tmp_path):
     out, _ = small_tm
     frames = sorted((out.parent / "frames").glob("*.dzi"))
     metas = sorted((out.parent / "frames").glob("*.meta.json"))
     result = assemble(frames, metas, out, "ds", 64, 48, 2, fps=10, label="time")
     labels = result["tm"]["capture-times"]
-    assert labels[-1] == f"t = {cosmic_time_gyr(1.0, 0.3, 0.7, 0.7):.3f} Gyr" and labels[-1].startswith("t = 13.4")
+    assert labels[-1] == f"t = {LCDM.age_gyr(1.0):.3f} Gyr" and labels[-1].startswith("t = 13.4")
     assert labels[0].startswith("t = 0.") and labels[0].endswith(" Gyr")       # a = 0.1: ~0.5 Gyr
     with pytest.raises(InputError, match="5 meta files for 6 frames"):
         assemble(frames, metas[:5], out, "ds", 64, 48, 2)

@@ -41,13 +41,14 @@ __all__ = ["open", "write", "Snapshot", "FORMATS", "member_files", "snapshot_of"
 
 
 def open(path, box: float | None = None, format1_blocks=None, n_ngb: float = derived.N_NGB,  # noqa: A001
-         ionisation: str = "ionised", chunk: bool = False) -> Snapshot:
+         ionisation: str = "ionised", chunk: bool = False, mu: float | None = None) -> Snapshot:
     """Open a snapshot: a file, or the prefix of a multi-file snapshot (``snap_007`` names
     ``snap_007.0 … snap_007.N-1`` or ``snap_007.0.hdf5 …``). Any member file names the whole
     snapshot. ``box`` overrides (or supplies, when the header has 0) the periodic box size;
     ``format1_blocks`` is the block order of format-1 files (default blocks.DEFAULT_FORMAT1_ORDER);
     ``n_ngb`` the neighbour number of derived smoothing lengths; ``ionisation`` ("ionised" or
-    "neutral") the state assumed for Temperature when there is no ElectronAbundance.
+    "neutral") the state assumed for Temperature when there is no ElectronAbundance, unless
+    ``mu`` states the mean molecular weight for it.
     ``chunk``: read the named file alone even if it is one of several (``header["Chunk"]``
     then says which, ``header["NumPart_Total_Snapshot"]`` holds the header's totals).
     A file whose header names siblings that do not exist, but which itself holds every particle
@@ -58,18 +59,18 @@ def open(path, box: float | None = None, format1_blocks=None, n_ngb: float = der
         check_header(first.header, first.path)
         nfiles = max(1, int(first.header["NumFilesPerSnapshot"]))
         if nfiles == 1 or chunk:
-            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, chunk=nfiles > 1)
+            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, mu=mu, chunk=nfiles > 1)
         whole = any(first.header["NumPart_Total"]) and \
             list(first.header["NumPart_ThisFile"]) == list(first.header["NumPart_Total"])
         names = member_names(first.path, nfiles, quiet=whole)
         if whole and (names is None or not all(n.is_file() for n in names)):
             warnings.warn(f"{first.path}: the header says {nfiles} files, but this one holds every particle "
                           "NumPart_Total counts and its siblings are absent: read alone", stacklevel=2)
-            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, chunk=True)
+            return Snapshot([first], box=box, n_ngb=n_ngb, ionisation=ionisation, mu=mu, chunk=True)
         readers = [first if name == first.path else open_file(name, format1_blocks) for name in names]
         for r in readers[1:]:
             check_header(r.header, r.path)
-        return Snapshot(readers, box=box, n_ngb=n_ngb, ionisation=ionisation)
+        return Snapshot(readers, box=box, n_ngb=n_ngb, ionisation=ionisation, mu=mu)
 
 
 # The `pipeline inspect` command (cli.COMMANDS names this package); it moves to pipeline/stages/.

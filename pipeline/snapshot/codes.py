@@ -64,6 +64,56 @@ _AREPO_FIELDS = ("Volume", "CenterOfMass", "NumberOfFaces", "GFM_Metallicity", "
                  "GFM_Metals", "GFM_CoolingRate", "MagneticField")
 
 
+# Comoving and little-h scaling of the fields a stage reads: physical = stored × a^a × h^h (in
+# the file's unit system). GADGET-2 io.c fill_write_buffer (velocities × sqrt(a3inv), u from the
+# physical density, the rest as integrated), GADGET-4 src/io/snap_io.cc init_field and AREPO
+# src/io/io_fields.c init_units (both write the same exponents as a_scaling/h_scaling attributes
+# of each dataset, 0 in non-comoving runs), GIZMO scripts/gizmo_documentation.md section 9
+# ("Units"): the same table for the three. SWIFT states its own per dataset ("a-scale exponent",
+# "h-scale exponent"); this table's SWIFT column is its snapshot convention (src/hydro/*/hydro_io.h),
+# used for files without those attributes. docs/formats.md lists every entry with its source line.
+_GADGET_SCALING = {
+    "Coordinates": (1.0, -1.0), "Velocities": (0.5, 0.0), "Masses": (0.0, -1.0),
+    "InternalEnergy": (0.0, 0.0), "Density": (-3.0, 2.0), "SmoothingLength": (1.0, -1.0),
+    "ElectronAbundance": (0.0, 0.0), "NeutralHydrogenAbundance": (0.0, 0.0),
+    "StarFormationRate": (0.0, 0.0), "Metallicity": (0.0, 0.0), "StellarFormationTime": (0.0, 0.0),
+    "BH_Mass": (0.0, -1.0), "Potential": (-1.0, 0.0), "Volume": (3.0, -3.0), "ParticleIDs": (0.0, 0.0),
+    "Temperature": (0.0, 0.0),
+}
+SCALING = {
+    "gadget": _GADGET_SCALING, "arepo": _GADGET_SCALING, "gizmo": _GADGET_SCALING,
+    "swift": {"Coordinates": (1.0, 0.0), "Velocities": (0.0, 0.0), "Masses": (0.0, 0.0),
+              "InternalEnergy": (-2.0, 0.0), "Density": (-3.0, 0.0), "SmoothingLength": (1.0, 0.0),
+              "ParticleIDs": (0.0, 0.0), "Temperature": (0.0, 0.0), "ElectronAbundance": (0.0, 0.0)},
+}
+# What a code's Velocities are (docs/formats.md, "Time, cosmology and physical units"): GADGET-2/3/4,
+# AREPO and GIZMO write u = sqrt(a) dx/dt = v_pec / sqrt(a) (the a-exponent 0.5 above); SWIFT the
+# peculiar velocity a dx/dt (its Velocities description says so).
+VELOCITY_CONVENTION = {"gadget": "sqrt(a) dx/dt = v_pec / sqrt(a)", "arepo": "sqrt(a) dx/dt = v_pec / sqrt(a)",
+                       "gizmo": "sqrt(a) dx/dt = v_pec / sqrt(a)", "swift": "peculiar: v_pec = a dx/dt"}
+
+
+def little_h(code: str, cosmological: bool) -> bool:
+    """Whether the unit system carries 1/h (kpc/h, 1e10 Msun/h): GADGET and AREPO in comoving
+    runs only (GADGET-4 and AREPO write h_scaling 0 otherwise; GADGET-2's guide: h does not enter
+    a non-cosmological run), GIZMO always (its guide: "LENGTH_code = UnitLength_in_cm / h"),
+    SWIFT never (its h-scale exponents are 0)."""
+    return code == "gizmo" or (code in ("gadget", "arepo") and cosmological)
+
+
+def gadget_comoving(time: float, redshift: float, omega0: float, omega_lambda: float) -> tuple[bool, str]:
+    """Whether a GADGET-format file without a ComovingIntegrationOn flag comes from a comoving run,
+    and why. GADGET-2/3/4, AREPO and GIZMO write ``redshift = 1/Time - 1`` in comoving runs and 0
+    otherwise (GADGET-2 io.c write_header; GADGET-4 snap_io.cc; AREPO io.c), N-GenIC-style ICs the
+    pair (1/(1+z), z): Time (1 + z) = 1 marks a comoving run. Time = 1, z = 0 fits both; then a
+    stated cosmology (Omega0 or OmegaLambda > 0) decides."""
+    if time > 0 and redshift > 0 and abs(time * (1.0 + redshift) - 1.0) <= 1e-6:
+        return True, "header Time (1 + Redshift) = 1"
+    if time == 1.0 and redshift == 0.0 and (omega0 > 0 or omega_lambda > 0):
+        return True, "header Time = 1, Redshift = 0 and a cosmology stated"
+    return False, "header Redshift is not 1/Time - 1" if redshift else "header Redshift 0"
+
+
 def _text(value) -> str:
     value = np.asarray(value).ravel()
     value = value[0] if value.size else b""
@@ -97,9 +147,10 @@ def detect(groups: dict, header: dict, gas_fields: dict) -> tuple[str, str]:
     return "gadget", "no other code's mark"
 
 
-def gadget_units() -> dict:
-    """The units of a file that records none (GADGET binary formats, GADGET-2/3 HDF5)."""
-    out = dict(GADGET_UNITS, source="GADGET default (not recorded in the file)", little_h=True)
+def gadget_units(little: bool = True) -> dict:
+    """The units of a file that records none (GADGET binary formats, GADGET-2/3 HDF5);
+    ``little``: whether they carry 1/h (``little_h``)."""
+    out = dict(GADGET_UNITS, source="GADGET default (not recorded in the file)", little_h=little)
     out["time_s"] = out["length_cm"] / out["velocity_cm_s"]
     return out
 

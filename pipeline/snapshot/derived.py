@@ -55,14 +55,18 @@ def mean_molecular_weight(ne, x_h: float = X_H):
 
 
 def temperature(u, ne=None, ionisation: str = "ionised", x_h: float = X_H, gamma: float = GAMMA,
-                unit_velocity: float = UNIT_VELOCITY_CM_S):
-    """Temperature [K] of gas with specific internal energy ``u`` [unit_velocity², default
-    (km/s)²] (float64 array)."""
-    if ne is None:
+                unit_velocity: float = UNIT_VELOCITY_CM_S, mu=None):
+    """Temperature [K] of gas with physical specific internal energy ``u`` [unit_velocity²,
+    default (km/s)²] (float64 array). μ from ``ne`` (n_e/n_H per particle) where given, else the
+    stated ``mu``, else the ``ionisation`` state ("ionised": μ ≈ 0.588, "neutral": μ ≈ 1.22)."""
+    if ne is None and mu is not None:
+        if not (isinstance(mu, (int, float, np.floating)) and np.isfinite(mu) and mu > 0):
+            raise InputError("the mean molecular weight mu must be a number > 0", where="mu", value=mu)
+    elif ne is None:
         if ionisation not in ("ionised", "neutral"):
             raise InputError("ionisation must be 'ionised' or 'neutral'", where="ionisation", value=ionisation)
         ne = electron_abundance_ionised(x_h) if ionisation == "ionised" else 0.0
-    mu = mean_molecular_weight(ne, x_h)
+    mu = mean_molecular_weight(ne, x_h) if ne is not None else float(mu)
     u_cgs = np.asarray(u, dtype=np.float64) * unit_velocity ** 2
     return (gamma - 1.0) * u_cgs * mu * PROTON_MASS_G / BOLTZMANN_ERG_K
 

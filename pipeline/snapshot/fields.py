@@ -71,11 +71,8 @@ def derive(snap, ptype, name, i):
         return np.full(n, snap.header["MassTable"][ptype], dtype=np.float64)
     if name == "Temperature":
         ne = get("ElectronAbundance") if "ElectronAbundance" in stored else None
-        u = internal_energy(snap, get)
-        a_exp = snap.field_units(ptype, "InternalEnergy").get("a-scale exponent", 0)
-        if a_exp and snap.header.get("Cosmological") and snap.header["Time"] > 0:
-            u = u * snap.header["Time"] ** float(a_exp)   # SWIFT: comoving u -> physical
-        return derived.temperature(u, ne, snap.ionisation, unit_velocity=snap.units["velocity_cm_s"])
+        u = to_physical(snap, ptype, "InternalEnergy", internal_energy(snap, get))   # SWIFT: a^-2 u
+        return derived.temperature(u, ne, snap.ionisation, unit_velocity=snap.units["velocity_cm_s"], mu=snap.mu)
     value = whole(snap, ptype, name, stored if i is None else snap.stored(ptype))
     if i is None:
         return value
@@ -134,3 +131,58 @@ def cell_h(snap, ptype, stored):
         raise InputError(f"an AREPO cell's h needs Masses and {what} > 0 (its volume m/rho)",
                          where=f"{snap.files[0]}: PartType{ptype}/{what}[{i}]")
     return codes.cell_smoothing_length(mass, None if volume is not None else density, volume)
+
+
+# -- physical units ---------------------------------------------------------------------------
+def scaling(snap, ptype, name) -> tuple[float, float, str] | None:
+    """(α, η, source): the field is stored as physical × a^-α h^-η, i.e. physical = stored ×
+    a^α h^η. From the file's own attributes where it writes them (SWIFT "a-scale exponent" /
+    "h-scale exponent", 0 where "Value stored as physical"; GADGET-4 and AREPO "a_scaling" /
+    "h_scaling"), else the code's writer convention (``codes.SCALING``); None where unknown."""
+    attrs = snap.field_units(ptype, name)
+    if "a-scale exponent" in attrs:
+        a_exp = 0.0 if attrs.get("Value stored as physical") else float(attrs["a-scale exponent"])
+        return a_exp, float(attrs.get("h-scale exponent", 0.0)), "the dataset's a-scale/h-scale exponents"
+    if "a_scaling" in attrs:
+        return float(attrs["a_scaling"]), float(attrs.get("h_scaling", 0.0)), "the dataset's a_scaling/h_scaling"
+    table = codes.SCALING[snap.code]
+    if name in table:
+        return (*table[name], f"{snap.code} writer convention")
+    return None
+
+
+def physical_factor(snap, ptype, name) -> float:
+    """a^α h^η of ``name`` (1 where the run is not comoving and its units carry no h); an
+    InputError naming the field where its scaling is unknown but would matter."""
+    cosmo_a = snap.scale_factor if snap.cosmological else 1.0
+    h = snap.cosmology.h if snap.units.get("little_h") and snap.cosmology.h > 0 else 1.0
+    if cosmo_a == 1.0 and h == 1.0:
+        return 1.0
+    found = scaling(snap, ptype, name)
+    if found is None:
+        raise InputError(f"how {name} scales with a and h is not known for {snap.code} files (no "
+                         "attributes in the file, not in codes.SCALING): read it with physical=False",
+                         where=f"{snap.files[0]}: PartType{ptype}/{name}")
+    a_exp, h_exp, _ = found
+    return cosmo_a ** a_exp * h ** (h_exp if snap.units.get("little_h") else 0.0)
+
+
+def to_physical(snap, ptype, name, arr):
+    """``arr`` (the stored ``name``) in physical units of the file's unit system, float64
+    (integer fields, such as ParticleIDs, come back unchanged)."""
+    if np.asarray(arr).dtype.kind not in "f":
+        return arr
+    factor = physical_factor(snap, ptype, name)
+    return np.asarray(arr, np.float64) * factor
+
+
+def temperature_source(snap, ptype) -> str:
+    """How Temperature is derived: the file's ElectronAbundance, or the stated μ."""
+    if "ElectronAbundance" in snap.stored(ptype):
+        return "μ from the file's ElectronAbundance, X_H = 0.76"
+    if snap.mu is not None:
+        return f"no ionisation state in the file: stated μ = {snap.mu:g}"
+    mu = float(derived.mean_molecular_weight(derived.electron_abundance_ionised() if snap.ionisation == "ionised"
+                                             else 0.0))
+    state = "fully ionised H and He" if snap.ionisation == "ionised" else "neutral gas"
+    return f"no ionisation state in the file: μ = {mu:.4f}, {state} (X_H = 0.76)"

@@ -24,6 +24,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError
 from . import codes
+from .cosmology import Cosmology
 from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, GAS, NTYPES, Block, lookup, types_with_block)
 
 HEADER_BYTES = 256
@@ -106,7 +107,8 @@ class GadgetFile:
         self._index: dict[str, Entry] | None = None
         # GADGET binary files record no code, units, kernel or periodicity (docs/formats.md)
         self.code, self.code_evidence = "gadget", f"GADGET {self.format[-1]} record markers"
-        self.units, self.field_units = codes.gadget_units(), {}
+        self.clock, self.cosmology = self._clock()
+        self.units, self.field_units = codes.gadget_units(codes.little_h("gadget", self.clock["cosmological"])), {}
         self.kernel, self.kernel_source = "cubic", "GADGET default"
         self.periodic, self.periodic_source = None, "BoxSize"
 
@@ -119,12 +121,26 @@ class GadgetFile:
                 "NumPart_Total_HighWord": high, "MassTable": [float(x) for x in r["mass"]]}
         for key, name in _SCALARS.items():
             head[name] = r[key].item()
+        comoving, _ = codes.gadget_comoving(head["Time"], head["Redshift"], head["Omega0"], head["OmegaLambda"])
         head.update(format=self.format, byteorder=self.byteorder, Code="gadget", Time_source="header",
-                    Cosmological=bool(head["Omega0"] > 0 or head["OmegaLambda"] > 0))
+                    Cosmological=comoving)
         if any(n < 0 for n in head["NumPart_ThisFile"]):
             raise InputError("negative particle count in the header", where=f"{self.path}: HEAD npart",
                              value=head["NumPart_ThisFile"])
         return head
+
+    def _clock(self):
+        """Scale factor, redshift, time and cosmology as GADGET-2's write_header states them (io.c:
+        ``header.time = All.Time``, the scale factor in comoving runs; ``header.redshift`` 1/a - 1
+        there, 0 otherwise; Omega0, OmegaLambda, HubbleParam from the parameter file)."""
+        h = self.header
+        comoving, why = codes.gadget_comoving(h["Time"], h["Redshift"], h["Omega0"], h["OmegaLambda"])
+        clock = {"a": h["Time"] if comoving else 1.0, "z": h["Redshift"] if comoving else 0.0,
+                 "time": None if comoving else h["Time"], "time_source": "header time",
+                 "cosmological": comoving, "cosmological_source": why,
+                 "a_source": "header time" if comoving else "not comoving: a = 1"}
+        return clock, Cosmology(Omega_m=h["Omega0"], Omega_Lambda=h["OmegaLambda"], h=h["HubbleParam"],
+                                source="header Omega0, OmegaLambda, HubbleParam")
 
     # -- records ----------------------------------------------------------------------------
     def _marker(self, f, pos, tag) -> int:

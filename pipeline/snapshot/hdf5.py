@@ -27,11 +27,24 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError
 from . import codes
+from .cosmology import Cosmology
 from .blocks import NTYPES, lookup
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"   # a file's first 8 bytes (formats.py detects by it)
 _COSMOLOGY = ("Omega0", "OmegaLambda", "HubbleParam")
+# header key -> the names codes write it under (GADGET-2/3/4 and AREPO: Omega0 & co.; GIZMO io.c
+# write_header_attributes_in_hdf5: Omega_Matter, Omega_Lambda, Omega_Baryon, Omega_Radiation;
+# SWIFT's /Cosmology: Omega_m, Omega_lambda, h, ...)
+_COSMOLOGY_NAMES = {"Omega0": ("Omega0", "Omega_Matter", "Omega_m"),
+                    "OmegaLambda": ("OmegaLambda", "Omega_Lambda", "Omega_lambda"),
+                    "HubbleParam": ("HubbleParam", "h"),
+                    "OmegaBaryon": ("OmegaBaryon", "Omega_Baryon", "Omega_b"),
+                    "OmegaRadiation": ("Omega_Radiation", "Omega_r")}
 _UNITS = ("UnitLength_in_cm", "UnitMass_in_g", "UnitVelocity_in_cm_per_s")
+# GIZMO spells them UnitLength_In_CGS, UnitMass_In_CGS, UnitVelocity_In_CGS (io.c)
+_UNIT_NAMES = {"UnitLength_in_cm": ("UnitLength_in_cm", "UnitLength_In_CGS"),
+               "UnitMass_in_g": ("UnitMass_in_g", "UnitMass_In_CGS"),
+               "UnitVelocity_in_cm_per_s": ("UnitVelocity_in_cm_per_s", "UnitVelocity_In_CGS")}
 _FLAGS = ("Flag_Sfr", "Flag_Feedback", "Flag_Cooling", "Flag_StellarAge", "Flag_Metals",
           "Flag_Entropy_ICs", "Flag_DoublePrecision")
 # Root groups read for metadata (attributes only).
@@ -43,7 +56,10 @@ _SWIFT_UNITS = {"length_cm": "Unit length in cgs (U_L)", "mass_g": "Unit mass in
 _FIELD_UNIT_ATTRS = ("Conversion factor to CGS (not including cosmological corrections)",
                      "Conversion factor to physical CGS (including cosmological corrections)",
                      "U_L exponent", "U_M exponent", "U_t exponent", "U_I exponent", "U_T exponent",
-                     "a-scale exponent", "h-scale exponent", "Expression for physical CGS units")
+                     "a-scale exponent", "h-scale exponent", "Expression for physical CGS units",
+                     "Value stored as physical",
+                     # GADGET-4 (src/io/io.cc write_dataset_attributes) and AREPO (src/io/io.c)
+                     "a_scaling", "h_scaling", "length_scaling", "mass_scaling", "velocity_scaling", "to_cgs")
 MAX_TYPES = 64            # more particle types than any code defines: a damaged header
 MAX_FILES = 1 << 20       # NumFilesPerSnapshot beyond this is a damaged header
 
@@ -63,14 +79,23 @@ class _Attrs:
                          value=value if np.size(value) < 20 else f"{np.size(value)} values")
 
     def numbers(self, key, kind="f"):
+        """The attribute as a list of numbers. A numeric string counts as its number: SWIFT
+        writes every /Parameters value as text (src/parser.c, parser_write_params_to_hdf5:
+        ``InitialConditions:periodic`` = b'1')."""
         value = self.attrs[key]
         try:
             arr = np.asarray(value)
-            if arr.dtype.kind not in "biuf" or arr.ndim > 1:
+            if arr.ndim > 1:
                 raise TypeError
             arr = arr.ravel()
+            if arr.dtype.kind in "SUO":
+                arr = np.array([float(x.decode("ascii") if isinstance(x, bytes) else str(x)) for x in arr])
+            if arr.dtype.kind not in "biuf":
+                raise TypeError
+            if kind == "i" and arr.dtype.kind == "f" and not np.all(arr == np.round(arr)):
+                raise ValueError
             out = [float(x) for x in arr] if kind == "f" else [int(x) for x in arr]
-        except (TypeError, ValueError, OverflowError):
+        except (TypeError, ValueError, OverflowError, UnicodeError):
             self._fail(key, "expected a number or a 1-d numeric array", value)
         if kind == "f" and not all(math.isfinite(x) for x in out):
             self._fail(key, "must be finite", value)
@@ -204,53 +229,87 @@ class HDF5File:
                 raise InputError("must not be negative", where=f"{self.path}: /Header/{key}", value=values)
         pad = lambda xs, fill=0: list(xs) + [fill] * (ntypes - len(xs))  # noqa: E731
         swift = self.code == "swift"
-        cosmological = self._cosmological(attrs, cosmo, params)
         if "Time" in attrs:
             time, time_source = need("Time"), "header"
-        elif swift and "Scale-factor" in attrs and cosmological:
-            time, time_source = need("Scale-factor"), "/Header/Scale-factor"
-        elif swift:   # SWIFT initial conditions of a non-cosmological run carry no time: they start at 0
+        elif swift:   # SWIFT initial conditions carry no time (their a is Scale-factor, or the run's start)
             time, time_source = 0.0, "absent (initial conditions): 0"
         else:
             need("Time")
-        if "Redshift" in attrs:
-            redshift = attrs.number("Redshift")
-        else:
-            redshift = 1.0 / time - 1.0 if cosmological and time > 0 else 0.0
+        redshift = attrs.number("Redshift") if "Redshift" in attrs else None
         head = {"NumPart_ThisFile": pad(this), "NumPart_Total": pad(total),
                 "NumPart_Total_HighWord": pad([x >> 32 for x in total]), "MassTable": pad(table, 0.0),
-                "Time": time, "Redshift": redshift, "Time_source": time_source,
+                "Time": time, "Time_source": time_source,
                 "BoxSize": self._box(attrs, params),
                 "NumFilesPerSnapshot": attrs.number("NumFilesPerSnapshot", "i")
                 if "NumFilesPerSnapshot" in attrs else 1}
         if not 0 <= head["NumFilesPerSnapshot"] <= MAX_FILES:
             raise InputError(f"must be 0..{MAX_FILES}", where=f"{self.path}: /Header/NumFilesPerSnapshot",
                              value=head["NumFilesPerSnapshot"])
-        names = {"Omega0": ("Omega0", "Omega_Matter", "Omega_m"), "OmegaLambda": ("OmegaLambda", "Omega_Lambda",
-                 "Omega_lambda"), "HubbleParam": ("HubbleParam", "h")}
+        found = {key: next(((src, n) for src in (attrs, params, cosmo) for n in names if n in src), None)
+                 for key, names in _COSMOLOGY_NAMES.items()}
         for key in _COSMOLOGY:
-            head[key] = next((src.number(n) for src in (attrs, params, cosmo) for n in names[key] if n in src), 0.0)
+            head[key] = found[key][0].number(found[key][1]) if found[key] else 0.0
+        self.clock = self._clock(attrs, cosmo, params, head, redshift)
+        head["Redshift"] = redshift if redshift is not None else self.clock["z"]
+        self.cosmology = self._cosmology(found, cosmo, head)
         for key in _FLAGS:
             flag = attrs.numbers(key, "i") if key in attrs else [0]
             head[key] = int(any(flag))   # SWIFT writes per-type flag arrays
         for key in _UNITS:   # GADGET-4 / AREPO / GIZMO record their unit system; GADGET-2/3 files do not
-            for src in (attrs, params):
-                if key in src:
-                    head[key] = src.number(key)
-                    break
-        head.update(format="hdf5", hdf5_layout=layout, Code=self.code, Cosmological=cosmological)
+            hit = next(((src, n) for src in (attrs, params) for n in _UNIT_NAMES[key] if n in src), None)
+            if hit:
+                head[key] = hit[0].number(hit[1])
+        head.update(format="hdf5", hdf5_layout=layout, Code=self.code, Cosmological=self.clock["cosmological"])
         return head
 
-    def _cosmological(self, attrs, cosmo, params) -> bool:
-        """Whether the run integrated in comoving coordinates (the file's own flag where it has one)."""
-        for src, key in ((cosmo, "Cosmological run"), (attrs, "ComovingIntegrationOn"),
-                         (params, "ComovingIntegrationOn")):
-            if key in src:
-                return bool(src.number(key, "i"))
+    def _clock(self, attrs, cosmo, params, head, redshift) -> dict:
+        """Scale factor, redshift, the code's own time and whether the run is comoving, each as
+        the code writes it (docs/formats.md, "Time, cosmology and physical units"):
+
+        - SWIFT (src/single_io.c write_output_single; src/cosmology.c cosmology_write_model):
+          /Cosmology "Cosmological run"; /Header "Scale-factor" and "Redshift"; /Header "Time" is
+          the cosmic time in internal time units in every run, never a;
+        - GADGET-4 (/Parameters ComovingIntegrationOn), GIZMO (/Header ComovingIntegrationOn),
+          AREPO and GADGET-2/3 (no flag: ``codes.gadget_comoving``): /Header "Time" is a in a
+          comoving run, the time in internal units otherwise; "Redshift" 1/a - 1 or 0."""
+        time = head["Time"]
+        flag = next(((src, key) for src, key in ((cosmo, "Cosmological run"), (attrs, "ComovingIntegrationOn"),
+                                                  (params, "ComovingIntegrationOn")) if key in src), None)
+        if flag is not None:
+            comoving, why = bool(flag[0].number(flag[1], "i")), f"{flag[0].where}/{flag[1]}"
+        elif self.code == "swift":
+            comoving, why = False, "SWIFT file without /Cosmology/Cosmological run"
+        else:
+            comoving, why = codes.gadget_comoving(time, redshift or 0.0, head["Omega0"], head["OmegaLambda"])
         if self.code == "swift":
-            return False
-        omega = [src.number(k) for src in (attrs, params) for k in ("OmegaLambda", "Omega0") if k in src]
-        return any(o > 0 for o in omega)
+            src = next((g for g in (attrs, cosmo) if "Scale-factor" in g), None)
+            a = src.number("Scale-factor") if src is not None and comoving else 1.0
+            if comoving and src is None:
+                a = 1.0 / (1.0 + redshift) if redshift is not None else 0.0
+            z = redshift if redshift is not None and comoving else (1.0 / a - 1.0 if comoving and a > 0 else 0.0)
+            code_time = time if "Time" in attrs else None
+            a_source = f"{src.where}/Scale-factor" if src is not None and comoving else \
+                "/Header/Redshift" if comoving else "not comoving: a = 1"
+        else:
+            a = time if comoving else 1.0
+            z = (redshift if redshift is not None else (1.0 / a - 1.0 if a > 0 else 0.0)) if comoving else 0.0
+            code_time = None if comoving else time
+            a_source = "/Header/Time" if comoving else "not comoving: a = 1"
+        if comoving and not a > 0:
+            raise InputError(f"the scale factor of a comoving run must be > 0 ({a_source})",
+                             where=f"{self.path}: {a_source.split(' ')[0]}", value=a)
+        return {"a": a, "z": z, "time": code_time, "time_source": "/Header/Time", "cosmological": comoving,
+                "cosmological_source": why, "a_source": a_source}
+
+    def _cosmology(self, found, cosmo, head):
+        """The cosmology as the file states it (codes write it under different names and groups)."""
+        value = {key: (hit[0].number(hit[1]) if hit else None) for key, hit in found.items()}
+        extra = {k: cosmo.number(n) for k, n in (("Omega_k", "Omega_k"), ("w_0", "w_0"), ("w_a", "w_a"))
+                 if n in cosmo} if self.code == "swift" else {}
+        where = sorted({f"{hit[0].where}" for hit in found.values() if hit}) or ["not stated"]
+        return Cosmology(Omega_m=head["Omega0"], Omega_Lambda=head["OmegaLambda"], h=head["HubbleParam"],
+                         Omega_b=value["OmegaBaryon"], Omega_r=value["OmegaRadiation"] or 0.0,
+                         source=", ".join(where), **extra)
 
     def _box(self, attrs, params) -> float:
         src = attrs if "BoxSize" in attrs else params if "BoxSize" in params else None
@@ -281,11 +340,13 @@ class HDF5File:
                 break
         else:
             keys = dict(zip(("length_cm", "mass_g", "velocity_cm_s"), _UNITS))
-            found = {k: next((s.number(a) for s in (attrs, params) if a in s), None) for k, a in keys.items()}
+            hits = {k: next(((s, n) for s in (attrs, params) for n in _UNIT_NAMES[a] if n in s), None)
+                    for k, a in keys.items()}
+            found = {k: (hit[0].number(hit[1]) if hit else None) for k, hit in hits.items()}
             out = codes.gadget_units()
             del out["time_s"]
             if any(v is not None for v in found.values()):
-                where = "/Header" if any(a in attrs for a in _UNITS) else "/Parameters"
+                where = next(hit[0].where for hit in hits.values() if hit)
                 out.update({k: v for k, v in found.items() if v is not None})
                 out["source"] = where + ("" if all(v is not None for v in found.values()) else
                                          " (the others: GADGET default)")
@@ -294,8 +355,7 @@ class HDF5File:
             if not out[key] > 0:
                 raise InputError("a unit must be > 0", where=f"{self.path}: {out['source']} ({key})",
                                  value=out[key])
-        # GADGET-family units carry 1/h (kpc/h, 1e10 Msun/h); SWIFT's do not
-        out["little_h"] = self.code != "swift"
+        out["little_h"] = codes.little_h(self.code, self.clock["cosmological"])
         return out
 
     def _kernel(self, groups):

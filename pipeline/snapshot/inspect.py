@@ -32,6 +32,9 @@ def run(args) -> int:
                           "code_evidence": snap.code_evidence, "units": snap.units, "kernel": snap.kernel,
                           "kernel_source": snap.kernel_source, "periodic": snap.periodic,
                           "periodic_source": snap.periodic_source, "header": snap.header,
+                          "scale_factor": snap.scale_factor, "redshift": snap.redshift, "time_gyr": snap.time,
+                          "time_source": snap.time_source, "cosmological": snap.cosmological,
+                          "cosmology": snap.cosmology.as_dict(), "velocity_convention": snap.velocity_convention,
                           "fields": {str(t): f for t, f in info.items()}}, indent=1))
         return 0
     h = snap.header
@@ -44,7 +47,18 @@ def run(args) -> int:
     print(f"{'units':<12}length {u['length_cm']:.6g} cm, mass {u['mass_g']:.6g} g, velocity "
           f"{u['velocity_cm_s']:.6g} cm/s{' (× 1/h)' if u['little_h'] else ''} ({u['source']})")
     print(f"{'kernel':<12}{snap.kernel} ({snap.kernel_source})")
-    for key in ("Time", "Redshift", "BoxSize", "Omega0", "OmegaLambda", "HubbleParam"):
+    print(f"{'comoving':<12}{'yes' if snap.cosmological else 'no'} ({snap.cosmological_source})")
+    print(f"{'a':<12}{snap.scale_factor:.6g}")
+    print(f"{'z':<12}{snap.redshift:.6g}")
+    t = "unknown" if snap.time is None else f"{snap.time:.6g} Gyr"
+    print(f"{'t':<12}{t} ({snap.time_source})")
+    c = snap.cosmology
+    print(f"{'cosmology':<12}Ω_m {c.Omega_m:g}, Ω_Λ {c.Omega_Lambda:g}, Ω_b "
+          f"{'not stated' if c.Omega_b is None else f'{c.Omega_b:g}'}, h {c.h:g} ({c.source})")
+    print(f"{'velocities':<12}{snap.velocity_convention}")
+    if snap.counts[0] and "Temperature" in snap.fields(0):
+        print(f"{'temperature':<12}{snap.temperature_source(0)}")
+    for key in ("Time", "Redshift", "BoxSize", "Omega0", "OmegaLambda", "HubbleParam"):   # as the header states
         extra = f" ({h['BoxSize_source']})" if key == "BoxSize" else \
             f" ({h['Time_source']})" if key == "Time" and h.get("Time_source", "header") != "header" else ""
         print(f"{key:<12}{h[key]:g}{extra}")

@@ -12,6 +12,7 @@ from ..errors import InputError
 from . import codes, derived, fields
 from . import header as header_mod
 from .checks import check_field, guarded
+from .cosmology import clock
 
 
 class Snapshot:
@@ -21,11 +22,11 @@ class Snapshot:
     of type t in the concatenated arrays) and ``cache`` (derived fields) serve this package's
     modules; a stage uses the attributes and methods below them."""
 
-    def __init__(self, readers, box=None, n_ngb=derived.N_NGB, ionisation="ionised", chunk=False):
+    def __init__(self, readers, box=None, n_ngb=derived.N_NGB, ionisation="ionised", chunk=False, mu=None):
         self.readers = list(readers)
         self.files = [r.path for r in self.readers]
         self.n_ngb = n_ngb
-        self.ionisation = ionisation
+        self.ionisation, self.mu = ionisation, mu
         self.file_headers = [r.header for r in self.readers]
         first = self.readers[0]
         #: which code wrote the snapshot ("gadget", "swift", "arepo", "gizmo") and the evidence
@@ -48,6 +49,22 @@ class Snapshot:
         if stated is None and self.header["BoxSize_source"] != "header":
             self.periodic_source = f"BoxSize ({self.header['BoxSize_source']})"
         self.header.update(periodic=self.periodic, kernel=self.kernel)
+        self._set_clock(first)
+
+    def _set_clock(self, first) -> None:
+        """The time model (docs/formats.md, "Time, cosmology and physical units"); the stages
+        take time from these, never from ``header["Time"]`` (a, or a code time, by code)."""
+        c = clock(first, self.units)
+        #: whether the run integrated in comoving coordinates (and the file's evidence)
+        self.cosmological, self.cosmological_source = c["cosmological"], first.clock["cosmological_source"]
+        #: the scale factor (1 outside comoving runs) and the redshift 1/a - 1
+        self.scale_factor, self.redshift = float(c["scale_factor"]), float(c["redshift"])
+        #: cosmic time in Gyr (None where the file cannot tell) and how it was found
+        self.time, self.time_source = c["time"], c["time_source"]
+        #: Ω_m, Ω_Λ, Ω_b, h … as the file states them (a ``cosmology.Cosmology``)
+        self.cosmology = first.cosmology
+        #: what the Velocities are: ``peculiar_velocity`` converts
+        self.velocity_convention = codes.VELOCITY_CONVENTION[self.code]
 
     def file_counts(self, i: int) -> list[int]:
         """Particles of each type in file ``i``."""
@@ -63,13 +80,24 @@ class Snapshot:
         cosmological run, ÷ h where the units carry 1/h) or, ``physical=False``, as the unit
         system states it. For a scale bar."""
         cm = self.units["length_cm"]
-        if not physical:
-            return cm
-        if self.header.get("Cosmological") or (self.code == "gadget" and self.header["OmegaLambda"] > 0):
-            cm *= self.header["Time"] if self.header["Time"] > 0 else 1.0
-        if self.units.get("little_h") and self.header["HubbleParam"] > 0:
-            cm /= self.header["HubbleParam"]
-        return cm
+        return cm * fields.physical_factor(self, 0, "Coordinates") if physical else cm
+
+    def time_meta(self) -> dict:
+        """The time model as JSON-ready keys for a frame's meta.json (the Time Machine's labels):
+        ``a``, ``redshift``, ``time_gyr`` (None: unknown), ``cosmological``, ``time_source``."""
+        return {"a": self.scale_factor, "redshift": self.redshift, "time_gyr": self.time,
+                "cosmological": self.cosmological, "time_source": self.time_source}
+
+    def peculiar_velocity(self, ptype: int) -> np.ndarray:
+        """Peculiar velocities v_pec = a dx/dt of type ``ptype`` (float64, in the file's velocity
+        unit, ``units["velocity_cm_s"]``), whatever the code writes (``velocity_convention``):
+        GADGET/AREPO/GIZMO's u = v_pec/sqrt(a) × sqrt(a), SWIFT's as stored."""
+        return self.read(ptype, "Velocities", physical=True)
+
+    def temperature_source(self, ptype: int = 0) -> str:
+        """How Temperature is derived for ``ptype``: from the file's ElectronAbundance, or
+        the stated mean molecular weight (``mu``, else ``ionisation``)."""
+        return fields.temperature_source(self, self._check_type(ptype))
 
     # -- fields ---------------------------------------------------------------------------
     def stored(self, ptype) -> set:
@@ -104,10 +132,14 @@ class Snapshot:
         return check_field(reader, ptype, name, arr, start, box)
 
     @guarded
-    def read(self, ptype: int, name: str) -> np.ndarray:
-        """The ``name`` array of type ``ptype`` over all files (stored or derived). Fields the
-        stages use (checks.CHECKED) are checked: finite and in range."""
+    def read(self, ptype: int, name: str, physical: bool = False) -> np.ndarray:
+        """The ``name`` array of type ``ptype`` over all files (stored or derived), as stored
+        (comoving, in units with 1/h where the code writes so) or, ``physical=True``, converted
+        to physical (× a^α h^η: ``fields.scaling``; float64; still in the file's unit system).
+        Fields the stages use (checks.CHECKED) are checked: finite and in range."""
         ptype, name = self._check_type(ptype), fields.canonical(name)
+        if physical:
+            return fields.to_physical(self, ptype, name, self.read(ptype, name))
         if name not in self.stored(ptype):
             return fields.derive(self, ptype, name, None)
         files = [r for r in self.readers if r.counts[ptype]]
