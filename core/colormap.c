@@ -228,6 +228,25 @@ static int setup(params *P, const double *value, const float *value32, double va
             (out)[q] = (uint16_t)(clip01((double)(c)[q]) * 65535.0 + 0.5);                 \
     } while (0)
 
+/* The colours of the pixels [p, p + n) composited over the RGB pixels rgb[p..p + n):
+ * exactly lookup() then gaepsi_over_pixel() with the colour's own alpha (in double), what
+ * gaepsi_over does with the float32 RGBA that gaepsi_colormap writes, but with no RGBA
+ * stored and in one pass over the frame. */
+static inline void over_rows(const float *c, int n, float *rgb)
+{
+#pragma omp simd
+    for (int i = 0; i < n; i++) {
+        double alpha = (double)c[4 * i + 3];
+        const int keep = !(alpha > 0.0);
+        alpha = alpha > 1.0 ? 1.0 : alpha;
+        for (int k = 0; k < 3; k++) {
+            const float d = rgb[3 * i + k];
+            const float o = (float)(alpha * (double)c[4 * i + k] + (1.0 - alpha) * (double)d);
+            rgb[3 * i + k] = keep ? d : o;
+        }
+    }
+}
+
 /* Every row of the (ny, nx) maps set up in P into rgba: uint16 (u16) or float32. */
 static void shade(const params *P, int64_t ny, int64_t nx, void *rgba, int u16, int threads)
 {
@@ -280,5 +299,32 @@ int gaepsi_colormap_f32in(const float *value, double value_scale, const float *m
                            vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
     if (code) return code;
     shade(&P, ny, nx, rgba, u16, threads);
+    return GAEPSI_OK;
+}
+
+int gaepsi_colormap_over(const double *value, double value_scale, const double *mass,
+                         int64_t ny, int64_t nx, const float *table, int ntable,
+                         double vmin, double vmax, int intensity, double mmin, double mmax,
+                         double a, double b, double gamma, double opacity,
+                         float *rgb, int threads)
+{
+    params P;
+    const int code = setup(&P, value, NULL, value_scale, mass, NULL, ny, nx, table, ntable,
+                           vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgb);
+    if (code) return code;
+    const params *PP = &P;
+    const int nt = threads > 0 ? threads : omp_get_max_threads();
+#pragma omp parallel for schedule(static) num_threads(nt)
+    for (int64_t j = 0; j < ny; j++) {
+        double x[BLOCK];
+        float f[BLOCK], c[4 * BLOCK];
+        for (int64_t i0 = 0; i0 < nx; i0 += BLOCK) {
+            const int n = nx - i0 < BLOCK ? (int)(nx - i0) : BLOCK;
+            const int64_t p0 = j * nx + i0;
+            positions(PP, p0, n, x, f);
+            lookup(PP, x, f, n, c);
+            over_rows(c, n, rgb + 3 * p0);
+        }
+    }
     return GAEPSI_OK;
 }

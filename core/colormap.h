@@ -12,7 +12,9 @@
  * gaepsi_colormap_u16 writes the same colours as uint16 (round(c * 65535)), the form the
  * colormap stage stores its layers in (docs/stages.md). gaepsi_colormap_f32in takes float32 maps
  * (as the raster stage stores them, read with no conversion) and writes float32 (u16 = 0) or
- * uint16 (u16 != 0). Colours are interpolated in float; uint16 is round(float colour * 65535).
+ * uint16 (u16 != 0). gaepsi_colormap_over composites the colours straight over an RGB float32
+ * frame (ny, nx, 3) instead: the bytes of gaepsi_colormap followed by gaepsi_over, in one pass
+ * with no RGBA layer in memory (pipeline.frame.colour_rows). Colours are interpolated in float; uint16 is round(float colour * 65535).
  * log10 is evaluated by a polynomial (relative error below 1e-12, colormap.c) so that rows
  * vectorise; value == mass (a density layer) takes one logarithm per pixel, log10(M * scale) =
  * log10 M + log10 scale.
@@ -38,5 +40,10 @@ int gaepsi_colormap_f32in(const float *value, double value_scale, const float *m
                           double vmin, double vmax, int intensity, double mmin, double mmax,
                           double a, double b, double gamma, double opacity,
                           void *rgba, int u16, int threads);
+int gaepsi_colormap_over(const double *value, double value_scale, const double *mass,
+                         int64_t ny, int64_t nx, const float *table, int ntable,
+                         double vmin, double vmax, int intensity, double mmin, double mmax,
+                         double a, double b, double gamma, double opacity,
+                         float *rgb, int threads);
 /* CDEF END */
 #endif

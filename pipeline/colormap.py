@@ -195,6 +195,41 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     return rgba
 
 
+def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float,
+               rgb: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """Composite one sph layer straight over ``rgb`` (a C-contiguous float32 (rows, nx, 3)
+    stripe), in place: the bytes of ``composite.over(rgb, shade(...))`` (float32 RGBA) in one
+    pass with no RGBA layer in memory (core/colormap.c, gaepsi_colormap_over). The maps are
+    read as float64 (the raster's own type). A layer whose limits are None (nothing positive)
+    leaves ``rgb`` as it is, as a transparent layer does."""
+    value = layer_value(layer, mass, means)
+    same = value is mass
+    mass = np.ascontiguousarray(mass, dtype=np.float64)
+    value = mass if same else np.ascontiguousarray(value, dtype=np.float64)
+    ny, nx = mass.shape
+    if rgb.shape != (ny, nx, 3) or rgb.dtype != np.float32 or not rgb.flags.c_contiguous:
+        raise InputError(f"the frame must be C-contiguous float32 {(ny, nx, 3)}",
+                         where=f"layer {layer.name!r}", value=(rgb.dtype, rgb.shape))
+    if value.shape != mass.shape:
+        raise InputError(f"map shape {value.shape} differs from the mass map's {mass.shape}",
+                         where=f"layer {layer.name!r}")
+    intensity = layer.mode == "intensity"
+    if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
+        return rgb
+    tab, ins, lib = table(layer.colormap), layer.intensity, _core.lib()
+    code = lib.gaepsi_colormap_over(
+        _core.ptr(value, "double *"), value_scale(layer, pixel_area, depth),
+        _core.ptr(mass, "double *"), ny, nx, _core.ptr(tab, "float *"), len(tab),
+        limits["vmin"], limits["vmax"], int(intensity), limits.get("mmin") or 0.0,
+        limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma, layer.opacity,
+        _core.ptr(rgb, "float *"), _core.threads(threads))
+    if code == lib.GAEPSI_EINVAL:
+        raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
+                         where=f"layer {layer.name!r}")
+    _core.check(code, "gaepsi_colormap_over")
+    return rgb
+
+
 # ---------------------------------------------------------------------------------------------
 # Files: raster maps in, limits and RGBA layers out
 

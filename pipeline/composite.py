@@ -38,6 +38,14 @@ def over(rgb: np.ndarray, rgba: np.ndarray, threads: int | None = None) -> np.nd
     return rgb
 
 
+def point_reach(layer) -> float:
+    """How far (pixels) from its position a points/circles layer can draw a particle."""
+    if layer.kind == "points":
+        return layer.size / 2.0
+    radius = layer.rmax if layer.radius_by == "log_mass" else layer.scale
+    return radius + layer.width / 2.0
+
+
 def circle_radii(layer, values) -> np.ndarray:
     """Ring radii in pixels: clip(scale · log10(mass · mass_unit), min, max), or scale if fixed."""
     if layer.radius_by == "fixed":

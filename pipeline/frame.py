@@ -225,24 +225,106 @@ def split_maps(maps: dict) -> tuple[dict, dict]:
     return {p: m for p, (m, _) in maps.items()}, {p: mm for p, (_, mm) in maps.items()}
 
 
-def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict, extent, shape,
-                rows=None, threads=None, step=None) -> np.ndarray:
-    """RGB ``(rows, nx, 3) float32`` in [0, 1] of rows [j0, j1) (default: the whole frame).
+COLOUR_BLOCK_BYTES = 8 << 20   # float RGB rows composited and quantised at once (one buffer)
 
-    Every sph layer is shaded from ``maps`` (``raster_maps`` of the same rows) with its
-    ``limits``, then the scene's stack is composited with the points layers drawn from
-    ``particles``. ``step(stage, message)``, if given, is called after the colour step
-    (message None when there is no sph layer) and after the composite ("points")."""
-    from .colormap import shade
-    from .composite import frame
+
+def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict, extent, shape,
+                rows=None, threads=None, step=None, bits=None, out=None) -> np.ndarray:
+    """The RGB of rows [j0, j1) (default: the whole frame): ``(rows, nx, 3) float32`` in [0, 1],
+    or with ``bits=8`` the ``uint8`` pixels ``images.quantize`` makes of them (dithered by the
+    frame's global rows), written into ``out`` if given.
+
+    The scene's stack, bottom to top over opaque black: every sph layer is shaded from ``maps``
+    (``raster_maps`` of the same rows) with its ``limits`` and composited in the same pass
+    (``colormap.shade_over``: the bytes of ``shade`` + ``composite.over``), the points layers
+    drawn from ``particles``. The rows go in blocks of about ``COLOUR_BLOCK_BYTES`` of float RGB,
+    each finished (and quantised) before the next: with ``bits=8`` no float frame is ever held,
+    and the bytes do not depend on the blocks. ``step(stage)``, if given, is called after each
+    part of each block: "colour" (an sph layer), "points" (a points layer), "8-bit"."""
+    from .colormap import shade_over
+    from .composite import draw_points, point_values
+    from .images import quantize
+    ny, nx = shape
+    j0, j1 = rows or (0, ny)
+    n = j1 - j0
+    if bits not in (None, 8):
+        raise InputError("colour_rows gives float or 8-bit rows", where="bits", value=bits)
+    dtype = np.uint8 if bits else np.float32
+    if out is None:
+        out = np.empty((n, nx, 3), dtype)
+    elif out.shape != (n, nx, 3) or out.dtype != dtype or not out.flags.c_contiguous:
+        raise InputError(f"out must be C-contiguous {np.dtype(dtype)} {(n, nx, 3)}",
+                         where="colour_rows", value=(out.dtype, out.shape))
     mass, means = split_maps(maps)
-    sph = {layer.name: shade(layer, mass[layer.species], means[layer.species], limits[layer.name],
-                             geometry["pixel_area"], geometry["depth"], threads=threads)
-           for layer in scene.sph_layers}
-    del mass, means
-    if step:
-        step("colour", f"colour-mapped {len(sph)} layer(s): {', '.join(sph)}" if sph else None)
-    rgb = frame(scene, sph, particles, extent, shape, rows=rows, threads=threads)
-    if step:
-        step("points", f"composited {len(scene.layers)} layer(s)")
-    return rgb
+    block = max(1, min(n, COLOUR_BLOCK_BYTES // max(1, 12 * nx)))
+    points = _PointBlocks(scene, particles, extent, shape, j0, j1, block)
+    buf = np.empty((block, nx, 3), np.float32) if bits else None
+    tick = step or (lambda stage: None)
+    for b0 in range(j0, j1, block):
+        b1 = min(j1, b0 + block)
+        rgb = buf[:b1 - b0] if bits else out[b0 - j0:b1 - j0]
+        rgb.fill(0.0)
+        for k, layer in enumerate(scene.layers):
+            if layer.kind == "sph":
+                s = slice(b0 - j0, b1 - j0)
+                shade_over(layer, mass[layer.species][s],
+                           {f: m[s] for f, m in means[layer.species].items()},
+                           limits[layer.name], geometry["pixel_area"], geometry["depth"], rgb,
+                           threads=threads)
+                tick("colour")
+                continue
+            fields = points.fields(k, b0)
+            if fields is not None:
+                pos = fields["Coordinates"]
+                draw_points(rgb, layer, pos[:, 0], pos[:, 1], point_values(layer, fields),
+                            extent, shape, rows=(b0, b1), threads=threads)
+            tick("points")
+        if bits:
+            quantize(rgb, 8, row0=b0, threads=threads, out=out[b0 - j0:b1 - j0])
+            tick("8-bit")
+    return out
+
+
+class _PointBlocks:
+    """Each points/circles layer's particles cut by the blocks of rows they can touch, each
+    block's in particle order (the order drawing follows), so that drawing a block with its
+    own particles gives the pixels that drawing it with all of them would."""
+
+    def __init__(self, scene, particles: dict, extent, shape, j0: int, j1: int, block: int):
+        from .composite import point_reach
+        self.j0, self.block, self.layers = j0, block, {}
+        ny = shape[0]
+        dy = (float(extent[3]) - float(extent[2])) / ny
+        nblocks = -(-(j1 - j0) // block)
+        for k, layer in enumerate(scene.layers):
+            fields = particles.get(layer.species) or {}
+            pos = fields.get("Coordinates")
+            if layer.kind == "sph" or pos is None or len(pos) == 0:
+                continue
+            r = (np.asarray(pos[:, 1], np.float64) - float(extent[2])) / dy - j0
+            e = point_reach(layer) + 1.0               # pixels, with one to spare
+            with np.errstate(invalid="ignore"):
+                lo = np.floor((r - e) / block)
+                hi = np.floor((r + e) / block)
+            ok = (hi >= 0) & (lo < nblocks)            # NaN positions: none (not drawn anyway)
+            lo = np.clip(lo[ok], 0, nblocks - 1).astype(np.int64)
+            hi = np.clip(hi[ok], 0, nblocks - 1).astype(np.int64)
+            index = np.flatnonzero(ok)
+            count = hi - lo + 1
+            which = np.repeat(index, count)            # particle order within each block ...
+            blocks = np.repeat(lo, count) + (np.arange(len(which))
+                                             - np.repeat(np.cumsum(count) - count, count))
+            order = np.argsort(blocks, kind="stable")  # ... kept by a stable sort
+            starts = np.searchsorted(blocks[order], np.arange(nblocks + 1))
+            self.layers[k] = (fields, which[order], starts)
+
+    def fields(self, k: int, b0: int):
+        """Layer ``k``'s particle fields for the block starting at row ``b0`` (None: none)."""
+        if k not in self.layers:
+            return None
+        fields, which, starts = self.layers[k]
+        b = (b0 - self.j0) // self.block
+        sel = which[starts[b]:starts[b + 1]]
+        if len(sel) == 0:
+            return None
+        return {name: np.asarray(v)[sel] for name, v in fields.items()}

@@ -449,8 +449,9 @@ def write_image(path, pixels, bits: int = 8) -> None:
         encode(tmp, spec, pixels, name=path)
 
 
-def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
-    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0).
+def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None, out=None):
+    """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0);
+    ``out``: with 8 bits, a C-contiguous uint8 array of the pixels' shape to fill.
 
     8 bits: dithered (core/composite.h, gaepsi_quantize8): triangular noise of ±1 step from a hash
     of each pixel's global coordinates (row ``row0 + j`` of the frame), added before rounding,
@@ -459,7 +460,11 @@ def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None):
     if bits == 8:
         from . import _core
         src = np.ascontiguousarray(pixels, dtype=np.float32)
-        out = np.empty(src.shape, np.uint8)
+        if out is None:
+            out = np.empty(src.shape, np.uint8)
+        elif out.shape != src.shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise InputError(f"out must be C-contiguous uint8 {src.shape}", where="quantize",
+                             value=(out.dtype, out.shape))
         nc = src.shape[2] if src.ndim == 3 else 1
         code = _core.lib().gaepsi_quantize8(_core.ptr(src, "float *"), src.shape[0],
                                             src.shape[1] if src.ndim > 1 else 1, nc, int(row0),

@@ -97,13 +97,16 @@ class TileQueue:
 
     PNG: the whole row's tile files are encoded by one core call (core/pyramid.c,
     gaepsi_png_tile_row: ``png_bytes``' bytes for each tile, tiles in parallel on ``threads``)
-    and written here. JPEG: each tile by ``write_tile`` in a thread pool (OpenImageIO)."""
+    and written here. JPEG: each tile by ``write_tile`` (OpenImageIO), in a pool of ``threads``
+    threads when there are several."""
 
     def __init__(self, folder, format: str, quality: int, threads: int):
         self.folder, self.format, self.quality = Path(folder), format, quality
         self.threads = threads
         self.written = 0
-        self._pool = (concurrent.futures.ThreadPoolExecutor(threads) if format != "png" else None)
+        # JPEG: tiles encoded in a pool of ``threads`` threads, or here for one thread
+        self._pool = (concurrent.futures.ThreadPoolExecutor(threads)
+                      if format != "png" and threads > 1 else None)
         self._futures: list[concurrent.futures.Future] = []
         self._buf = np.empty(0, np.uint8)
 
@@ -111,6 +114,12 @@ class TileQueue:
         """Tiles (col, row) of ``level``: columns [lefts[col], rights[col]) of ``pixels``
         ((n, width, c) uint8, C-contiguous; a buffer the caller reuses once this returns)."""
         folder = self.folder / str(level)
+        if self.format != "png" and self._pool is None:
+            for col, (left, right) in enumerate(zip(lefts, rights)):
+                write_tile(folder / f"{col}_{row}.{self.format}", pixels[:, left:right],
+                           self.format, self.quality)
+            self.written += len(lefts)
+            return
         if self._pool is not None:
             for col, (left, right) in enumerate(zip(lefts, rights)):
                 path = folder / f"{col}_{row}.{self.format}"
@@ -174,8 +183,8 @@ class LevelStream:
     Level rows arrive in order from row ``start`` on. Each tile row in ``tile_rows`` = [first,
     end) (default: all of the level) is given, once its rows (with overlap) are in, to
     ``emit(index, row, pixels, lefts, rights)``: tile ``col`` is columns [lefts[col],
-    rights[col]); ``pixels`` is a view of the level's one row buffer, reused after ``emit``
-    returns. With ``down``, the arriving rows also go to the next coarser level as
+    rights[col]); ``pixels`` is a view of the pushed rows or of the level's buffer, valid only
+    until ``emit`` returns. With ``down``, the arriving rows also go to the next coarser level as
     ``down(downsample2(rows))`` in pairs, an odd row waiting for the next push;
     ``finish(at_image_end=True)`` sends that last odd row down on its own.
     """
@@ -186,7 +195,7 @@ class LevelStream:
         self.tile_size, self.overlap = tile_size, overlap
         self.emit, self.down = emit, down
         self.tile_row, self.tile_end = tile_rows or (0, -(-height // tile_size))  # next, end
-        self.buf = None          # rows [buf_start, received) of this level at its top, reused
+        self.buf = None          # rows [buf_start, received) at its top: what later tile rows need
         self.buf_start = self.received = start
         self.pending = None      # an unpaired row waiting for the 2 × 2 step to the next level
 
@@ -196,32 +205,44 @@ class LevelStream:
         return 0 if self.buf is None else self.buf.nbytes
 
     def push(self, rows: np.ndarray) -> None:
+        """The next ``rows`` (n, width, c) of the level. Each tile row they complete is given
+        to ``emit`` as a view of ``rows`` where it lies inside them, else joined once with the
+        rows held from before; only the rows a later tile row needs are kept (copied)."""
         n = rows.shape[0]
         if n == 0:
             return
-        if self.tile_row < self.tile_end:        # keep the rows while tile rows remain
-            have = self.received - self.buf_start
-            if self.buf is None or have + n > self.buf.shape[0]:
-                grown = np.empty((max(have + n, self.tile_size + 2 * self.overlap + n),)
-                                 + rows.shape[1:], np.uint8)
-                if have:
-                    grown[:have] = self.buf[:have]
-                self.buf = grown
-            self.buf[have:have + n] = rows
-        self.received += n
         T, O = self.tile_size, self.overlap
+        held = 0 if self.buf is None else self.received - self.buf_start
+        first = self.received - held            # level row of the first row held or given
+        end = self.received + n
+        joined = None
         while self.tile_row < self.tile_end:
             top = max(0, self.tile_row * T - O)
             bottom = min(self.height, (self.tile_row + 1) * T + O)
-            if self.received < bottom:
+            if end < bottom:
                 break
-            self._emit_row(self.buf[top - self.buf_start:bottom - self.buf_start])
+            if top >= self.received:             # inside the new rows: a view
+                self._emit_row(rows[top - self.received:bottom - self.received])
+            else:                                # reaches back into the held rows
+                if joined is None:
+                    joined = np.concatenate([self.buf[:held], rows]) if held else rows
+                self._emit_row(joined[top - first:bottom - first])
             self.tile_row += 1
-            keep = min(self.received, max(self.buf_start, self.tile_row * T - O))
-            left = self.received - keep                # rows kept for the next tile row: to the top
-            self.buf[:left] = self.buf[keep - self.buf_start:self.received - self.buf_start]
+        self.received = end
+        if self.tile_row < self.tile_end:        # keep the rows later tile rows need
+            keep = min(end, max(first, self.tile_row * T - O))
+            if joined is not None:
+                src = joined
+            elif keep >= end - n:
+                src, first = rows, end - n
+            else:
+                src = np.concatenate([self.buf[:held], rows])
+            kept = src[keep - first:]
+            if self.buf is None or self.buf.shape[0] < len(kept):
+                self.buf = np.empty((max(len(kept), T + 2 * O),) + rows.shape[1:], np.uint8)
+            self.buf[:len(kept)] = kept
             self.buf_start = keep
-        if self.tile_row >= self.tile_end:       # nothing more to write here: drop what is left
+        else:                                    # nothing more to write here
             self.buf = None
             self.buf_start = self.received
         if self.down is not None:

@@ -87,8 +87,13 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     mass, means = split_maps(maps)
     lims = frame_limits(scene, mass, means, fr.geometry, limits, where="--limits")
     del mass, means
-    return colour_rows(scene, maps, lims, fr.geometry, particles, fr.extent, shape,
-                       threads=threads, step=lambda stage, message: message and progress(message))
+    rgb = colour_rows(scene, maps, lims, fr.geometry, particles, fr.extent, shape,
+                      threads=threads)
+    if scene.sph_layers:
+        progress(f"colour-mapped {len(scene.sph_layers)} layer(s): "
+                 f"{', '.join(layer.name for layer in scene.sph_layers)}")
+    progress(f"composited {len(scene.layers)} layer(s)")
+    return rgb
 
 
 def add_arguments(parser) -> None:

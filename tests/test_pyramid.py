@@ -35,6 +35,8 @@ def write_in_stripes(path, img, heights, **kw):
 
 @pytest.mark.parametrize("shape,tile,overlap,heights", [
     ((517, 1031, 4), 64, 2, [1, 7, 100, 3, 200, 206]),
+    ((517, 1031, 4), 64, 2, [517]),                  # many tile rows in one push
+    ((517, 1031, 3), 64, 3, [130, 387]),             # each push ending inside a tile row
     ((300, 200, 3), 254, 1, [300]),
     ((33, 1, 3), 8, 1, [5] * 6 + [3]),
     ((1, 1, 4), 254, 1, [1]),

@@ -118,7 +118,7 @@ def coarse_levels(comm, stages, tiles_dir, shape, layout, stripes, pyr, threads=
     the number of tiles rank 0 wrote (0 elsewhere). A failure anywhere stops every rank."""
     ny, nx = shape
     k = layout.local_levels
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     error, written = None, 0
     if comm.rank == 0:
         try:
@@ -143,6 +143,6 @@ def coarse_levels(comm, stages, tiles_dir, shape, layout, stripes, pyr, threads=
                 error = f"{type(err).__name__}: {err}"
     else:
         _send(comm, stripes, shape, k, pyr)
-    stages.add("coarse", time.perf_counter() - t)
+    stages.add("coarse", time.perf_counter() - t, time.process_time() - c)
     stages.check("coarse", error)
     return written

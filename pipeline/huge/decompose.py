@@ -171,18 +171,11 @@ def imbalance(counts) -> float:
 # pipeline huge: which rows each particle touches, the stripes, the exchange
 
 
-def point_reach(layer) -> float:
-    """How far (pixels) from its position a points/circles layer can draw a particle."""
-    if layer.kind == "points":
-        return layer.size / 2.0
-    radius = layer.rmax if layer.radius_by == "log_mass" else layer.scale
-    return radius + layer.width / 2.0
-
-
 def reach(scene, accuracy="default") -> dict:
     """ptype -> (uses h, extra pixels, raster accuracy): a particle of the type can touch pixels
     up to pipeline.raster.reach(h) + extra pixels from its position (extra = 1 pixel of safety,
     plus point sizes; raster.reach: h, plus the coarse levels' reach for large kernels)."""
+    from ..composite import point_reach
     out = {}
     for layer in scene.layers:
         uses_h, extra, _ = out.get(layer.species, (False, 1.0, accuracy))

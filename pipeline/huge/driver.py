@@ -87,10 +87,11 @@ class Stages:
     def __init__(self, comm):
         self.comm = comm
         self.seconds: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
 
     @contextmanager
     def __call__(self, name: str, check: bool = True):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         message = None
         try:
             yield
@@ -98,7 +99,7 @@ class Stages:
             message = str(err) if isinstance(err, InputError) else \
                 f"{type(err).__name__}: {err}\n{traceback.format_exc()}"
         finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+            self.add(name, time.perf_counter() - t0, time.process_time() - c0)
         if check:
             self.check(name, message)
         elif message is not None:
@@ -111,8 +112,10 @@ class Stages:
             if msg is not None:
                 raise RankFailed(name, rank, msg, origin=rank == self.comm.rank)
 
-    def add(self, name: str, seconds: float) -> None:
+    def add(self, name: str, seconds: float, cpu: float = 0.0) -> None:
+        """Charge ``seconds`` of wall time and ``cpu`` CPU seconds (this process) to a stage."""
         self.seconds[name] = self.seconds.get(name, 0.0) + seconds
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu
 
 
 class Scratch:
@@ -237,9 +240,9 @@ def _run(args, comm, scratch: Scratch) -> int:
     dec = decompose.decompose(comm, stages, records, job.reach, fr, layout.align, layout.halo,
                               args.balance)
     log(f"stripes {dec.stripes} (balance {args.balance}, {layout.local_levels} local level(s))")
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     particles = decompose.exchange_records(comm, records, dec)
-    stages.add("exchange", time.perf_counter() - t)
+    stages.add("exchange", time.perf_counter() - t, time.process_time() - c)
     del records
     tiles_dir = scratch.make(comm, stages, args.out)
     stripe = Stripe(job.scene, fr, dec.rows(comm.rank), particles, job.reach, args.accuracy,

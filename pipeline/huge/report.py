@@ -9,8 +9,8 @@ from pathlib import Path
 
 from .decompose import imbalance
 
-STAGES = ("setup", "read", "remap", "exchange", "limits", "raster", "colour", "points", "tiles",
-          "coarse", "publish")
+STAGES = ("setup", "read", "remap", "exchange", "limits", "select", "raster", "colour", "points",
+          "8-bit", "tiles", "coarse", "publish")
 
 
 def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, tiles: int,
@@ -20,7 +20,7 @@ def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, 
     this rank rendered; ``tiles``: tiles it wrote; ``files``: the snapshot files it read."""
     from ..atomic import write_text
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB -> MiB
-    mine = {"seconds": stages.seconds, "particles": int(sum(received.values())),
+    mine = {"seconds": stages.seconds, "cpu": stages.cpu, "particles": int(sum(received.values())),
             "particles_by_type": {str(p): int(n) for p, n in received.items()},
             "tiles": tiles, "peak_rss_mib": rss, "files": [str(f) for f in files]}
     everyone = comm.gather(mine)
@@ -28,6 +28,7 @@ def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, 
         return
     per_stripe = [m["particles"] for m in everyone]
     seconds = {s: [round(m["seconds"].get(s, 0.0), 4) for m in everyone] for s in STAGES}
+    cpu = {s: [round(m["cpu"].get(s, 0.0), 4) for m in everyone] for s in STAGES}
     doc = {"snapshot": str(args.snapshot), "scene": str(args.scene),
            "shape": list(shape), "ranks": comm.size, "balance": args.balance,
            "tile_size": layout.tile_size, "local_levels": layout.local_levels,
@@ -37,6 +38,8 @@ def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, 
            "eta_equal_stripes": dec.eta_equal,
            "seconds_per_rank": seconds,
            "seconds_max": {s: max(v) for s, v in seconds.items()},
+           "cpu_seconds_per_rank": cpu,
+           "cpu_seconds_total": {s: round(sum(v), 4) for s, v in cpu.items()},
            "tiles_per_rank": [m["tiles"] for m in everyone],
            "peak_rss_mib_per_rank": [round(m["peak_rss_mib"], 1) for m in everyone],
            "files_per_rank": [m["files"] for m in everyone],

@@ -160,31 +160,54 @@ class StripePyramid:
 
 
 
+class Lap:
+    """Charges the wall and CPU seconds (``time.process_time``: this rank's process) since the
+    last lap to a stage: ``lap("colour")``; ``reset()`` starts a new lap without charging."""
+
+    def __init__(self, stages):
+        self.stages = stages
+        self.reset()
+
+    def reset(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def __call__(self, stage: str) -> None:
+        wall, cpu = time.perf_counter(), time.process_time()
+        self.stages.add(stage, wall - self.wall, cpu - self.cpu)
+        self.wall, self.cpu = wall, cpu
+
+
 class Stripe:
     """Rows [a, b) of a frame (``pipeline.frame.Frame``) and the particle records that touch
     them or their halo (``decompose.exchange_records``: ``index, x, y, fields...``, global
-    order); ``reach``: ``decompose.reach(scene)``."""
+    order); ``reach``: ``decompose.reach(scene)``. Each record's span of rows is found once
+    (``decompose.spans``); a chunk of rows takes the records whose spans meet it."""
 
     def __init__(self, scene, frame, rows, particles: dict, reach: dict, accuracy="default",
                  threads: int = 1, chunk_mb: float = 2048.0):
+        from .decompose import spans
         self.scene, self.frame, self.particles, self.reach = scene, frame, particles, reach
         self.a, self.b = rows
         self.accuracy, self.threads, self.chunk_mb = accuracy, threads, chunk_mb
+        self.spans = {p: spans(rec, reach[p], frame)[:2] for p, rec in particles.items()}
+
+    def row_bytes(self) -> int:
+        """Memory of one row being rendered: the raster's float64 maps (mass and each mean)
+        and its 8-bit RGB (the colour step's float rows are a fixed small block)."""
+        maps = sum(1 + len(names) for names in self.scene.raster_quantities().values())
+        return self.frame.shape[1] * (8 * max(1, maps) + 3)
 
     def chunks(self, j0: int, j1: int) -> list:
         """Rows [j0, j1) in chunks of about ``chunk_mb``."""
-        nx = self.frame.shape[1]
-        per_row = nx * (8 * 4 + 4 * 4 * max(1, len(self.scene.sph_layers)) + 4 * 3 + 3)
-        step = max(1, int(self.chunk_mb * 2**20 // per_row))
+        step = max(1, int(self.chunk_mb * 2**20 // self.row_bytes()))
         return [(c, min(j1, c + step)) for c in range(j0, j1, step)]
 
     def subset(self, rows) -> dict:
         """ptype -> {field: array} of the particles that can touch rows [c0, c1), global order."""
-        from .decompose import spans
         c0, c1 = rows
         out = {}
         for ptype, rec in self.particles.items():
-            lo, hi, _ = spans(rec, self.reach[ptype], self.frame)
+            lo, hi = self.spans[ptype]
             sel = rec[(lo < c1) & (hi > c0)]
             fields = {"Coordinates": np.column_stack([sel["x"], sel["y"]])}
             for name in rec.dtype.names[3:]:
@@ -192,22 +215,24 @@ class Stripe:
             out[ptype] = fields
         return out
 
-    def raster(self, rows, stages) -> dict:
+    def raster(self, rows, stages, subset=None) -> dict:
         """``frame.raster_maps`` of rows [c0, c1) (timed as the ``raster`` stage)."""
         from ..frame import raster_maps
-        t = time.perf_counter()
-        maps = raster_maps(self.scene, self.subset(rows), self.frame.shape, self.frame.extent,
-                           self.accuracy, self.threads, rows=rows, kernel=self.frame.kernel)
-        stages.add("raster", time.perf_counter() - t)
+        lap = Lap(stages)
+        maps = raster_maps(self.scene, subset if subset is not None else self.subset(rows),
+                           self.frame.shape, self.frame.extent, self.accuracy, self.threads,
+                           rows=rows, kernel=self.frame.kernel)
+        lap("raster")
         return maps
 
     def render(self, stages, limits: dict, cache: dict, tiles_dir, layout: TileLayout,
                keep_rows: bool = False):
         """Render the stripe and its halo into its tiles: (``StripePyramid`` or None for an
         empty stripe, the stripe's own uint8 rows if ``keep_rows`` else None). ``cache``: maps
-        by chunk from the limits pass, used (and dropped) instead of rasterising again."""
+        by chunk from the limits pass, used (and dropped) instead of rasterising again.
+        Each chunk's maps become 8-bit rows (``frame.colour_rows``, block by block, into one
+        reused buffer) that go straight into the tiles."""
         from ..frame import colour_rows
-        from ..images import quantize
         a, b = self.a, self.b
         ny, nx = self.frame.shape
         own_rows = [] if keep_rows else None
@@ -217,32 +242,30 @@ class Stripe:
                             layout.overlap, layout.format, layout.quality, channels=3,
                             threads=self.threads)
         s, e = pyr.start, pyr.end
-        clock = [0.0]
-
-        def lap(stage, _message=None):
-            now = time.perf_counter()
-            stages.add(stage, now - clock[0])
-            clock[0] = now
-
+        lap, buf = Lap(stages), None
         progress = Progress(f"huge stripe rows {s}-{e}", e - s, "rows", bar=True)
         try:
             for rows in self.chunks(s, a) + self.chunks(a, b) + self.chunks(b, e):
                 progress.update(rows[1] - rows[0])
-                maps = cache.pop(rows, None) or self.raster(rows, stages)
-                clock[0] = time.perf_counter()
-                rgb = colour_rows(self.scene, maps, limits, self.frame.geometry,
-                                  self.subset(rows), self.frame.extent, self.frame.shape,
-                                  rows=rows, threads=self.threads, step=lap)
-                del maps
-                pixels = quantize(rgb, 8, row0=rows[0], threads=self.threads)
-                del rgb
+                lap.reset()
+                subset = self.subset(rows)
+                lap("select")
+                maps = cache.pop(rows, None) or self.raster(rows, stages, subset)
+                lap.reset()
+                n = rows[1] - rows[0]
+                if buf is None or buf.shape[0] < n:
+                    buf = np.empty((n, nx, 3), np.uint8)
+                pixels = colour_rows(self.scene, maps, limits, self.frame.geometry, subset,
+                                     self.frame.extent, self.frame.shape, rows=rows,
+                                     threads=self.threads, step=lap, bits=8, out=buf[:n])
+                del maps, subset
                 pyr.write_rows(pixels)
                 if own_rows is not None:
                     lo, hi = max(rows[0], a), min(rows[1], b)
                     if lo < hi:
-                        own_rows.append(pixels[lo - rows[0]:hi - rows[0]])
+                        own_rows.append(pixels[lo - rows[0]:hi - rows[0]].copy())
                 lap("tiles")
-            clock[0] = time.perf_counter()
+            lap.reset()
             pyr.finish()
             lap("tiles")
         except BaseException:
