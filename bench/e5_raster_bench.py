@@ -106,7 +106,7 @@ def cut_rows(particles: Path, rows: int, ny: int, out: Path) -> Path:
 def deposits(particles: Path, shape):
     """This checkout's gas deposits of the frame (periodic images applied), in pixels: for the
     core comparison and c = Σ π hp² / P (kernel footprints, the baseline's contributions)."""
-    from pipeline.raster import load_particles_dir
+    from pipeline.stages.raster import load_particles_dir
     loaded = load_particles_dir(particles, {0: []})
     x, y, h, m, _ = loaded["types"][0]
     ny, nx = shape

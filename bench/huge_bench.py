@@ -112,7 +112,7 @@ def main(argv=None) -> int:
 
     sys.path.insert(0, str(ROOT))
     from pipeline import scene as scene_mod, synthetic
-    from pipeline.frame import parse_shape
+    from pipeline.geometry import parse_shape
     ny, nx = parse_shape(args.shape)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)

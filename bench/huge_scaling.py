@@ -79,8 +79,8 @@ def huge_chunk_rows(nx: int, sph_layers: int, chunk_mb: float) -> int:
 
 
 def raster_band_rows(nx: int, channels: int = 1) -> int:
-    """Rows per band of `pipeline raster` (pipeline.raster.run) at nx columns."""
-    from pipeline.raster import BAND_BYTES
+    """Rows per band of `pipeline raster` (pipeline.stages.raster.run) at nx columns."""
+    from pipeline.stages.raster import BAND_BYTES
     return max(64, BAND_BYTES // (nx * 12 * channels) // 64 * 64)
 
 

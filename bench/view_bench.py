@@ -21,7 +21,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline import raster, snapshot  # noqa: E402
+from pipeline import snapshot  # noqa: E402
+from pipeline.stages import raster  # noqa: E402
 
 MATRIX = "3,1,0;2,1,0;0,2,1"
 SCENE = "name: g\nlayers:\n  - {name: gas, kind: sph, species: gas, field: density}\n"

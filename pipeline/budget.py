@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 MIB = 2**20
 BASE_MB = 500                 # a job's interpreter, numpy, OpenImageIO and the C core
-STRIPE_MB = 64                # colormap/composite stripe (colormap.RasterMaps, composite.STRIPE_BYTES)
-RASTER_BAND_MB = 1024         # raster.BAND_BYTES
+STRIPE_MB = 64                # colormap/composite stripe (colormap.RasterMaps, stages/composite.STRIPE_BYTES)
+RASTER_BAND_MB = 1024         # stages/raster.BAND_BYTES
 FRAME_PNG_B = 0.65            # per frame pixel: core/png.c's encoder (bench/results/scene_bench.json)
 PYRAMID_OVER_FRAME = 1.5      # all levels' tiles (4/3 of the pixels, overlap, coarse levels denser)
 PYRAMID_B = FRAME_PNG_B * PYRAMID_OVER_FRAME   # per frame pixel, all levels

@@ -15,7 +15,8 @@ stripes of rows:
 * v ≤ 0 or NaN (and in intensity mode M ≤ 0 or NaN): fully transparent (0, 0, 0, 0), never NaN.
 
 ``compute_limits`` derives vmin/vmax (and mmin/mmax) by a layer's ``limits`` rule. The ``limits``
-command writes them for reference snapshots; the ``colormap`` command is the stage.
+command writes them for reference snapshots; the ``colormap`` command is the stage (both in
+pipeline/stages/).
 """
 from __future__ import annotations
 
@@ -28,10 +29,7 @@ import numpy as np
 from . import _core
 from .colortable import TABLE_SIZE, table  # noqa: F401  (colormap.table stays public)
 from .errors import InputError
-from .progress import Progress
 from .scene import DENSITY
-
-PASSED_ATTRIBUTES = ("extent", "sides", "redshift", "time", "snapshot", "skipped_layers")  # maps -> layers file
 
 
 # ---------------------------------------------------------------------------------------------
@@ -346,49 +344,6 @@ def read_limits(path) -> dict:
     return doc
 
 
-def _envelope(all_limits: list[dict]) -> dict:
-    """Several snapshots' limits -> one set covering all (min of minima, max of maxima)."""
-    out = {}
-    for name in dict.fromkeys(n for lim in all_limits for n in lim):  # optional layers may lack
-        merged = {}
-        for key, pick in (("vmin", min), ("vmax", max), ("mmin", min), ("mmax", max)):
-            vals = [lim[name][key] for lim in all_limits
-                    if name in lim and lim[name][key] is not None]
-            merged[key] = pick(vals) if vals else None
-        out[name] = merged
-    return out
-
-
-# ---------------------------------------------------------------------------------------------
-# Commands
-
-
-def add_arguments_limits(parser) -> None:
-    parser.add_argument("maps", nargs="+", help="raster maps of the reference snapshot(s) (.exr)")
-    parser.add_argument("--scene", required=True, help="scene file or name")
-    parser.add_argument("--out", required=True, help="limits file to write (.json)")
-
-
-def run_limits(args) -> int:
-    """Each sph layer's limits, by its own rule, on the reference maps (several maps: the
-    envelope, min of minima and max of maxima), read stripe by stripe."""
-    from .atomic import write_text
-    from .scene import load, skipped_layers
-    scene = load(args.scene)
-    if not scene.sph_layers:
-        raise InputError("the scene has no sph layer to take limits of", where=str(args.scene))
-    per_file = []
-    for path in args.maps:
-        served = scene.without(skipped_layers(path))      # optional layers its snapshot lacks
-        maps = RasterMaps(path, served)
-        try:
-            per_file.append(stream_limits(maps, served.sph_layers))
-        finally:
-            maps.close()
-    write_text(args.out, json.dumps(_envelope(per_file), indent=2) + "\n")
-    return 0
-
-
 # ---------------------------------------------------------------------------------------------
 # The layers a colormap stage writes: a folder {snap}.layers/ of uint16 RGBA planes
 
@@ -502,58 +457,3 @@ def read_layers(path) -> tuple[dict, dict]:
         except (FileNotFoundError, ValueError) as err:
             raise InputError(f"cannot read layer {name!r}: {err}", where=str(file)) from None
     return planes, meta
-
-
-# ---------------------------------------------------------------------------------------------
-# The colormap command
-
-
-def add_arguments_colormap(parser) -> None:
-    parser.add_argument("maps", help="raster maps of one snapshot ({snap}.maps.exr)")
-    parser.add_argument("--scene", required=True, help="scene file or name")
-    parser.add_argument("--limits", help="limits file (pipeline limits) for reference layers")
-    parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--out", required=True, help="RGBA layers to write ({snap}.layers)")
-
-
-def run_colormap(args) -> int:
-    """Limits (a first pass over the maps, only for layers that compute their own), then each
-    stripe of the maps shaded into the uint16 layers: memory is a few stripes, whatever the
-    frame's size."""
-    from .images import passive_openmp
-    passive_openmp()
-    from .scene import load, skipped_layers
-    scene = load(args.scene).without(skipped_layers(args.maps))   # optional layers it lacks
-    if not scene.sph_layers:
-        raise InputError("the scene has no sph layer to colour-map", where=str(args.scene))
-    reference = read_limits(args.limits) if args.limits else None
-    maps = RasterMaps(args.maps, scene)
-    try:
-        geometry = maps.geometry
-        limits, own = split_limits(scene, reference, where=str(args.limits))
-        limits.update(stream_limits(maps, own))
-        limits = {layer.name: limits[layer.name] for layer in scene.sph_layers}
-        attrs = {k: v for k, v in geometry["attributes"].items() if k in PASSED_ATTRIBUTES}
-        writer = LayerWriter(args.out, [layer.name for layer in scene.sph_layers],
-                             geometry["shape"], attrs, limits)
-        ny, nx = geometry["shape"]
-        progress = Progress(f"colormap {args.out}", ny * nx, "px")
-        buf = None      # one stripe of layer colours, reused (fresh pages would be zeroed first)
-        try:
-            for j0, j1, mass, means in maps.stripes():
-                progress.update((j1 - j0) * nx)
-                if buf is None or len(buf) < j1 - j0:
-                    buf = np.empty((j1 - j0, nx, 4), LAYER_DTYPE)
-                for layer in scene.sph_layers:
-                    writer.write(layer.name, j0, shade(
-                        layer, mass[layer.species], means[layer.species], limits[layer.name],
-                        geometry["pixel_area"], geometry["depth"], threads=args.threads,
-                        dtype=LAYER_DTYPE, out=buf[:j1 - j0]))
-        except BaseException:
-            writer.abort()
-            raise
-        writer.close()
-        progress.done()
-    finally:
-        maps.close()
-    return 0

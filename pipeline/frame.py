@@ -21,46 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
-
-
-def parse_shape(text: str, where: str = "--shape") -> tuple[int, int]:
-    """``"NYxNX"`` -> (ny, nx), both >= 1."""
-    parts = str(text).lower().split("x")
-    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
-        raise InputError("shape must be NYxNX, e.g. 1080x1920", where=where, value=text)
-    ny, nx = (int(p) for p in parts)
-    if ny < 1 or nx < 1:
-        raise InputError("shape must be at least 1x1", where=where, value=text)
-    return ny, nx
-
-
-def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
-    """What a frame is made of: snapshot, scene, shape, remap and accuracy (render and huge)."""
-    parser.add_argument("snapshot", help="snapshot file, or the prefix of a multi-file snapshot")
-    parser.add_argument("--scene", required=True, help="scene file or name (config/scenes/)")
-    parser.add_argument("--shape", required=True, help=f"image size NYxNX, e.g. {example_shape}")
-    parser.add_argument("--matrix", default=None,
-                        help='remap matrix "a,b,c;d,e,f;g,h,i" (default: identity, the whole box)')
-    parser.add_argument("--box", type=float, default=None,
-                        help="periodic box side (default: the header's BoxSize)")
-    parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
-    parser.add_argument("--center", default=None, metavar="X,Y,Z",
-                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
-    parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
-                        help="the region's sides along the frame's axes (one length: a cube)")
-    parser.add_argument("--radius", default=None, metavar="R",
-                        help="instead of --size: a cube of side 2R")
-    parser.add_argument("--kernel", default=None,
-                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
-
-
-def region_of(args):
-    """The ``pipeline.view.Region`` of the command line's --center/--size/--radius, or None."""
-    from .view import Region
-    return Region.from_cli(getattr(args, "center", None), getattr(args, "size", None),
-                           getattr(args, "radius", None))
-
 
 @dataclass(frozen=True)
 class Frame:
@@ -104,38 +64,6 @@ class Frame:
         return {"pixel_area": self.dx * self.dy, "depth": self.view.depth}
 
 
-def is_periodic(snap) -> bool:
-    """The snapshot's own word (``snap.periodic``) where its reader gives one, else BoxSize > 0."""
-    periodic = getattr(snap, "periodic", None)
-    return bool(float(snap.header["BoxSize"]) > 0 if periodic is None else periodic)
-
-
-def snapshot_view(snap, needs, sph, shape=None, matrix=None, region=None, empty=(),
-                  where="snapshot"):
-    """The ``View`` of a snapshot (``pipeline.view.make_view``); for a non-periodic one without
-    a full region, its frame encloses the kernels of the types in ``sph`` and the positions of
-    the other types in ``needs`` (ptype -> fields, e.g. ``Scene.needs()``)."""
-    from .view import kernel_bounds, make_view
-    periodic = is_periodic(snap)
-    bounds = None
-    if not periodic and (region is None or region.center is None or region.size is None):
-        shown = []
-        for ptype in needs:
-            if ptype in empty or not _count(snap, ptype):
-                continue
-            pos = np.asarray(snap.read(ptype, "Coordinates"))
-            h = np.asarray(snap.read(ptype, "SmoothingLength")) if ptype in sph else 0.0
-            shown.append((pos, h))
-        bounds = kernel_bounds(shown)
-    return make_view(float(snap.header["BoxSize"]), periodic=periodic, matrix=matrix,
-                     region=region, bounds=bounds, shape=shape, where=where)
-
-
-def _count(snap, ptype: int) -> int:
-    counts = getattr(snap, "counts", None)
-    return int(counts[ptype]) if counts is not None else int(snap.header["NumPart_Total"][ptype])
-
-
 def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
                region=None, kernel=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
@@ -146,7 +74,8 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
     overriding the snapshot's own (pipeline.kernel.of_snapshot)."""
     from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
-    from .remap import check_matrix, parse_matrix
+    from .geometry import parse_matrix, snapshot_view
+    from .remap import check_matrix
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)

@@ -30,11 +30,12 @@ import struct
 import sys
 
 ENV = "GAEPSI_JOBSERVER"
-# The stage modules a workflow job imports (pipeline/cli.py's COMMANDS), imported once here.
+# The stage modules a workflow job imports (pipeline/stages/: COMMANDS), imported once here.
 # and what their first call imports (the scene's schema check and colours, the image codecs).
-PRELOAD = ("numpy", "pipeline.snapshot", "pipeline.scene", "pipeline.remap", "pipeline.raster",
-           "pipeline.colormap", "pipeline.composite", "pipeline.pyramid", "pipeline.video",
-           "pipeline.timemachine", "jsonschema", "matplotlib.colors", "OpenImageIO", "PIL.Image", "scipy.spatial")
+PRELOAD = ("numpy", "pipeline.snapshot", "pipeline.scene", "pipeline.stages.remap",
+           "pipeline.stages.raster", "pipeline.stages.limits", "pipeline.stages.colormap",
+           "pipeline.stages.composite", "pipeline.stages.pyramid", "pipeline.stages.video",
+           "pipeline.stages.timemachine", "jsonschema", "matplotlib.colors", "OpenImageIO", "PIL.Image", "scipy.spatial")
 _HEADER = struct.Struct("!I")
 
 
@@ -91,6 +92,34 @@ def forward(argv: list[str]) -> int | None:
     return int(reply["status"])
 
 
+# --- every command process -----------------------------------------------------------------
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when its parent dies (Linux PR_SET_PDEATHSIG).
+
+    A workflow job is ``bash -c '... pipeline STAGE ...'`` under Snakemake (or under a Slurm job
+    step); if that wrapper is killed, Snakemake records the job as failed, and the stage must not
+    go on to write its output afterwards (docs/reliability.md, "Workflow"). Outputs are written
+    atomically (pipeline/atomic.py), so a stage killed here leaves no output that looks done.
+    A no-op where prctl does not exist."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):
+        return
+    parent = os.getppid()
+    if prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        return
+    if os.getppid() != parent:             # the parent died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 # --- the server side ------------------------------------------------------------------------
 
 def _child(request: dict, fds: list[int]) -> None:
@@ -99,7 +128,7 @@ def _child(request: dict, fds: list[int]) -> None:
     try:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.SIG_DFL)
-        from .cli import die_with_parent, main
+        from .stages import run_command as main
         die_with_parent()                    # the server gone: the command goes too
         for target, fd in enumerate(fds):
             os.dup2(fd, target)
@@ -136,7 +165,6 @@ def serve(path: str, ready=None, stats_path: str | None = None) -> None:
     write the commands' count and CPU seconds per stage to ``stats_path`` (JSON)."""
     import importlib
 
-    from .cli import die_with_parent
     die_with_parent()
     for name in PRELOAD:
         importlib.import_module(name)

@@ -83,10 +83,10 @@ def by_name(paths) -> dict:
 
 def common_box(snapshots: dict, scene, box=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
-    isolated run; ``pipeline.frame.is_periodic``), and the scene's fields checked against the
+    isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
     first. ``box``: config ``box`` (headers without a usable BoxSize)."""
     from . import snapshot
-    from .frame import is_periodic
+    from .geometry import is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
@@ -138,7 +138,7 @@ def check_non_periodic(box, matrix, region, huge: bool, where: str) -> None:
 
 def resolve_matrix(remap: dict):
     """The remap matrix: config remap.matrix, or the best one for remap.shape (pipeline.remap)."""
-    from .remap import resolve_matrix as resolve
+    from .geometry import resolve_matrix as resolve
     key = "matrix" if "matrix" in remap else "shape"
     try:
         return resolve(**{key: remap[key]})
@@ -211,8 +211,7 @@ def frame_meta(path, matrix, box=None, region=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
     import numpy as np
     from . import snapshot
-    from .frame import is_periodic
-    from .view import make_view
+    from .geometry import is_periodic, make_view
     snap = snapshot.open(path, box=box)
     header = snap.header
     view = make_view(header["BoxSize"], periodic=is_periodic(snap), matrix=matrix, region=region,
@@ -291,7 +290,7 @@ class Plan:
             return self.config["synthetic"]["box"]  # `pipeline synth --box`
         if not check_headers:
             from . import snapshot
-            from .frame import is_periodic
+            from .geometry import is_periodic
             snap = snapshot.open(self.snapshots[self.names[0]], box=self.box_override)
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
         return common_box(self.snapshots, self.scene, self.box_override)

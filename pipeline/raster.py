@@ -1,5 +1,5 @@
-"""SPH rasterisation: the kernel-pixel overlap integrals of the C core (core/raster.c), and the
-``pipeline raster`` stage.
+"""SPH rasterisation: the kernel-pixel overlap integrals of the C core (core/raster.c); the
+``pipeline raster`` stage is pipeline/stages/raster.py.
 
 ``rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None, rows=None,
 kernel="cubic")``
@@ -31,18 +31,14 @@ with its area.
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass, fields as dc_fields, replace
-from pathlib import Path
 
 import numpy as np
 
 from . import _core
 from .errors import InputError
-from .frame import parse_shape
-from .kernel import kernel_id, kernel_name
-from .progress import Progress
+from .kernel import kernel_id
 
 
 @dataclass(frozen=True)
@@ -271,157 +267,3 @@ def reach(h, dx, dy, accuracy="default"):
     with np.errstate(all="ignore"):
         k = np.frexp(np.where(np.isfinite(hp) & (hp >= 2 * S), hp / S, 1.0))[1] - 1
     return hp + np.where(k > 0, REACH_LEVEL * np.exp2(np.maximum(k, 0)), 0.0)
-
-
-# ------------------------------------------------------------------------------------ stage CLI
-def parse_fields(text: str) -> dict[int, list[str]]:
-    """'PartType0:Temperature,PartType0:Metallicity,PartType4' -> {0: [...], 4: []}."""
-    out: dict[int, list[str]] = {}
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        kind, _, field = item.partition(":")
-        if not kind.startswith("PartType") or not kind[8:].isdigit():
-            raise InputError("expected PartTypeN[:Field]", where="--fields", value=item)
-        names = out.setdefault(int(kind[8:]), [])
-        if field and field not in names:
-            names.append(field)
-    return out
-
-
-def _load(directory: Path, ptype: int, name: str):
-    path = directory / f"PartType{ptype}" / f"{name}.npy"
-    if not path.exists():
-        raise InputError("missing (the remap stage writes what the scene needs)", where=str(path))
-    return np.load(path, mmap_mode="r")
-
-
-def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None) -> dict:
-    """What the raster of a ``{snap}.particles`` directory (docs/stages.md) deposits, read once
-    for all its bands: ``{"extent", "kernel", "attributes", "types": {ptype: (x, y, h, m,
-    fields) or None (no particles)}}``, each particle's periodic images and depth fractions
-    (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
-    directory = Path(directory)
-    meta_path = directory / "meta.json"
-    if not meta_path.exists():
-        raise InputError("no meta.json: not a particles directory", where=str(directory))
-    meta = json.loads(meta_path.read_text())
-    if "extent" not in meta:
-        raise InputError("no 'extent' key", where=f"{meta_path}")
-    extent = tuple(float(v) for v in meta["extent"])
-    view = None
-    if meta.get("view"):             # periodic images and depth fractions (pipeline.view)
-        from .view import View
-        view = View.from_meta(meta["view"], where=str(meta_path))
-    kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
-                         "--kernel" if kernel is not None else f"{meta_path}: kernel")
-    types = {}
-    counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
-    for ptype, names in sorted(quantities.items()):
-        if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
-            types[ptype] = None
-            continue
-        pos = _load(directory, ptype, "Coordinates")
-        if pos.ndim != 2 or pos.shape[1] < 2:
-            raise InputError(f"Coordinates must be (N, 3), not {pos.shape}",
-                             where=str(directory / f"PartType{ptype}" / "Coordinates.npy"))
-        h = _load(directory, ptype, "SmoothingLength")
-        m = _load(directory, ptype, "Masses")
-        fields = {name: _load(directory, ptype, name) for name in names}
-        if view is not None:
-            dep = view.deposits(pos, h, kernel=kernel)
-            pos, h, m = dep.position, dep.take(h), dep.masses(m)
-            fields = {name: dep.take(v) for name, v in fields.items()}
-        types[ptype] = (pos[:, 0], pos[:, 1], h, m, fields)
-    attributes = {"extent": json.dumps(list(extent)),
-                  "sides": json.dumps(meta.get("sides")),
-                  "redshift": json.dumps(meta.get("redshift")),
-                  "time": json.dumps(meta.get("time")), "kernel": json.dumps(kernel),
-                  "skipped_layers": json.dumps(meta.get("skipped_layers") or [])}
-    return {"extent": extent, "kernel": kernel, "attributes": attributes, "types": types}
-
-
-def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
-                         threads=None, rows=None, kernel=None, loaded=None):
-    """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
-    ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
-    ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
-    cubic spline where it names none). ``loaded``: ``load_particles_dir``'s result, so that
-    the bands of one frame read the particles and make their periodic images once."""
-    if loaded is None:
-        loaded = load_particles_dir(directory, quantities, kernel)
-    channels = {}
-    for ptype, names in sorted(quantities.items()):
-        particles = loaded["types"][ptype]
-        if particles is None:
-            ny, nx = shape
-            ny = ny if rows is None else rows[1] - rows[0]
-            channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
-            for name in names:
-                channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
-            continue
-        x, y, h, m, fields = particles
-        mass, means = rasterize(x, y, h, m, shape, loaded["extent"], fields=fields,
-                                accuracy=accuracy, threads=threads, rows=rows,
-                                kernel=loaded["kernel"],
-                                source=str(Path(directory) / f"PartType{ptype}"))
-        channels[f"PartType{ptype}.mass"] = mass
-        for name in names:
-            channels[f"PartType{ptype}.{name}"] = means[name]
-    return channels, dict(loaded["attributes"])
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("particles", help="{snap}.particles directory (written by pipeline remap)")
-    parser.add_argument("--scene", default=None, help="scene file or name: which maps to make")
-    parser.add_argument("--fields", default=None,
-                        help="instead of --scene: PartTypeN[:Field],... e.g. PartType0:Temperature")
-    parser.add_argument("--shape", required=True, help="image size NYxNX")
-    parser.add_argument("--accuracy", default="default", choices=sorted(PRESETS),
-                        help="raster accuracy preset (docs/accuracy.md)")
-    parser.add_argument("--threads", type=int, default=None, help="OpenMP threads")
-    parser.add_argument("--kernel", default=None,
-                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, from "
-                             "meta.json, else cubic)")
-    parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
-
-
-BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each particle's set-up)
-
-
-def run(args) -> int:
-    """The maps band by band (``rasterize(rows=...)``, bit-identical to a whole-frame render)
-    into one streamed file (pipeline.images.MapWriter): memory is one band, whatever the frame."""
-    from .images import MapWriter
-    if (args.scene is None) == (args.fields is None):
-        raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
-    if args.scene is not None:
-        from . import scene as scene_mod
-        scene = scene_mod.load(args.scene).without(scene_mod.skipped_layers(args.particles))
-        quantities = scene.raster_quantities()
-    else:
-        quantities = parse_fields(args.fields)
-    shape = parse_shape(args.shape)
-    if not quantities:
-        raise InputError("the scene has no sph layer: nothing to rasterise", where="--scene")
-    ny, nx = shape
-    nch = sum(1 + len(f) for f in quantities.values())
-    band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
-    out = None
-    loaded = load_particles_dir(args.particles, quantities, args.kernel)   # once, for every band
-    progress = Progress(f"raster {args.out}", ny * nx, "px")
-    try:
-        for j0 in range(0, ny, band):
-            channels, attributes = raster_particles_dir(args.particles, quantities, shape,
-                                                        args.accuracy, args.threads,
-                                                        rows=(j0, min(ny, j0 + band)),
-                                                        loaded=loaded)
-            if out is None:
-                out = MapWriter(args.out, list(channels), shape, attributes)
-            out.write_rows(j0, channels)
-            progress.update((min(ny, j0 + band) - j0) * nx)
-    except BaseException:
-        if out is not None:
-            out.abort()
-        raise
-    out.close()
-    progress.done()
-    return 0

@@ -1,38 +1,17 @@
-"""``pipeline render``: one snapshot, one scene, one image — remap → raster → colormap →
-composite in one process, no intermediate files (a user tries a scene without the workflow).
-
-    pipeline render output/snap_007 --scene massiveblack --shape 1080x1920 \\
-        --matrix "3,1,0;2,1,0;0,2,1" --out snap_007.png
+"""One snapshot, one scene, one image in memory — remap → raster → colormap → composite in one
+process, no intermediate files (a user tries a scene without the workflow): ``render`` and
+``reference_limits``. The ``pipeline render`` command is pipeline/stages/render.py.
 
 Only what the scene needs is read (``Scene.needs()``); the scene is checked against the
-snapshot before any heavy work (``Scene.check``). Progress goes to stderr, one line per step.
+snapshot before any heavy work (``Scene.check``).
 """
 from __future__ import annotations
 
 import sys
-from pathlib import Path
-import time
 
 import numpy as np
 
-from .errors import InputError
-from .frame import (add_frame_arguments, colour_rows, open_frame, parse_shape, raster_maps,
-                    read_particles, region_of, split_maps)
-
-
-class Progress:
-    """One line per finished step on stderr: what was done and how long it took."""
-
-    def __init__(self, quiet: bool = False, stream=None):
-        self.quiet, self.stream = quiet, stream or sys.stderr
-        self.t0 = self.last = time.perf_counter()
-
-    def __call__(self, message: str) -> None:
-        now = time.perf_counter()
-        if not self.quiet:
-            print(f"render: {message} ({now - self.last:.2f} s, total {now - self.t0:.2f} s)",
-                  file=self.stream, flush=True)
-        self.last = now
+from .frame import colour_rows, open_frame, raster_maps, read_particles, split_maps
 
 
 def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
@@ -89,40 +68,3 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     del mass, means
     return colour_rows(scene, maps, lims, fr.geometry, particles, fr.extent, shape,
                        threads=threads, step=lambda stage, message: message and progress(message))
-
-
-def add_arguments(parser) -> None:
-    add_frame_arguments(parser)
-    ref = parser.add_mutually_exclusive_group()
-    ref.add_argument("--limits", default=None,
-                     help="limits file (pipeline limits) for layers with a reference snapshot")
-    ref.add_argument("--limits-from", default=None, metavar="SNAPSHOT",
-                     help="take those layers' limits from this snapshot (rendered first)")
-    parser.add_argument("--bits", type=int, choices=(8, 16), default=8)
-    parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--out", required=True, help="image to write (.png, .tif)")
-
-
-def run(args) -> int:
-    from .colormap import read_limits
-    from .images import write_image
-    from .scene import load
-    if Path(args.out).suffix.lower() not in (".png", ".tif", ".tiff"):
-        raise InputError("the output must be .png, .tif or .tiff", where="--out", value=args.out)
-    scene = load(args.scene)
-    shape = parse_shape(args.shape)
-    progress = Progress(quiet=args.quiet)
-    region = region_of(args)
-    limits = read_limits(args.limits) if args.limits else None
-    if args.limits_from:
-        limits = reference_limits(args.limits_from, scene, shape, matrix=args.matrix,
-                                  accuracy=args.accuracy, threads=args.threads, progress=progress,
-                                  box=args.box, region=region, kernel=args.kernel)
-        progress(f"took the limits of {args.limits_from}")
-    rgb = render(args.snapshot, scene, shape, matrix=args.matrix, accuracy=args.accuracy,
-                 limits=limits, threads=args.threads, progress=progress, box=args.box,
-                 region=region, kernel=args.kernel)
-    write_image(args.out, rgb, bits=args.bits)
-    progress(f"wrote {args.out} ({shape[1]}x{shape[0]}, {args.bits} bit)")
-    return 0

@@ -1,4 +1,5 @@
-"""``pipeline timemachine``: assemble a Time Machine from the video rows (docs/timemachine.md).
+"""Assemble a Time Machine from the video rows (docs/timemachine.md); the ``pipeline timemachine``
+command is pipeline/stages/timemachine.py.
 
 Checks that every video of the layout is there, then writes CREATE Lab's ``tm.json`` (datasets,
 capture-times) and ``DATASET/r.json`` (geometry, frames, fps) — with their JSONP twins ``tm.js``
@@ -17,7 +18,7 @@ from pathlib import Path
 from .atomic import write_text
 from .errors import InputError
 from .pyramid import files_dir
-from .video import Layout, add_shared_arguments, dataset_id, open_frames, parse_size
+from .video import Layout, dataset_id, open_frames
 
 VIEWER = Path(__file__).resolve().parent / "viewer"
 MPC_CM = 3.085677581e24          # one Mpc in cm
@@ -140,27 +141,3 @@ def assemble(frame_paths, meta_paths, out, dataset: str | None = None, video_wid
     write_text(out / "tm.js", f"org.cmucreatelab.loadTimeMachine({json.dumps(tm, indent=1)})\n")
     write_text(out / "tm.json", json.dumps(tm, indent=1))
     return {"tm": tm, "r": r}
-
-
-def add_arguments(parser) -> None:
-    parser.fromfile_prefix_chars = "@"
-    parser.add_argument("frames", nargs="+", help="the frames' pyramids {snap}.dzi in time order (or @list.txt)")
-    parser.add_argument("--meta", nargs="+", required=True,
-                        help="one {snap}.particles/meta.json per frame, same order")
-    parser.add_argument("--out", required=True, help="the Time Machine folder TM")
-    parser.add_argument("--dataset", default=None, help="dataset folder name (default crf<crf>-<fps>fps-<W>x<H>)")
-    add_shared_arguments(parser)
-    parser.add_argument("--label", choices=("redshift", "time"), default="redshift",
-                        help="capture-time labels: redshift z or cosmic time in Gyr")
-    parser.add_argument("--title", default=None)
-    parser.add_argument("--still", default=None, help="pyramid shown by still.html (default: the last frame)")
-
-
-def run(args) -> int:
-    vw, vh = parse_size(args.video_size)
-    result = assemble(args.frames, args.meta, args.out, args.dataset, vw, vh, args.tile_stride, args.fps,
-                      args.crf, args.label, args.title, args.still)
-    r = result["r"]
-    print(f"{args.out}/tm.json: {r['frames']} frames, {r['nlevels']} levels, "
-          f"{sum(i['rows'] * i['cols'] for i in r['level_info'])} videos")
-    return 0

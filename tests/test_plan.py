@@ -14,7 +14,8 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.plan import Plan, by_name, configured_snapshots, frame_meta, snapshot_name
-from pipeline.remap import Remap, parse_matrix
+from pipeline.geometry import parse_matrix
+from pipeline.remap import Remap
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "config" / "scenes" / "demo.yaml")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.remap import Remap, check_matrix, find_matrices, hit_test, parse_aspect, parse_matrix
+from pipeline.geometry import parse_matrix
+from pipeline.remap import Remap, check_matrix, find_matrices, hit_test, parse_aspect
 
 TABLE1 = [  # Feng et al. 2011, Table 1: matrix, box [Mpc/h], sides in the paper's (QR column) order
     ([[5, 6, 2], [3, -7, 3], [2, 7, 0]], 533.0, (3285.6, 5840.6, 7.89)),

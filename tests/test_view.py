@@ -14,7 +14,8 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.raster import rasterize
-from pipeline.view import Region, View, depth_fraction, kernel_cdf, make_view
+from pipeline.geometry import make_view
+from pipeline.view import Region, View, depth_fraction, kernel_cdf
 
 MATRICES = [None, "3,1,0;2,1,0;0,2,1", "5,6,2;3,-7,3;2,7,0",
             "3,1,0;1,0,0;0,0,1",      # QR sides (3.16, 0.32, 1): the line of sight is QR axis 2
@@ -245,7 +246,7 @@ def test_non_periodic_frame_encloses_every_kernel():
     pos = rng.normal(0.0, 5.0, (2000, 3))
     h = rng.uniform(0.2, 2.0, 2000)
     m = rng.uniform(0.5, 1.5, 2000)
-    from pipeline.view import kernel_bounds
+    from pipeline.geometry import kernel_bounds
     view = make_view(0.0, periodic=False, bounds=kernel_bounds([(pos, h)]), shape=(90, 160))
     (x0, x1), (y0, y1), _ = view.frame
     assert (x1 - x0) / 160 == pytest.approx((y1 - y0) / 90)     # square pixels

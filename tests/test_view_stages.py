@@ -207,7 +207,7 @@ def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_pat
 def test_banded_raster_makes_the_periodic_images_once(universe, tmp_path, monkeypatch):
     """The raster stage in several bands: the particles' periodic images are made once per job
     (not once per band), and its maps are the whole-frame raster's, bit for bit."""
-    from pipeline import raster
+    from pipeline.stages import raster
     from pipeline.view import View
     snap, scene_path = universe / "snap_000", universe / "scene.yaml"
     parts = tmp_path / "p.particles"

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline.remap import Remap, parse_matrix
+from pipeline.geometry import parse_matrix
+from pipeline.remap import Remap
 from pipeline.video import Layout
 from test_workflow_util import (ROOT, SCENE, cmdline, descendants, failed_jobs, job_stats, mtimes,
                                 small_config, snakemake, snakemake_command, started_jobs, summary)

@@ -35,6 +35,3 @@ the error names the rank, the stage and the file; nothing is published. The load
 η = max/mean particles per stripe (the paper's Table 2) and each stage's seconds per rank are
 printed by rank 0 and written to ``NAME.huge.json`` beside ``NAME.dzi`` (``report``).
 """
-from .driver import add_arguments, run
-
-__all__ = ["add_arguments", "run"]

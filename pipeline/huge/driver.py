@@ -1,5 +1,5 @@
-"""The driver of ``pipeline huge`` (the package's docstring says what each stage does): the
-command line, the set-up every rank does, the stages in order, and the collective error check
+"""The driver of ``pipeline huge`` (the package's docstring says what each stage does; the
+command line is pipeline/stages/huge.py): the set-up every rank does, the stages in order, and the collective error check
 that ends each stage (``Stages``).
 
 ``Stages`` times each stage per rank and ends every stage with a *collective check*: all ranks
@@ -19,52 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
-
-
-def add_arguments(parser) -> None:
-    from ..frame import add_frame_arguments
-    add_frame_arguments(parser, example_shape="60000x100000")
-    parser.add_argument("--limits", default=None, help="limits file (pipeline limits) for layers "
-                        "with a reference snapshot")
-    parser.add_argument("--limits-out", default=None, help="write the limits used (JSON)")
-    parser.add_argument("--out", required=True, help="Deep Zoom descriptor NAME.dzi")
-    parser.add_argument("--frame-out", default=None, help="also write the whole frame (.png/.tif; "
-                        "gathered on rank 0, so only for frames that fit its memory)")
-    parser.add_argument("--tile-size", type=int, default=254)
-    parser.add_argument("--overlap", type=int, default=1)
-    parser.add_argument("--format", choices=("png", "jpg"), default="png")
-    parser.add_argument("--quality", type=int, default=90, help="JPEG quality")
-    parser.add_argument("--balance", choices=("particles", "equal"), default="particles",
-                        help="stripe heights: balanced by particle counts, or equal")
-    parser.add_argument("--local-levels", type=int, default=None,
-                        help="pyramid levels each rank writes itself (default: from the size)")
-    parser.add_argument("--chunk-mb", type=float, default=2048.0,
-                        help="memory of one chunk of rows being rendered, per rank (tall chunks "
-                        "amortise each particle's per-window raster set-up)")
-    parser.add_argument("--cache-mb", type=float, default=1024.0,
-                        help="keep a rank's raster maps between the limits pass and the render "
-                        "when they fit this (else rasterise twice)")
-    parser.add_argument("--threads", type=int, default=1, help="threads per rank")
-    parser.add_argument("--report", default=None, help="timing report (default NAME.huge.json)")
-    parser.add_argument("--quiet", action="store_true")
-
-
-def run(args) -> int:
-    from mpi4py import MPI
-    comm = MPI.COMM_WORLD
-    scratch = Scratch()
-    try:
-        return _run(args, comm, scratch)
-    except RankFailed as err:
-        if comm.rank == 0:
-            scratch.remove()
-            print(f"error: {err}", file=sys.stderr, flush=True)
-        return 2
-    except BaseException:  # a bug outside a checked stage: never leave the other ranks waiting
-        traceback.print_exc()
-        sys.stderr.flush()
-        comm.Abort(3)
-        raise
 
 
 class RankFailed(InputError):
@@ -196,7 +150,9 @@ def setup(args, rank: int, ranks: int) -> Job:
     """Every rank: check the arguments, load the scene, open the snapshot (``frame.open_frame``)
     and plan the tiles and the limits — all before any heavy work."""
     from ..colormap import read_limits
-    from ..frame import open_frame, parse_shape, region_of
+    from ..frame import open_frame
+    from ..geometry import parse_shape
+    from ..view import Region
     from ..scene import load
     from . import decompose, limits, read
     _check_arguments(args)
@@ -207,7 +163,8 @@ def setup(args, rank: int, ranks: int) -> Job:
     reference = read_limits(args.limits) if args.limits else None
     # the scene's warnings once, from rank 0
     frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0,
-                       region=region_of(args), kernel=args.kernel)
+                       region=Region.from_cli(args.center, args.size, args.radius),
+                       kernel=args.kernel)
     scene = frame.scene                   # without the optional layers this snapshot cannot show
     layout = _layout(args, shape, ranks)
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),

@@ -29,7 +29,7 @@ docstring gives its step in full):
 What can be asked for is ``needs.FIELDS``; each quantity's function is in the explicit table
 ``quantities.QUANTITIES`` (``Universe.computed`` lists those evaluated); the file formats add
 Coordinates, ParticleIDs and Masses and the blocks GADGET cannot omit (``file_needs``). The
-sequence is written by ``writers.universe``; ``pipeline synth`` is ``cli``.
+sequence is written by ``writers.universe``; ``pipeline synth`` is pipeline/stages/synth.py.
 Cost: one snapshot of 64³ gas with every field ≈ 0.15 s of one core (bench/synthetic_bench.py).
 
 The public names below are this package's API (tests, benches, the demo, the workflow).
@@ -37,7 +37,6 @@ The public names below are this package's API (tests, benches, the demo, the wor
 from __future__ import annotations
 
 from ..constants import H0_GADGET, Y_HE
-from .cli import add_arguments, needs_from_args, run
 from .cosmology import Cosmology
 from .fields import displacement, gaussian_field, measure_power, mode_amplitudes, smallest_eigenvalue, wavenumbers
 from .mesh import cic_mesh
@@ -49,9 +48,9 @@ from .writers import snapshot_path, universe
 
 __all__ = [
     "ALWAYS", "DERIVED", "FIELDS", "FORMATS", "H0_GADGET", "READER_DERIVES", "Y_HE", "Cosmology",
-    "Physics", "Universe", "add_arguments", "cic_mesh", "displacement", "file_needs",
+    "Physics", "Universe", "cic_mesh", "displacement", "file_needs",
     "gaussian_field", "hydrogen_number_density", "internal_energy", "ionisation", "measure_power",
-    "metallicity", "mode_amplitudes", "needs_from_args", "normalize_needs", "run",
+    "metallicity", "mode_amplitudes", "normalize_needs",
     "smallest_eigenvalue", "snapshot_path", "star_formation_rate", "temperature", "universe",
     "wavenumbers",
 ]

@@ -10,8 +10,8 @@ import time as _time
 
 from ..constants import SPECIES, SPECIES_NAME
 from ..errors import InputError
-from .needs import ALWAYS, FIELDS, FORMATS, normalize_needs
-from .writers import universe
+from ..synthetic.needs import ALWAYS, FIELDS, FORMATS, normalize_needs
+from ..synthetic.writers import universe
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,31 @@
+"""Command-line options more than one command shares: what one frame is made of (``render``,
+``huge``) and the region they give (``--center``/``--size``/``--radius``)."""
+from __future__ import annotations
+
+
+def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
+    """What a frame is made of: snapshot, scene, shape, remap and accuracy (render and huge)."""
+    parser.add_argument("snapshot", help="snapshot file, or the prefix of a multi-file snapshot")
+    parser.add_argument("--scene", required=True, help="scene file or name (config/scenes/)")
+    parser.add_argument("--shape", required=True, help=f"image size NYxNX, e.g. {example_shape}")
+    parser.add_argument("--matrix", default=None,
+                        help='remap matrix "a,b,c;d,e,f;g,h,i" (default: identity, the whole box)')
+    parser.add_argument("--box", type=float, default=None,
+                        help="periodic box side (default: the header's BoxSize)")
+    parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z",
+                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
+                        help="the region's sides along the frame's axes (one length: a cube)")
+    parser.add_argument("--radius", default=None, metavar="R",
+                        help="instead of --size: a cube of side 2R")
+    parser.add_argument("--kernel", default=None,
+                        help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
+
+
+def region_of(args):
+    """The ``pipeline.view.Region`` of the command line's --center/--size/--radius, or None."""
+    from ..view import Region
+    return Region.from_cli(getattr(args, "center", None), getattr(args, "size", None),
+                           getattr(args, "radius", None))
+
