@@ -22,7 +22,7 @@ file can provoke is an ``InputError`` naming file, block or dataset and index.
 The package: ``formats`` (the registry: detect, reader, writer per format), ``files`` (which
 files form a snapshot), ``snapshot`` (the ``Snapshot`` class) with ``header``, ``fields`` and
 ``checks``, ``writer``, the readers ``gadget`` and ``hdf5`` with ``blocks`` and ``codes``, the
-numerics ``derived``; ``inspect`` the ``pipeline inspect`` command.
+numerics ``derived``. The ``pipeline inspect`` command is pipeline/stages/inspect.py.
 """
 from __future__ import annotations
 
@@ -71,7 +71,3 @@ def open(path, box: float | None = None, format1_blocks=None, n_ngb: float = der
         for r in readers[1:]:
             check_header(r.header, r.path)
         return Snapshot(readers, box=box, n_ngb=n_ngb, ionisation=ionisation, mu=mu)
-
-
-# The `pipeline inspect` command (cli.COMMANDS names this package); it moves to pipeline/stages/.
-from .inspect import add_arguments, run  # noqa: E402,F401

@@ -1,13 +1,15 @@
-"""``pipeline inspect SNAPSHOT``: a snapshot's files, code, units, kernel, header and fields
-(docs/formats.md, last section)."""
+"""``pipeline inspect SNAPSHOT``: a snapshot's files, format, code, units, kernel, header and
+blocks (``pipeline.snapshot.Snapshot.describe``), as text or ``--json``."""
 from __future__ import annotations
 
 import json
 import sys
 import warnings
 
-from . import open as open_snapshot
+from ..snapshot import open as open_snapshot
 
+
+# -- pipeline inspect ---------------------------------------------------------------------------
 def add_arguments(parser) -> None:
     parser.add_argument("snapshot", help="a snapshot file or the prefix of a multi-file snapshot")
     parser.add_argument("--box", type=float, default=None, help="box size when the header has 0")
@@ -79,3 +81,4 @@ def run(args) -> int:
     for path, tag, size in snap.unidentified():
         print(f"unidentified block {tag} ({size} bytes) in {path}")
     return 0
+
