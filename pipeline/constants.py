@@ -8,6 +8,17 @@ from __future__ import annotations
 # --- particle species: scene names -> GADGET particle types ---------------------------------
 SPECIES = {"gas": 0, "dm": 1, "stars": 4, "bh": 5}
 SPECIES_NAME = {v: k for k, v in SPECIES.items()}
+# Every name a scene's ``species`` may give (any case): the four above, the GADGET-2 user guide's
+# type names (0 gas, 1 halo, 2 disk, 3 bulge, 4 stars, 5 bndry) and SWIFT's (src/part_type.c:
+# Gas, DM, DMBackground, Sink, Stars, BH, Neutrino); or ``{type: N}`` for any type N.
+TYPE_NAMES = {**SPECIES, "halo": 1, "disk": 2, "bulge": 3, "bndry": 5, "boundary": 5,
+              "dmbackground": 2, "sink": 3, "neutrino": 6}
+MAX_TYPE = 63                       # highest particle type (pipeline.snapshot.hdf5.MAX_TYPES - 1)
+
+
+def species_name(ptype: int) -> str:
+    """A particle type as messages name it: gas, dm, stars, bh, else ``type N``."""
+    return SPECIES_NAME.get(ptype, f"type {ptype}")
 
 # --- gas -------------------------------------------------------------------------------------
 GAMMA = 5.0 / 3.0                   # adiabatic index of a monatomic ideal gas

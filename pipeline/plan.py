@@ -101,8 +101,8 @@ def common_box(snapshots: dict, scene, box=None) -> float:
             raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {boxes[name]:g}); "
                              "the remap needs the true periodic box: give the box side in the "
                              "config key `box`", where=f"{path}: BoxSize")
-        if name == first:
-            scene.check(snap, where=path)
+        if name == first:   # optional layers the file cannot serve are skipped, as render does
+            scene.served(snap, where=path).check(snap, where=path)
     for name, side in boxes.items():
         if not math.isclose(side, boxes[first], rel_tol=1e-9):
             raise InputError(f"BoxSize {side} differs from {boxes[first]} of {snapshots[first]}; "

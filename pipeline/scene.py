@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from .colortable import table  # validates a layer's colour map (name or list of colours)
-from .constants import SPECIES, SPECIES_NAME  # noqa: F401  (scene.SPECIES is public)
+from .constants import MAX_TYPE, SPECIES, SPECIES_NAME, TYPE_NAMES, species_name  # noqa: F401  (scene.SPECIES is public)
 from .errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -185,7 +185,7 @@ class Scene:
             if lacking:
                 skipped.append(layer.name)
                 print(f"note: {where}: optional layer {layer.name!r} skipped: the snapshot has no "
-                      f"{', '.join(map(repr, lacking))} for {SPECIES_NAME[layer.species]} "
+                      f"{', '.join(map(repr, lacking))} for {species_name(layer.species)} "
                       f"(type {layer.species})", file=sys.stderr)
         return self.without(skipped) if skipped else self
 
@@ -206,7 +206,7 @@ class Scene:
                 if layer.species not in empty:
                     empty.append(layer.species)
                 print(f"warning: {where}: layer {layer.name!r} shows "
-                      f"{SPECIES_NAME[layer.species]} (type {layer.species}) but the snapshot "
+                      f"{species_name(layer.species)} (type {layer.species}) but the snapshot "
                       "has none of them; the layer is drawn empty", file=sys.stderr)
                 continue
             have = set(snapshot.fields(layer.species))
@@ -350,7 +350,7 @@ def from_dict(doc, where: str = "scene") -> Scene:
 
 
 def _layer(spec: dict, at: str):
-    common = dict(name=spec["name"], species=SPECIES[spec["species"]],
+    common = dict(name=spec["name"], species=_species(spec["species"], f"{at}.species"),
                   opacity=float(spec.get("opacity", 1.0)), optional=bool(spec.get("optional", False)))
     if spec["kind"] == "sph":
         return _sph_layer(spec, at, common)
@@ -368,6 +368,17 @@ def _layer(spec: dict, at: str):
         raise InputError(f"radius.min ({layer.rmin}) must be < radius.max ({layer.rmax})",
                          where=f"{at}.radius")
     return layer
+
+
+def _species(spec, where: str) -> int:
+    """A layer's particle type: a name of ``TYPE_NAMES`` (any case) or ``{type: N}``."""
+    if isinstance(spec, dict):
+        return int(spec["type"])       # the schema checks 0 <= N <= MAX_TYPE
+    key = spec.strip().lower()
+    if key not in TYPE_NAMES:
+        raise InputError(f"unknown species; give one of {', '.join(TYPE_NAMES)} or {{type: N}} "
+                         f"(N = 0..{MAX_TYPE})", where=where, value=spec)
+    return TYPE_NAMES[key]
 
 
 def _sph_layer(spec: dict, at: str, common: dict) -> SphLayer:

@@ -25,7 +25,17 @@ properties:
         kind:
           enum: [sph, points, circles]
         species:
-          enum: [gas, dm, stars, bh]
+          description: >-
+            gas, dm, stars, bh; a code's own type name (halo, disk, bulge, bndry of GADGET;
+            DMBackground, Sink, Neutrino of SWIFT; any case); or {type: N}, N the particle type
+          anyOf:
+            - type: string
+              pattern: "^[A-Za-z]+$"
+            - type: object
+              required: [type]
+              additionalProperties: false
+              properties:
+                type: {type: integer, minimum: 0, maximum: 63}
         opacity:
           type: number
           minimum: 0

@@ -45,11 +45,21 @@ BY_TAG = {b.tag: b for b in BLOCKS}
 BY_NAME = {b.name: b for b in BLOCKS}
 ALIASES = {"BHMASS": "BHMA", "BHMDOT": "BHMD", "ACCEL": "ACCE", "DTENTR": "ENDT"}
 
-# Format 1 has no block names: the blocks follow this order, each one present only when some
-# particle of this file carries it (GADGET's blockpresent/get_particles_in_block rule). Default:
-# public GADGET-2's order (POS VEL ID MASS U RHO HSML), then P-GADGET's extra gas/star/BH blocks.
-DEFAULT_FORMAT1_ORDER = ("POS", "VEL", "ID", "MASS", "U", "RHO", "HSML",
-                         "NE", "NH", "SFR", "AGE", "Z", "BHMA")
+# Format 1 has no block names: the blocks follow an order, each one present only when some
+# particle of this file carries it (GADGET's blockpresent/get_particles_in_block rule).
+# POSITIONAL: public GADGET-2's order (Gadget2/allvars.h, enum iofields: POS VEL ID MASS U RHO
+# HSML), the blocks of every snapshot. OPTIONAL: P-GADGET's extra gas/star/BH blocks that may
+# follow; by default each is named only when its record has the block's size and its values
+# fit the field (FIT), and once one does not, it and the records after it stay unnamed.
+# A user-given order (format1_blocks) is taken as it is, every block positional.
+POSITIONAL = ("POS", "VEL", "ID", "MASS", "U", "RHO", "HSML")
+OPTIONAL = ("NE", "NH", "SFR", "AGE", "Z", "BHMA")
+DEFAULT_FORMAT1_ORDER = POSITIONAL + OPTIONAL
+# [low, high] of an optional block's values (all finite): n_e/n_H of H+He at most 1 + 2Y/(4X)
+# (1.16 for X = 0.76; 1.5 allows X >= 0.5), a neutral fraction, a rate, a formation time
+# (a, or a time), a mass fraction, a mass.
+FIT = {"NE": (0.0, 1.5), "NH": (0.0, 1.0), "SFR": (0.0, float("inf")), "AGE": (0.0, float("inf")),
+       "Z": (0.0, 1.0), "BHMA": (0.0, float("inf"))}
 
 
 def lookup(tag_or_name: str) -> Block | None:

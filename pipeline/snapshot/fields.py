@@ -47,6 +47,8 @@ def derivable(snap, ptype, stored) -> set:
         can.add("Temperature")
     if "Coordinates" in stored and "Masses" in can:
         can.update(("SmoothingLength", "Density"))
+    elif "Coordinates" in stored:   # N-body files without masses: h of equal masses (GADGET's own rule)
+        can.add("SmoothingLength")
     return can
 
 
@@ -95,7 +97,9 @@ def whole(snap, ptype, name, stored):
     if name == "SmoothingLength" and cells(snap, ptype, stored):
         snap.cache[key] = value = cell_h(snap, ptype, stored)
         return value
-    pos, mass = snap.read(ptype, "Coordinates"), snap.read(ptype, "Masses")
+    pos = snap.read(ptype, "Coordinates")
+    mass = snap.read(ptype, "Masses") if "Masses" in derivable(snap, ptype, stored) else \
+        np.ones(len(pos))   # masses unknown (an N-body file of POS VEL ID): the neighbour count alone
     box = snap.header["BoxSize"] if snap.periodic else None
     try:
         if name == "SmoothingLength":

@@ -25,7 +25,8 @@ from ..atomic import atomic_path
 from ..errors import InputError
 from . import codes
 from .cosmology import Cosmology
-from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, GAS, NTYPES, Block, lookup, types_with_block)
+from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, FIT, GAS, NTYPES, OPTIONAL, Block, lookup,
+                     types_with_block)
 
 HEADER_BYTES = 256
 _HEADER = np.dtype([
@@ -92,6 +93,7 @@ class GadgetFile:
                              "nor 8 (format 2) in either byte order", where=f"{self.path}: byte 0")
         self.format, self.byteorder = found
         self.order = tuple(_order(format1_blocks))
+        self.user_order = format1_blocks is not None   # a user-given order is positional throughout
         with open(self.path, "rb") as f:
             pos = 0
             if self.format == "gadget2":
@@ -206,8 +208,9 @@ class GadgetFile:
         for kind in kinds:
             yield n * block.comps * int(kind[1]), np.dtype(self.byteorder + kind), block.comps
 
-    def _match(self, f, pos, block: Block, type_sets):
-        """Length and layout of the record at ``pos`` for a known block, checked against the counts."""
+    def _match(self, f, pos, block: Block, type_sets, strict: bool = True):
+        """Length and layout of the record at ``pos`` for a known block, checked against the
+        counts (``strict=False``: (None, marker) where they disagree, instead of an InputError)."""
         marker = self._marker(f, pos, block.tag)
         expected = []
         for types in type_sets:
@@ -215,6 +218,8 @@ class GadgetFile:
                 if length % _MOD == marker and (length or marker == 0):
                     return Entry(block.tag, pos + 4, length, dtype, comps, tuple(types)), marker
                 expected.append(f"{length} ({dtype.str[1:]}, types {list(types)})")
+        if not strict:
+            return None, marker
         hint = (f"; format 1 identifies blocks by their order ({' '.join(self.order)}): pass "
                 "format1_blocks if this file was written with another" if self.format == "gadget1" else "")
         raise InputError(f"block size {marker} bytes does not match the header counts "
@@ -228,7 +233,7 @@ class GadgetFile:
         return sets
 
     def _walk_format1(self, f) -> dict[str, Entry]:
-        index, pos = {}, self.data_start
+        index, pos, stopped = {}, self.data_start, False
         for tag in self.order:
             block = lookup(tag)
             types = types_with_block(block, self.counts, self.header["MassTable"])
@@ -238,7 +243,16 @@ class GadgetFile:
                 pos = self._close(f, pos, 0, 0, block.tag)   # an empty record (some IC writers' empty MASS)
             if pos == self.size:
                 break  # the file ends here: _check_complete says whether it may
-            entry, marker = self._match(f, pos, block, [types])
+            optional = not self.user_order and block.tag in OPTIONAL
+            entry, marker = self._match(f, pos, block, [types], strict=not optional)
+            why = self._misfit(entry, block, marker) if optional else None
+            if why:   # a guess would be garbage: this record and the ones after it stay unnamed
+                warnings.warn(f"{self.path}: the format-1 record at byte {pos} is not named {block.tag} "
+                              f"({block.name}): {why}; it and the records after it are left unnamed "
+                              "(name them with format1_blocks, CLI --format1-blocks, config format1_blocks)",
+                              stacklevel=4)
+                stopped = True
+                break
             pos = self._close(f, pos, marker, entry.length, block.tag)
             index[block.tag] = entry
         extra = 0
@@ -248,15 +262,34 @@ class GadgetFile:
             end = self._close(f, pos, marker, marker, tag)
             index[tag] = Entry(tag, pos + 4, marker, None, 0, ())
             pos, extra = end, extra + 1
-        if extra:
+        if extra and not stopped:
             warnings.warn(f"{self.path}: {extra} record(s) after the format-1 block order "
                           f"{' '.join(self.order)} are not identified (pass format1_blocks)", stacklevel=3)
         self._check_complete(index)
         return index
 
+    def _misfit(self, entry, block, marker) -> str | None:
+        """Why the record (``entry``: its size fits, None: it does not) is not ``block``: None
+        where its size fits the counts and every value lies in ``FIT[block.tag]``."""
+        if entry is None:
+            return f"its {marker} bytes are not the size of {block.tag} for the counts {self.counts}"
+        low, high = FIT[block.tag]
+        n = entry.length // entry.dtype.itemsize
+        values = np.memmap(self.path, dtype=entry.dtype, mode="r", offset=entry.offset, shape=(n,))
+        step = 1 << 22
+        for start in range(0, n, step):
+            chunk = np.asarray(values[start:start + step], np.float64)
+            with np.errstate(invalid="ignore"):
+                bad = ~(np.isfinite(chunk) & (chunk >= low) & (chunk <= high))
+            if bad.any():
+                i = start + int(np.argmax(bad))
+                return (f"its value {float(values[i]):g} (entry {i}) lies outside [{low:g}, {high:g}], "
+                        f"the range of {block.name}")
+        return None
+
     def _check_complete(self, index) -> None:
         """A GADGET file may end early only where the format allows: initial conditions end
-        after POS VEL ID [MASS] U. Format 1 names no blocks, so a file cut exactly at a record
+        after POS VEL ID [MASS] U, an N-body file after POS VEL ID. Format 1 names no blocks, so a file cut exactly at a record
         boundary looks complete; refused here: no POS (format 2 cut after its header), no MASS
         for a type whose mass-table entry is 0, gas without U (format 1: U is in every IC and
         snapshot with gas), gas with RHO but no HSML (format 1: GADGET writes both or neither).
@@ -266,9 +299,16 @@ class GadgetFile:
         ends = f"the file ends after block {last} at byte {self.size}"
         missing, rho_only = incomplete(present, self.counts, self.header["MassTable"], self.format)
         if missing:
-            raise InputError(f"{ends}, without {' '.join(missing)}: a GADGET file holds at least POS VEL ID "
-                             "[MASS] [U] (initial conditions); truncated at a record boundary?",
+            raise InputError(f"{ends}, without {' '.join(missing)}: a GADGET file holds at least POS VEL ID, "
+                             "MASS for the types whose mass-table entry is 0 (an N-body file may end after "
+                             "POS VEL ID) and, with gas, U; truncated at a record boundary?",
                              where=f"{self.path}: block {missing[0]}")
+        massless = [t for t in types_with_block(lookup("MASS"), self.counts, self.header["MassTable"])
+                    if "MASS" not in present]
+        if massless:
+            warnings.warn(f"{self.path}: an N-body file of POS VEL ID without a MASS block, though the mass "
+                          f"table is 0 for types {massless}: their masses are unknown (points layers and "
+                          "equal-mass smoothing lengths only)", stacklevel=4)
         if rho_only:
             raise InputError(f"{ends}: RHO without HSML (a GADGET snapshot writes both); truncated at a "
                              "record boundary? (pass format1_blocks if this file's order differs)",
@@ -346,9 +386,11 @@ class GadgetFile:
 def incomplete(present, counts, mass_table, fmt) -> tuple[list[str], bool]:
     """(blocks missing, RHO-without-HSML) of a file holding block tags ``present``: the rule of
     where a GADGET file may end (GadgetFile._check_complete; the writer applies it too)."""
-    missing = [tag for tag in ("POS", "MASS") if tag not in present and
-               types_with_block(lookup(tag), counts, mass_table)]
     gas = counts[GAS] > 0
+    missing = ["POS"] if "POS" not in present and any(counts) else []
+    if "MASS" not in present and types_with_block(lookup("MASS"), counts, mass_table) and \
+            (gas or not {"POS", "VEL", "ID"} <= present):   # an N-body file may end after POS VEL ID
+        missing.append("MASS")
     if fmt == "gadget1" and gas and "U" not in present:
         missing.append("U")
     return missing, fmt == "gadget1" and gas and "RHO" in present and "HSML" not in present
