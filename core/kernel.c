@@ -27,7 +27,7 @@
 
 #include "common.h"
 #include "kernel.h"
-#include "quadrature.h"
+#include "gauss_legendre.h"
 
 #define KP_TERMS 3      /* truncated powers per kernel */
 #define KP_COEF 12      /* monomials per piece: degree n + deg P <= 11 */
@@ -247,27 +247,13 @@ int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double
 double gaepsi_kernel_sigma_of(int kernel, double s)
 {
     CHECK_ID(kernel);
-    quad_init();
+    gl_init();
     return kernel_sigma_of(kernel, s);
-}
-
-double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1)
-{
-    CHECK_ID(kernel);
-    quad_init();
-    return quad_box(kernel, u0, u1, v0, v1);
-}
-
-double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1)
-{
-    CHECK_ID(kernel);
-    quad_init();
-    return quad_box_fast(kernel, u0, u1, v0, v1);
 }
 
 double gaepsi_kernel_marginal_cdf_of(int kernel, double u)
 {
     CHECK_ID(kernel);
-    quad_init();
+    gl_init();
     return kernel_marginal_cdf_of(kernel, u);
 }

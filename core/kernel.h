@@ -26,9 +26,10 @@
  * projection by the same antiderivatives to any power where the monomials are safe and by
  * Gauss-Legendre near the rim where they cancel; see there).
  * Its cffi entries (core/kernel.c): gaepsi_kernel_eval (the 3D kernel and its derivative over
- * arrays, for Python's neighbour sums, pipeline/kernel.py) and gaepsi_kernel_*_of (Sigma, box
- * fractions and the marginal cdf of any kernel, for tests); raster.h exports the cubic's
- * gaepsi_kernel_* wrappers for tests.
+ * arrays, for Python's neighbour sums, pipeline/kernel.py) and gaepsi_kernel_*_of (Sigma and
+ * the marginal cdf of any kernel, for tests; the box fractions are quadrature.h's); raster.h
+ * exports the cubic's gaepsi_kernel_* wrappers for tests. kernel.c takes only the Gauss-Legendre
+ * rules (gauss_legendre.h); quadrature.c builds on kernel.h, never the other way.
  *
  * Adding a kernel: give it an id below (before KERNEL_COUNT), its functions in units of h, and a
  * case in each of the dispatchers at the end (kernel_breaks, kernel_sigma_of,
@@ -177,8 +178,8 @@ static inline double kernel_marginal_cdf(double u)
 }
 /* ---------------------------------------------------------------- the other kernels (kernel.c) */
 /* Every id but the cubic's: the breaks (return value: how many), w(q), dw/dq, Sigma(s) and the
- * fraction with offset below u. Sigma and the cdf use the Gauss-Legendre rules of quadrature.h:
- * call quad_init() first (every entry of the core does). */
+ * fraction with offset below u. Sigma and the cdf use the Gauss-Legendre rules of
+ * gauss_legendre.h: call gl_init() first (every entry of the core does, quad_init included). */
 GAEPSI_HIDDEN int kpoly_breaks(int kernel, double *r);
 GAEPSI_HIDDEN double kpoly_w(int kernel, double q);
 GAEPSI_HIDDEN double kpoly_dwdq(int kernel, double q);
@@ -256,13 +257,9 @@ static inline double kernel_cyl_tail_of(int kernel, double R)
  * h, q >= 0; NaN gives 0); w or dwdq may be NULL. Returns 0, or GAEPSI_EINVAL (core/common.h)
  * for an id outside [0, KERNEL_COUNT) or n < 0. */
 int gaepsi_kernel_eval(int kernel, const double *q, int64_t n, double *w, double *dwdq);
-/* Of kernel id `kernel`, units of h: the projected Sigma(s) = Sigma h^2; the fraction of the
- * kernel inside the box [u0,u1] x [v0,v1] (by quadrature, ~1e-11); the fraction with x-offset
- * below u. NaN for an unknown id. */
+/* Of kernel id `kernel`, units of h: the projected Sigma(s) = Sigma h^2; the fraction with
+ * x-offset below u. NaN for an unknown id. (Box fractions of any kernel: core/quadrature.h.) */
 double gaepsi_kernel_sigma_of(int kernel, double s);
-double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1);
-/* The same fraction by quadrants (core/quadrature.h quad_box_fast: the raster's). */
-double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1);
 double gaepsi_kernel_marginal_cdf_of(int kernel, double u);
 /* CDEF END */
 #endif

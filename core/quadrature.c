@@ -3,36 +3,16 @@
 #include <pthread.h>
 #include <stdlib.h>
 
+#include "gauss_legendre.h"
+#include "kernel.h"
 #include "quadrature.h"
 
-double gl_x[GL_MAX + 1][GL_MAX], gl_w[GL_MAX + 1][GL_MAX];
 double tau_tab[KERNEL_COUNT][2 * (TAU_CELLS + 2)];
 static pthread_once_t once = PTHREAD_ONCE_INIT;
 
-static void gl_rule(int n, double *x, double *w)
-{
-    for (int i = 0; i < n; i++) {
-        double z = cos(KERNEL_PI * (i + 0.75) / (n + 0.5)), dp = 1.0;
-        for (int it = 0; it < 100; it++) {
-            double p0 = 1.0, p1 = z;
-            for (int k = 2; k <= n; k++) {
-                double p2 = ((2.0 * k - 1.0) * z * p1 - (k - 1.0) * p0) / k;
-                p0 = p1; p1 = p2;
-            }
-            if (n == 1) { p1 = z; p0 = 1.0; }
-            dp = n * (z * p1 - p0) / (z * z - 1.0);
-            double dz = p1 / dp;
-            z -= dz;
-            if (fabs(dz) < 1e-16) break;
-        }
-        x[n - 1 - i] = z;                      /* ascending */
-        w[n - 1 - i] = 2.0 / ((1.0 - z * z) * dp * dp);
-    }
-}
-
 static void init_once(void)
 {
-    for (int n = 1; n <= GL_MAX; n++) gl_rule(n, gl_x[n], gl_w[n]);
+    gl_init();
     for (int kernel = 0; kernel < KERNEL_COUNT; kernel++) {
         double *tab = tau_tab[kernel];
         for (int k = 0; k <= TAU_CELLS + 1; k++) {
@@ -215,4 +195,21 @@ double quad_box_fast(int kernel, double u0, double u1, double v0, double v1)
     double f = quadrant(kernel, u0, v0, br, nb) - quadrant(kernel, u1, v0, br, nb) -
                quadrant(kernel, u0, v1, br, nb) + quadrant(kernel, u1, v1, br, nb);
     return f > 0.0 ? f : 0.0;
+}
+
+/* ---------------------------------------------------------------- the cffi entries */
+#define CHECK_ID(k) do { if ((k) < 0 || (k) >= KERNEL_COUNT) return NAN; } while (0)
+
+double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1)
+{
+    CHECK_ID(kernel);
+    quad_init();
+    return quad_box(kernel, u0, u1, v0, v1);
+}
+
+double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1)
+{
+    CHECK_ID(kernel);
+    quad_init();
+    return quad_box_fast(kernel, u0, u1, v0, v1);
 }

@@ -1,15 +1,13 @@
-/* Quadrature of the projected kernel (core/kernel.h): Gauss-Legendre rules, the fraction of a
- * kernel inside a box by nested Gauss-Legendre quadrature split where the integrand is not
- * smooth, and the tabulated Sigma(sqrt(tau)) that the Gauss scheme samples.
- * Not part of the cffi interface. Call quad_init() (thread-safe, once per process) first. */
+/* Quadrature of the projected kernel (core/kernel.h): the fraction of a kernel inside a box by
+ * nested Gauss-Legendre quadrature (core/gauss_legendre.h) split where the integrand is not
+ * smooth, and the tabulated Sigma(sqrt(tau)) that the Gauss scheme samples. Call quad_init()
+ * (thread-safe, once per process; it also makes the Gauss-Legendre rules) first. Its cffi
+ * entries are the box fractions of any kernel, for tests. */
 #ifndef GAEPSI_QUADRATURE_H
 #define GAEPSI_QUADRATURE_H
 #include "common.h"
+#include "gauss_legendre.h"
 #include "kernel.h"
-
-#define GL_MAX 24
-/* Gauss-Legendre rule of n points on [-1, 1], ascending: gl_x[n][k], gl_w[n][k], n <= GL_MAX. */
-extern GAEPSI_HIDDEN double gl_x[GL_MAX + 1][GL_MAX], gl_w[GL_MAX + 1][GL_MAX];
 
 /* Sigma(sqrt(tau)), tau = s^2 in [0, 1], of each kernel: value and slope per cell (linear
  * interpolant, normalised to integrate to 1 over the plane). */
@@ -34,4 +32,12 @@ static inline double sigma_tau(const double *tab, double tau)
     int k = (int)a;
     return tab[2 * k] + (a - k) * tab[2 * k + 1];
 }
+
+/* CDEF BEGIN */
+/* Of kernel id `kernel` (core/kernel.h), units of h: the fraction of the kernel inside the box
+ * [u0,u1] x [v0,v1] by nested quadrature (quad_box, ~1e-11), and the same by quadrants
+ * (quad_box_fast: the raster's). NaN for an unknown id. */
+double gaepsi_kernel_box_of(int kernel, double u0, double u1, double v0, double v1);
+double gaepsi_kernel_box_fast_of(int kernel, double u0, double u1, double v0, double v1);
+/* CDEF END */
 #endif
