@@ -1,4 +1,6 @@
-# The C core: every core/*.c goes into one shared library, loaded by pipeline/_core.py through cffi.
+# The C core: every core/*.c goes into one shared library, loaded by pipeline/_core.py through cffi
+# (the raster is raster.c -> raster_tiles.c -> raster_render.c, over levels.c, table.c,
+# quadrature.c, kernel.c and gauss_legendre.c; docs/architecture.md draws the units).
 #   make -C core            -> core/build/libgaepsi.so        (-O3, OpenMP)
 #   make -C core sanitize   -> core/build/asan/libgaepsi.so   (ASan + UBSan, -O1 -g, portable:
 #                              the scalar paths) and core/build/asan-v3/libgaepsi.so (the same

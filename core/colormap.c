@@ -116,15 +116,9 @@ static void positions(const params *P, int64_t p, int n, double *x, float *f)
         return;
     }
     double v[BLOCK], m[BLOCK];
-    if (P->value32) {
-        for (int i = 0; i < n; i++) v[i] = P->value32[p + i];
-        if (P->intensity && !P->same)
-            for (int i = 0; i < n; i++) m[i] = P->mass32[p + i];
-    } else {
-        for (int i = 0; i < n; i++) v[i] = P->value[p + i];
-        if (P->intensity && !P->same)
-            for (int i = 0; i < n; i++) m[i] = P->mass[p + i];
-    }
+    for (int i = 0; i < n; i++) v[i] = P->value[p + i];
+    if (P->intensity && !P->same)
+        for (int i = 0; i < n; i++) m[i] = P->mass[p + i];
     const double *mass = P->same ? v : m;
     const double huge = 1.7976931348623157e308;
     double lm[BLOCK];
@@ -176,23 +170,24 @@ static inline void lookup(const params *P, const double *x, const float *f, int 
     }
 }
 
-static int setup(params *P, const double *value, const float *value32, double value_scale,
-                 const double *mass, const float *mass32, int64_t ny, int64_t nx,
-                 const float *table, int ntable, double vmin, double vmax, int intensity,
-                 double mmin, double mmax, double a, double b, double gamma, double opacity,
-                 const void *out)
+static int setup(params *P, const gaepsi_colormap_args *g)
 {
-    if ((!value && !value32) || !table || !out || ny < 0 || nx < 0 || ntable < 2)
+    const double *value = g->f32 ? NULL : g->value, *mass = g->f32 ? NULL : g->mass;
+    const float *value32 = g->f32 ? g->value : NULL, *mass32 = g->f32 ? g->mass : NULL;
+    const double value_scale = g->value_scale, vmin = g->vmin, vmax = g->vmax;
+    const double mmin = g->mmin, mmax = g->mmax, a = g->a, b = g->b, gamma = g->gamma;
+    const int ntable = g->ntable, intensity = g->intensity;
+    if (!g->value || !g->table || !g->rgba || g->ny < 0 || g->nx < 0 || ntable < 2)
         return GAEPSI_EINVAL;
     if (!(vmin > 0.0) || !(vmax > vmin) || !isfinite(vmax)) return GAEPSI_EINVAL;
-    if (intensity && ((!mass && !mass32) || !(mmin > 0.0) || !(mmax > mmin) || !isfinite(mmax) ||
+    if (intensity && (!g->mass || !(mmin > 0.0) || !(mmax > mmin) || !isfinite(mmax) ||
                       !(b > a) || !(gamma >= 0.0)))
         return GAEPSI_EINVAL;
     *P = (params){.value = value, .mass = mass, .value32 = value32, .mass32 = mass32,
                   .value_scale = value_scale, .lvmin = log10(vmin),
                   .a = intensity ? a : 0.0, .b = intensity ? b : 1.0,
-                  .gamma = gamma, .opacity = opacity, .last = (double)(ntable - 1),
-                  .table = table, .ntable = ntable, .intensity = intensity};
+                  .gamma = gamma, .opacity = g->opacity, .last = (double)(ntable - 1),
+                  .table = g->table, .ntable = ntable, .intensity = intensity};
     /* one logarithm per pixel where the value is the mass map scaled (a positive finite scale) */
     P->same = value32 ? (const void *)value32 == (const void *)mass32 || !intensity
                       : (const void *)value == (const void *)mass || !intensity;
@@ -241,44 +236,12 @@ static void shade(const params *P, int64_t ny, int64_t nx, void *rgba, int u16, 
     }
 }
 
-int gaepsi_colormap(const double *value, double value_scale, const double *mass,
-                    int64_t ny, int64_t nx, const float *table, int ntable,
-                    double vmin, double vmax, int intensity, double mmin, double mmax,
-                    double a, double b, double gamma, double opacity,
-                    float *rgba, int threads)
+int gaepsi_colormap(const gaepsi_colormap_args *args, int threads)
 {
     params P;
-    const int code = setup(&P, value, NULL, value_scale, mass, NULL, ny, nx, table, ntable,
-                           vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
+    if (!args) return GAEPSI_EINVAL;
+    const int code = setup(&P, args);
     if (code) return code;
-    shade(&P, ny, nx, rgba, 0, threads);
-    return GAEPSI_OK;
-}
-
-int gaepsi_colormap_u16(const double *value, double value_scale, const double *mass,
-                        int64_t ny, int64_t nx, const float *table, int ntable,
-                        double vmin, double vmax, int intensity, double mmin, double mmax,
-                        double a, double b, double gamma, double opacity,
-                        uint16_t *rgba, int threads)
-{
-    params P;
-    const int code = setup(&P, value, NULL, value_scale, mass, NULL, ny, nx, table, ntable,
-                           vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
-    if (code) return code;
-    shade(&P, ny, nx, rgba, 1, threads);
-    return GAEPSI_OK;
-}
-
-int gaepsi_colormap_f32in(const float *value, double value_scale, const float *mass,
-                          int64_t ny, int64_t nx, const float *table, int ntable,
-                          double vmin, double vmax, int intensity, double mmin, double mmax,
-                          double a, double b, double gamma, double opacity,
-                          void *rgba, int u16, int threads)
-{
-    params P;
-    const int code = setup(&P, NULL, value, value_scale, NULL, mass, ny, nx, table, ntable,
-                           vmin, vmax, intensity, mmin, mmax, a, b, gamma, opacity, rgba);
-    if (code) return code;
-    shade(&P, ny, nx, rgba, u16, threads);
+    shade(&P, args->ny, args->nx, args->rgba, args->u16 != 0, threads);
     return GAEPSI_OK;
 }

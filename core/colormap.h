@@ -9,10 +9,10 @@
  * v <= 0 or not finite (intensity: also M <= 0 or not finite) gives (0, 0, 0, 0).
  * rgba is (ny, nx, 4) float32, row-major; rows are shaded in parallel (threads <= 0: OpenMP's
  * default), each pixel independently, so the result does not depend on threads or stripes.
- * gaepsi_colormap_u16 writes the same colours as uint16 (round(c * 65535)), the form the
- * colormap stage stores its layers in (docs/stages.md). gaepsi_colormap_f32in takes float32 maps
- * (as the raster stage stores them, read with no conversion) and writes float32 (u16 = 0) or
- * uint16 (u16 != 0). Colours are interpolated in float; uint16 is round(float colour * 65535).
+ * With u16 the same colours are written as uint16 (round(c * 65535)), the form the colormap
+ * stage stores its layers in (docs/stages.md); maps may be float64 or float32 (f32, as the raster
+ * stage stores them, read with no conversion). Colours are interpolated in float; uint16 is
+ * round(float colour * 65535).
  * log10 is evaluated by a polynomial (relative error below 1e-12, colormap.c) so that rows
  * vectorise; value == mass (a density layer) takes one logarithm per pixel, log10(M * scale) =
  * log10 M + log10 scale.
@@ -23,20 +23,25 @@
 #include "common.h"
 
 /* CDEF BEGIN */
-int gaepsi_colormap(const double *value, double value_scale, const double *mass,
-                    int64_t ny, int64_t nx, const float *table, int ntable,
-                    double vmin, double vmax, int intensity, double mmin, double mmax,
-                    double a, double b, double gamma, double opacity,
-                    float *rgba, int threads);
-int gaepsi_colormap_u16(const double *value, double value_scale, const double *mass,
-                        int64_t ny, int64_t nx, const float *table, int ntable,
-                        double vmin, double vmax, int intensity, double mmin, double mmax,
-                        double a, double b, double gamma, double opacity,
-                        uint16_t *rgba, int threads);
-int gaepsi_colormap_f32in(const float *value, double value_scale, const float *mass,
-                          int64_t ny, int64_t nx, const float *table, int ntable,
-                          double vmin, double vmax, int intensity, double mmin, double mmax,
-                          double a, double b, double gamma, double opacity,
-                          void *rgba, int u16, int threads);
+/* One shading job: the (ny, nx) maps value and mass, float64 (f32 = 0) or float32 (f32 = 1, as
+ * the raster stage stores them, read with no conversion; value may be mass itself), into rgba,
+ * (ny, nx, 4) float32 (u16 = 0) or uint16 (u16 = 1). mass is read in intensity mode only (and for
+ * value == mass). */
+typedef struct {
+    const void *value;
+    const void *mass;
+    int f32;
+    double value_scale;
+    int64_t ny, nx;
+    const float *table;    /* ntable RGBA entries in [0, 1] */
+    int ntable;
+    double vmin, vmax;
+    int intensity;
+    double mmin, mmax, a, b, gamma;
+    double opacity;
+    void *rgba;
+    int u16;
+} gaepsi_colormap_args;
+int gaepsi_colormap(const gaepsi_colormap_args *args, int threads);
 /* CDEF END */
 #endif

@@ -6,7 +6,7 @@
  * the plane's edge where 2^k does not divide nx or ny, with k the level where its support is S..2S
  * pixels (or the coarsest level, which keeps at least LEVEL_MIN pixels per axis). Each level is
  * then brought one level finer, down to the plane, by prolong_rect: once per level and pixel, as
- * the start of each tile of the finer level (raster.c), whose own particles are deposited on top.
+ * the start of each tile of the finer level (raster_render.c), whose own particles are deposited on top.
  *
  * The prolongation splits each pixel's mass M between its two children along one axis, then the
  * other: right child = clamp(M/2 + D, 0, M), left child = M - right child, with D the deviation

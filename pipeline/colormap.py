@@ -174,20 +174,16 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     tab = table(layer.colormap)
     ins = layer.intensity
     lib = _core.lib()
-    u16 = np.dtype(dtype) == np.uint16
-    if f32:
-        code = lib.gaepsi_colormap_f32in(
-            _core.ptr(value, "float *"), scale, _core.ptr(mass, "float *"), ny, nx,
-            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
-            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-            layer.opacity, _core.ptr(rgba, "void *"), int(u16), _core.threads(threads))
-    else:
-        code = (lib.gaepsi_colormap_u16 if u16 else lib.gaepsi_colormap)(
-            _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
-            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
-            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-            layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
-            _core.threads(threads))
+    ctype = "float *" if f32 else "double *"
+    args = _core.ffi.new("gaepsi_colormap_args *", {
+        "value": _core.ptr(value, ctype), "mass": _core.ptr(mass, ctype), "f32": int(f32),
+        "value_scale": scale, "ny": ny, "nx": nx, "table": _core.ptr(tab, "float *"),
+        "ntable": len(tab), "vmin": limits["vmin"], "vmax": limits["vmax"],
+        "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
+        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
+        "opacity": layer.opacity, "rgba": _core.ptr(rgba, "void *"),
+        "u16": int(np.dtype(dtype) == np.uint16)})
+    code = lib.gaepsi_colormap(args, _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
