@@ -177,7 +177,7 @@ static int setup(params *P, const gaepsi_colormap_args *g)
     const double value_scale = g->value_scale, vmin = g->vmin, vmax = g->vmax;
     const double mmin = g->mmin, mmax = g->mmax, a = g->a, b = g->b, gamma = g->gamma;
     const int ntable = g->ntable, intensity = g->intensity;
-    if (!g->value || !g->table || !g->rgba || g->ny < 0 || g->nx < 0 || ntable < 2)
+    if (!g->value || !g->table || !g->out || g->ny < 0 || g->nx < 0 || ntable < 2)
         return GAEPSI_EINVAL;
     if (!(vmin > 0.0) || !(vmax > vmin) || !isfinite(vmax)) return GAEPSI_EINVAL;
     if (intensity && (!g->mass || !(mmin > 0.0) || !(mmax > mmin) || !isfinite(mmax) ||
@@ -200,7 +200,7 @@ static int setup(params *P, const gaepsi_colormap_args *g)
     return GAEPSI_OK;
 }
 
-#define SHADE_ROWS(OUT, STORE)                                                             \
+#define SHADE_ROWS(OUT, CH, STORE)                                                         \
     _Pragma("omp parallel for schedule(static) num_threads(nt)")                           \
     for (int64_t j = 0; j < ny; j++) {                                                     \
         double x[BLOCK];                                                                   \
@@ -210,38 +210,64 @@ static int setup(params *P, const gaepsi_colormap_args *g)
             const int64_t p0 = j * nx + i0;                                                \
             positions(P, p0, n, x, f);                                                     \
             lookup(P, x, f, n, c);                                                         \
-            STORE((OUT) + 4 * p0, c, 4 * n);                                               \
+            STORE((OUT) + (CH) * p0, c, n);                                                \
         }                                                                                  \
     }
 
-#define STORE_F32(out, c, m) memcpy((out), (c), sizeof(float) * (size_t)(m))
+#define STORE_F32(out, c, n) memcpy((out), (c), sizeof(float) * 4 * (size_t)(n))
 /* round(clip(c, 0, 1) * 65535): the table's colours and alpha lie in [0, 1] */
-#define STORE_U16(out, c, m)                                                               \
+#define STORE_U16(out, c, n)                                                               \
     do {                                                                                   \
         _Pragma("omp simd")                                                                \
-        for (int q = 0; q < (m); q++)                                                      \
+        for (int q = 0; q < 4 * (n); q++)                                                  \
             (out)[q] = (uint16_t)(clip01((double)(c)[q]) * 65535.0 + 0.5);                 \
     } while (0)
 
-/* Every row of the (ny, nx) maps set up in P into rgba: uint16 (u16) or float32. */
-static void shade(const params *P, int64_t ny, int64_t nx, void *rgba, int u16, int threads)
+/* The colours of the pixels [p, p + n) composited over the RGB pixels rgb[p..p + n):
+ * exactly lookup() then gaepsi_over_pixel() with the colour's own alpha (in double), what
+ * gaepsi_over does with the float32 RGBA that gaepsi_colormap writes, but with no RGBA
+ * stored and in one pass over the frame. */
+static inline void over_rows(const float *c, int n, float *rgb)
+{
+#pragma omp simd
+    for (int i = 0; i < n; i++) {
+        double alpha = (double)c[4 * i + 3];
+        const int keep = !(alpha > 0.0);
+        alpha = alpha > 1.0 ? 1.0 : alpha;
+        for (int k = 0; k < 3; k++) {
+            const float d = rgb[3 * i + k];
+            const float o = (float)(alpha * (double)c[4 * i + k] + (1.0 - alpha) * (double)d);
+            rgb[3 * i + k] = keep ? d : o;
+        }
+    }
+}
+
+#define STORE_OVER(out, c, n) over_rows((c), (n), (out))
+
+/* Every row of the (ny, nx) maps set up in P into out, as output says (colormap.h). */
+static void shade(const params *P, int64_t ny, int64_t nx, void *out, int output, int threads)
 {
     const int nt = threads > 0 ? threads : omp_get_max_threads();
-    if (u16) {
-        uint16_t *out = rgba;
-        SHADE_ROWS(out, STORE_U16)
+    if (output == GAEPSI_SHADE_U16) {
+        uint16_t *o = out;
+        SHADE_ROWS(o, 4, STORE_U16)
+    } else if (output == GAEPSI_SHADE_OVER) {
+        float *o = out;
+        SHADE_ROWS(o, 3, STORE_OVER)
     } else {
-        float *out = rgba;
-        SHADE_ROWS(out, STORE_F32)
+        float *o = out;
+        SHADE_ROWS(o, 4, STORE_F32)
     }
 }
 
 int gaepsi_colormap(const gaepsi_colormap_args *args, int threads)
 {
     params P;
-    if (!args) return GAEPSI_EINVAL;
+    if (!args || args->output < GAEPSI_SHADE_F32 || args->output > GAEPSI_SHADE_OVER ||
+        (args->output == GAEPSI_SHADE_OVER && args->f32))
+        return GAEPSI_EINVAL;
     const int code = setup(&P, args);
     if (code) return code;
-    shade(&P, args->ny, args->nx, args->rgba, args->u16 != 0, threads);
+    shade(&P, args->ny, args->nx, args->out, args->output, threads);
     return GAEPSI_OK;
 }

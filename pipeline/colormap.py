@@ -181,14 +181,52 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
         "ntable": len(tab), "vmin": limits["vmin"], "vmax": limits["vmax"],
         "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
         "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
-        "opacity": layer.opacity, "rgba": _core.ptr(rgba, "void *"),
-        "u16": int(np.dtype(dtype) == np.uint16)})
+        "opacity": layer.opacity, "out": _core.ptr(rgba, "void *"),
+        "output": lib.GAEPSI_SHADE_U16 if np.dtype(dtype) == np.uint16 else lib.GAEPSI_SHADE_F32})
     code = lib.gaepsi_colormap(args, _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
     _core.check(code, "gaepsi_colormap")
     return rgba
+
+
+def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float,
+               rgb: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """Composite one sph layer straight over ``rgb`` (a C-contiguous float32 (rows, nx, 3)
+    stripe), in place: the bytes of ``composite.over(rgb, shade(...))`` (float32 RGBA) in one
+    pass with no RGBA layer in memory (core/colormap.c, gaepsi_colormap with GAEPSI_SHADE_OVER). The maps are
+    read as float64 (the raster's own type). A layer whose limits are None (nothing positive)
+    leaves ``rgb`` as it is, as a transparent layer does."""
+    value = layer_value(layer, mass, means)
+    same = value is mass
+    mass = np.ascontiguousarray(mass, dtype=np.float64)
+    value = mass if same else np.ascontiguousarray(value, dtype=np.float64)
+    ny, nx = mass.shape
+    if rgb.shape != (ny, nx, 3) or rgb.dtype != np.float32 or not rgb.flags.c_contiguous:
+        raise InputError(f"the frame must be C-contiguous float32 {(ny, nx, 3)}",
+                         where=f"layer {layer.name!r}", value=(rgb.dtype, rgb.shape))
+    if value.shape != mass.shape:
+        raise InputError(f"map shape {value.shape} differs from the mass map's {mass.shape}",
+                         where=f"layer {layer.name!r}")
+    intensity = layer.mode == "intensity"
+    if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
+        return rgb
+    tab, ins, lib = table(layer.colormap), layer.intensity, _core.lib()
+    args = _core.ffi.new("gaepsi_colormap_args *", {
+        "value": _core.ptr(value, "double *"), "mass": _core.ptr(mass, "double *"), "f32": 0,
+        "value_scale": value_scale(layer, pixel_area, depth), "ny": ny, "nx": nx,
+        "table": _core.ptr(tab, "float *"), "ntable": len(tab), "vmin": limits["vmin"],
+        "vmax": limits["vmax"], "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
+        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
+        "opacity": layer.opacity, "out": _core.ptr(rgb, "float *"),
+        "output": lib.GAEPSI_SHADE_OVER})
+    code = lib.gaepsi_colormap(args, _core.threads(threads))
+    if code == lib.GAEPSI_EINVAL:
+        raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
+                         where=f"layer {layer.name!r}")
+    _core.check(code, "gaepsi_colormap")
+    return rgb
 
 
 # ---------------------------------------------------------------------------------------------
