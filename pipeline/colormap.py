@@ -172,20 +172,16 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     tab = table(layer.colormap)
     ins = layer.intensity
     lib = _core.lib()
-    u16 = np.dtype(dtype) == np.uint16
-    if f32:
-        code = lib.gaepsi_colormap_f32in(
-            _core.ptr(value, "float *"), scale, _core.ptr(mass, "float *"), ny, nx,
-            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
-            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-            layer.opacity, _core.ptr(rgba, "void *"), int(u16), _core.threads(threads))
-    else:
-        code = (lib.gaepsi_colormap_u16 if u16 else lib.gaepsi_colormap)(
-            _core.ptr(value, "double *"), scale, _core.ptr(mass, "double *"), ny, nx,
-            _core.ptr(tab, "float *"), len(tab), limits["vmin"], limits["vmax"], int(intensity),
-            limits.get("mmin") or 0.0, limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma,
-            layer.opacity, _core.ptr(rgba, "uint16_t *" if u16 else "float *"),
-            _core.threads(threads))
+    ctype = "float *" if f32 else "double *"
+    args = _core.ffi.new("gaepsi_colormap_args *", {
+        "value": _core.ptr(value, ctype), "mass": _core.ptr(mass, ctype), "f32": int(f32),
+        "value_scale": scale, "ny": ny, "nx": nx, "table": _core.ptr(tab, "float *"),
+        "ntable": len(tab), "vmin": limits["vmin"], "vmax": limits["vmax"],
+        "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
+        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
+        "opacity": layer.opacity, "out": _core.ptr(rgba, "void *"),
+        "output": lib.GAEPSI_SHADE_U16 if np.dtype(dtype) == np.uint16 else lib.GAEPSI_SHADE_F32})
+    code = lib.gaepsi_colormap(args, _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
@@ -197,7 +193,7 @@ def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float
                rgb: np.ndarray, threads: int | None = None) -> np.ndarray:
     """Composite one sph layer straight over ``rgb`` (a C-contiguous float32 (rows, nx, 3)
     stripe), in place: the bytes of ``composite.over(rgb, shade(...))`` (float32 RGBA) in one
-    pass with no RGBA layer in memory (core/colormap.c, gaepsi_colormap_over). The maps are
+    pass with no RGBA layer in memory (core/colormap.c, gaepsi_colormap with GAEPSI_SHADE_OVER). The maps are
     read as float64 (the raster's own type). A layer whose limits are None (nothing positive)
     leaves ``rgb`` as it is, as a transparent layer does."""
     value = layer_value(layer, mass, means)
@@ -215,16 +211,19 @@ def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float
     if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
         return rgb
     tab, ins, lib = table(layer.colormap), layer.intensity, _core.lib()
-    code = lib.gaepsi_colormap_over(
-        _core.ptr(value, "double *"), value_scale(layer, pixel_area, depth),
-        _core.ptr(mass, "double *"), ny, nx, _core.ptr(tab, "float *"), len(tab),
-        limits["vmin"], limits["vmax"], int(intensity), limits.get("mmin") or 0.0,
-        limits.get("mmax") or 0.0, ins.a, ins.b, ins.gamma, layer.opacity,
-        _core.ptr(rgb, "float *"), _core.threads(threads))
+    args = _core.ffi.new("gaepsi_colormap_args *", {
+        "value": _core.ptr(value, "double *"), "mass": _core.ptr(mass, "double *"), "f32": 0,
+        "value_scale": value_scale(layer, pixel_area, depth), "ny": ny, "nx": nx,
+        "table": _core.ptr(tab, "float *"), "ntable": len(tab), "vmin": limits["vmin"],
+        "vmax": limits["vmax"], "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
+        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
+        "opacity": layer.opacity, "out": _core.ptr(rgb, "float *"),
+        "output": lib.GAEPSI_SHADE_OVER})
+    code = lib.gaepsi_colormap(args, _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
-    _core.check(code, "gaepsi_colormap_over")
+    _core.check(code, "gaepsi_colormap")
     return rgb
 
 
