@@ -23,33 +23,42 @@ if not workflow.overwrite_configfiles:
 from pipeline.configcheck import check as check_config
 
 check_config(config)  # bounded, finite numbers, string keys: what the schema cannot say
-validate(config, "config/schema/config.schema.yaml")
+validate(config, "workflow/schemas/config.schema.yaml")
+
+# Jobs run the `pipeline` command of the Python that runs Snakemake (pipeline/runtime.py); PATH
+# goes to jobs on other machines too.
+envvars:
+    "PATH",
+
+
+from pipeline import runtime
+
+runtime.python_first_on_path()
 
 
 include: "workflow/rules/common.smk"
 
+RUN = runtime.Run(workflow, PLAN)
+RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
+
 # A second run on this output stops here, before its DAG reads the first one's files.
 from pipeline.lock import check_free_for_workflow
 
-check_free_for_workflow(workflow, config["output"])
+check_free_for_workflow(workflow, PLAN.out)
 
 
 onstart:
     # One onstart per workflow (a second would replace this one). One run per output folder,
     # from any working directory (pipeline/lock.py); then the intermediates' disk watch and,
-    # for local jobs, the job server that makes their start cheap (pipeline/jobserver.py).
-    from pipeline.lock import hold_for_workflow
-
-    hold_for_workflow(workflow, config["output"])
-    disk_watch_start()
-    job_server_start()
+    # for local jobs, the job server that makes their start cheap (pipeline/runtime.py).
+    RUN.start()
 
 
 include: "workflow/rules/snapshots.smk"
 
 # Each frame's still pyramid: by the per-frame stages, or in huge mode (config huge.enabled) by
 # one MPI job per frame straight from the snapshot (docs/workflow.md).
-if HUGE:
+if PLAN.huge:
 
     include: "workflow/rules/huge.smk"
 
@@ -78,16 +87,14 @@ rule all:
     default_target: True
     input:
         rules.timemachine.output,
-        [pyramid(name) for name in NAMES],
-        [meta(name) for name in NAMES],
-        [] if HUGE else [frame(name) for name in NAMES],
+        [pyramid(name) for name in PLAN.names],
+        [meta(name) for name in PLAN.names],
+        [] if PLAN.huge else [frame(name) for name in PLAN.names],
 
 
 onsuccess:
-    job_server_stop()
-    disk_watch_report()
+    RUN.finish()
 
 
 onerror:
-    job_server_stop()
-    disk_watch_report()
+    RUN.finish()

@@ -1,5 +1,5 @@
 # The embedded demo (make demo): the synthetic universe, rendered into a small Time Machine.
-# Every key is described in docs/workflow.md and checked against config/schema/config.schema.yaml.
+# Every key is described in docs/workflow.md and checked against workflow/schemas/config.schema.yaml.
 output: results/demo
 synthetic:
   n: 48            # 48^3 gas particles (+ stars and black holes at late times)

@@ -1,6 +1,6 @@
 """The workflow's plan, without Snakemake: which snapshots, the frame geometry, where every file
 between stages goes, and each frame's metadata. ``workflow/rules/common.smk`` builds one ``Plan``
-from the validated config (config/schema/config.schema.yaml) and the rule files take their inputs,
+from the validated config (workflow/schemas/config.schema.yaml) and the rule files take their inputs,
 outputs and parameters from it; tests/test_plan.py tests it directly.
 
     plan = Plan(config)                  # refuses bad input: pipeline.errors.InputError
@@ -17,6 +17,7 @@ import glob
 import json
 import math
 import os
+import shlex
 
 from .errors import InputError
 
@@ -258,6 +259,9 @@ class Plan:
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
         self.huge = config["huge"]["enabled"]
+        self.huge_config = config["huge"]               # ranks, balance, mem_mb_per_rank
+        self.accuracy = config["accuracy"]              # the raster's preset (pipeline.raster.PRESETS)
+        self.kernel = config.get("kernel")              # None: the snapshot's own kernel
         self.threads = config["threads"]
         self.pyramid_config = config["pyramid"]
         self.tm = config["timemachine"]
@@ -282,6 +286,11 @@ class Plan:
         self.reference = reference_snapshot(self.scene, self.scene_path, self.names)
         self.limits = f"{self.out}/limits.json"
         self._timemachine()
+
+    @property
+    def kernel_option(self) -> str:
+        """``--kernel NAME`` where config kernel overrides the snapshot's own (raster, huge)."""
+        return f"--kernel {shlex.quote(str(self.kernel))}" if self.kernel else ""
 
     def _box(self, check_headers: bool):
         """The simulation box (length unit), or None where it cannot be known yet."""

@@ -1,7 +1,7 @@
 """Scenes: what a frame shows, and from that exactly what must be read and computed.
 
 A scene is a YAML file (config/scenes/*.yaml, format in docs/scenes.md) validated against
-config/schema/scene.schema.yaml. It lists layers, stacked bottom to top over opaque black:
+workflow/schemas/scene.schema.yaml. It lists layers, stacked bottom to top over opaque black:
 
 * ``sph``: a raster-core map of one species, shown through a colour map: ``field: density``
   (volume-weighted mean density, mass / (pixel area × cuboid depth L3)) or the mass-weighted
@@ -28,7 +28,7 @@ from .constants import SPECIES, SPECIES_NAME  # noqa: F401  (scene.SPECIES is pu
 from .errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
-SCHEMA = ROOT / "config" / "schema" / "scene.schema.yaml"
+SCHEMA = ROOT / "workflow" / "schemas" / "scene.schema.yaml"
 SCENES = ROOT / "config" / "scenes"
 
 DENSITY = "density"  # the volume-weighted mean density of an sph layer (from the mass map)

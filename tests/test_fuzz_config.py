@@ -2,7 +2,7 @@
 
 Scenes go through ``pipeline.scene.load`` (a file), configs through what the Snakefile does before
 any job: ``pipeline.configcheck.check`` and Snakemake's ``validate`` against
-config/schema/config.schema.yaml in-process, and a few through a real ``snakemake -n`` (the
+workflow/schemas/config.schema.yaml in-process, and a few through a real ``snakemake -n`` (the
 parse-time checks of workflow/rules/common.smk). Over 41 kinds of damage: wrong types, missing and
 unknown keys, NaN/inf, huge numbers, bad globs, bad matrices and shapes, unicode, YAML bombs and
 anchors, empty and garbage files. Each must give an InputError (or Snakemake's schema error) that
@@ -29,7 +29,7 @@ from test_workflow_util import ROOT, SCENE, small_config, snakemake, started_job
 
 pytestmark = pytest.mark.fuzz
 
-SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
+SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
 DEMO_SCENE = yaml.safe_load(Path(SCENE).read_text())
 BOUND_S = 10.0                   # no single load may take longer
 # Damage of the file itself that Snakemake's own --configfile reader fails on with a traceback,

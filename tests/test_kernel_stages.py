@@ -88,7 +88,7 @@ def test_config_kernel_key(tmp_path):
     from snakemake.exceptions import WorkflowError
     from snakemake.utils import validate
 
-    schema = str(ROOT / "config" / "schema" / "config.schema.yaml")
+    schema = str(ROOT / "workflow" / "schemas" / "config.schema.yaml")
     config = {"synthetic": {}}
     validate(config, schema)
     assert config["kernel"] is None                    # the snapshot's own

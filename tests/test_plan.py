@@ -18,7 +18,7 @@ from pipeline.remap import Remap, parse_matrix
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "config" / "scenes" / "demo.yaml")
-SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
+SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
 MATRIX = "3,1,0;2,1,0;0,2,1"
 
 

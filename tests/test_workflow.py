@@ -121,7 +121,7 @@ def test_plan_without_files(tmp_path):
 
 # --- bad input, refused before any job --------------------------------------------------------
 
-SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
+SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
 
 
 @pytest.mark.parametrize("change, needle", [
@@ -134,7 +134,7 @@ SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
     ({"snapshots": ["a"], "synthetic": {"n": 8}}, "snapshots"),
 ])
 def test_schema_refuses(tmp_path, change, needle):
-    """Snakemake's validate against config/schema/config.schema.yaml, as the Snakefile calls it."""
+    """Snakemake's validate against workflow/schemas/config.schema.yaml, as the Snakefile calls it."""
     from snakemake.exceptions import WorkflowError
     from snakemake.utils import validate
 

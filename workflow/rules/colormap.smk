@@ -3,14 +3,14 @@
 # from one snapshot's maps (the paper's E5 rule: the last snapshot), so that the animation does
 # not flicker.
 
-if REFERENCE:
+if PLAN.reference:
 
     rule limits:
         input:
-            maps=work("maps.exr", REFERENCE),
-            scene=SCENE,
+            maps=work("maps.exr", PLAN.reference),
+            scene=PLAN.scene_path,
         output:
-            LIMITS,
+            PLAN.limits,
         conda:
             ENV
         log:
@@ -18,7 +18,7 @@ if REFERENCE:
         benchmark:
             bench("limits", "limits")
         resources:
-            mem_mb=BUDGET.mem_mb("limits"),
+            mem_mb=PLAN.budget.mem_mb("limits"),
         shell:
             "pipeline limits {input.maps:q} --scene {input.scene:q} --out {output:q} > {log:q} 2>&1"
 
@@ -26,13 +26,13 @@ if REFERENCE:
 rule colormap:
     input:
         maps=work("maps.exr"),
-        scene=SCENE,
-        limits=[LIMITS] if REFERENCE else [],
+        scene=PLAN.scene_path,
+        limits=[PLAN.limits] if PLAN.reference else [],
     output:
         intermediate(directory(work("layers")), "layers"),
     params:
-        limits=f"--limits {q(LIMITS)}" if REFERENCE else "",
-    threads: THREADS
+        limits=f"--limits {q(PLAN.limits)}" if PLAN.reference else "",
+    threads: PLAN.threads
     conda:
         ENV
     log:
@@ -40,7 +40,7 @@ rule colormap:
     benchmark:
         bench("colormap")
     resources:
-        mem_mb=BUDGET.mem_mb("colormap"),
+        mem_mb=PLAN.budget.mem_mb("colormap"),
     shell:
         "pipeline colormap {input.maps:q} --scene {input.scene:q} {params.limits}"
         " --threads {threads} --out {output:q} > {log:q} 2>&1"

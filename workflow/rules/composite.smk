@@ -6,10 +6,10 @@ rule composite:
     input:
         layers=work("layers"),
         particles=work("particles"),
-        scene=SCENE,
+        scene=PLAN.scene_path,
     output:
         frame(),
-    threads: THREADS
+    threads: PLAN.threads
     conda:
         ENV
     log:
@@ -17,7 +17,7 @@ rule composite:
     benchmark:
         bench("composite")
     resources:
-        mem_mb=BUDGET.mem_mb("composite"),
+        mem_mb=PLAN.budget.mem_mb("composite"),
     shell:
         "pipeline composite {input.layers:q} --particles {input.particles:q}"
         " --scene {input.scene:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

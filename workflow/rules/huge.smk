@@ -6,27 +6,28 @@
 # the normalisation limits every other frame's job then uses.
 
 HUGE_OPTIONS = " ".join([
-    f"--shape {SHAPE}", f"--matrix {q(MATRIX_TEXT)}", REGION_ARGS,
-    f"--accuracy {q(config['accuracy'])}",
-    f"--tile-size {PYR['tile_size']}", f"--overlap {PYR['overlap']}", f"--format {PYR['format']}",
-    f"--threads {THREADS}", f"--balance {config['huge']['balance']}", KERNEL_OPTION])
+    f"--shape {PLAN.shape}", f"--matrix {q(PLAN.matrix_text)}", PLAN.region_args,
+    f"--accuracy {q(PLAN.accuracy)}",
+    f"--tile-size {PLAN.pyramid_config['tile_size']}", f"--overlap {PLAN.pyramid_config['overlap']}",
+    f"--format {PLAN.pyramid_config['format']}",
+    f"--threads {PLAN.threads}", f"--balance {PLAN.huge_config['balance']}", PLAN.kernel_option])
 
 
 rule huge:
     input:
-        snapshot=lambda wc: SNAPSHOT_FILES[wc.snap],
-        scene=SCENE,
-        limits=[LIMITS] if REFERENCE else [],
+        snapshot=lambda wc: PLAN.snapshot_files[wc.snap],
+        scene=PLAN.scene_path,
+        limits=[PLAN.limits] if PLAN.reference else [],
     output:
         dzi=pyramid(),
         tiles=directory(pyramid_tiles()),
         report=huge_report(),
     params:
-        path=lambda wc: SNAPSHOTS[wc.snap],
+        path=lambda wc: PLAN.snapshots[wc.snap],
         options=HUGE_OPTIONS,
-        box=f"--box {BOX_OVERRIDE}" if BOX_OVERRIDE else "",
-        limits=f"--limits {q(LIMITS)}" if REFERENCE else "",
-    threads: config["huge"]["ranks"] * THREADS
+        box=f"--box {PLAN.box_override}" if PLAN.box_override else "",
+        limits=f"--limits {q(PLAN.limits)}" if PLAN.reference else "",
+    threads: PLAN.huge_config["ranks"] * PLAN.threads
     conda:
         ENV
     log:
@@ -35,32 +36,32 @@ rule huge:
         bench("huge")
     resources:
         mpi="mpiexec",
-        tasks=config["huge"]["ranks"],
-        cpus_per_task=THREADS,
-        mem_mb_per_cpu=config["huge"]["mem_mb_per_rank"],
+        tasks=PLAN.huge_config["ranks"],
+        cpus_per_task=PLAN.threads,
+        mem_mb_per_cpu=PLAN.huge_config["mem_mb_per_rank"],
     shell:
         "{resources.mpi} -n {resources.tasks} pipeline huge {params.path:q}"
         " --scene {input.scene:q} {params.options} {params.box} {params.limits}"
         " --report {output.report:q} --out {output.dzi:q} > {log:q} 2>&1"
 
 
-if REFERENCE:
+if PLAN.reference:
 
     ruleorder: huge_reference > huge
 
     use rule huge as huge_reference with:
         input:
-            snapshot=SNAPSHOT_FILES[REFERENCE],
-            scene=SCENE,
+            snapshot=PLAN.snapshot_files[PLAN.reference],
+            scene=PLAN.scene_path,
         output:
-            dzi=pyramid(REFERENCE),
-            tiles=directory(pyramid_tiles(REFERENCE)),
-            report=huge_report(REFERENCE),
-            limits=LIMITS,
+            dzi=pyramid(PLAN.reference),
+            tiles=directory(pyramid_tiles(PLAN.reference)),
+            report=huge_report(PLAN.reference),
+            limits=PLAN.limits,
         params:
-            path=SNAPSHOTS[REFERENCE],
-            limits=f"--limits-out {q(LIMITS)}",
+            path=PLAN.snapshots[PLAN.reference],
+            limits=f"--limits-out {q(PLAN.limits)}",
         log:
-            log("huge", REFERENCE),
+            log("huge", PLAN.reference),
         benchmark:
-            bench("huge", REFERENCE)
+            bench("huge", PLAN.reference)

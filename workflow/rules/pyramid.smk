@@ -11,10 +11,10 @@ rule pyramid:
         dzi=pyramid(),
         tiles=directory(pyramid_tiles()),
     params:
-        tile_size=PYR["tile_size"],
-        overlap=PYR["overlap"],
-        format=PYR["format"],
-    threads: THREADS
+        tile_size=PLAN.pyramid_config["tile_size"],
+        overlap=PLAN.pyramid_config["overlap"],
+        format=PLAN.pyramid_config["format"],
+    threads: PLAN.threads
     conda:
         ENV
     log:
@@ -22,7 +22,7 @@ rule pyramid:
     benchmark:
         bench("pyramid")
     resources:
-        mem_mb=BUDGET.mem_mb("pyramid"),
+        mem_mb=PLAN.budget.mem_mb("pyramid"),
     shell:
         "pipeline pyramid {input:q} --out {output.dzi:q} --tile-size {params.tile_size}"
         " --overlap {params.overlap} --format {params.format} --threads {threads}"

@@ -5,14 +5,14 @@
 rule raster:
     input:
         particles=work("particles"),
-        scene=SCENE,
+        scene=PLAN.scene_path,
     output:
         intermediate(work("maps.exr"), "maps"),
     params:
-        shape=SHAPE,
-        accuracy=config["accuracy"],
-        kernel=KERNEL_OPTION,
-    threads: THREADS
+        shape=PLAN.shape,
+        accuracy=PLAN.accuracy,
+        kernel=PLAN.kernel_option,
+    threads: PLAN.threads
     conda:
         ENV
     log:
@@ -20,7 +20,7 @@ rule raster:
     benchmark:
         bench("raster")
     resources:
-        mem_mb=lambda wc: BUDGET.mem_mb("raster", input_mb([work("particles", wc.snap)])),
+        mem_mb=lambda wc: PLAN.budget.mem_mb("raster", input_mb([work("particles", wc.snap)])),
     shell:
         "pipeline raster {input.particles:q} --scene {input.scene:q} --shape {params.shape}"
         " --accuracy {params.accuracy:q} {params.kernel} --threads {threads} --out {output:q}"

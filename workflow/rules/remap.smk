@@ -4,15 +4,15 @@
 rule remap:
     input:
         # planning without the files (plan.without_files) only names them
-        snapshot=lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
-        scene=SCENE,
+        snapshot=lambda wc: [] if PLAN.without_files else PLAN.snapshot_files[wc.snap],
+        scene=PLAN.scene_path,
     output:
         intermediate(directory(work("particles")), "particles"),
     params:
-        path=lambda wc: SNAPSHOTS[wc.snap],
-        matrix=MATRIX_TEXT,
-        box=f"--box {BOX_OVERRIDE}" if BOX_OVERRIDE else "",
-        region=f" {REGION_ARGS}" if REGION_ARGS else "",
+        path=lambda wc: PLAN.snapshots[wc.snap],
+        matrix=PLAN.matrix_text,
+        box=f"--box {PLAN.box_override}" if PLAN.box_override else "",
+        region=f" {PLAN.region_args}" if PLAN.region_args else "",
     conda:
         ENV
     log:
@@ -20,7 +20,7 @@ rule remap:
     benchmark:
         bench("remap")
     resources:
-        mem_mb=lambda wc: BUDGET.mem_mb("remap", input_mb(SNAPSHOT_FILES[wc.snap])),
+        mem_mb=lambda wc: PLAN.budget.mem_mb("remap", input_mb(PLAN.snapshot_files[wc.snap])),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
         " {params.box}{params.region} --out {output:q} > {log:q} 2>&1"

@@ -1,18 +1,18 @@
 # The snapshots: the embedded demo writes them with `pipeline synth` (config: synthetic); a
 # user's snapshots (config: snapshots) are inputs already on disk, checked in common.smk.
 
-if SYNTHETIC:
+if PLAN.synthetic:
 
     rule synth:
         """The synthetic universe: a seeded LCDM-like sequence of real GADGET/HDF5 snapshots."""
         input:
-            scene=SCENE,
+            scene=PLAN.scene_path,
         output:
-            [f for name in NAMES for f in SNAPSHOT_FILES[name]],
+            [f for name in PLAN.names for f in PLAN.snapshot_files[name]],
         params:
             out=lambda wc, output: os.path.dirname(output[0]),
             syn=config["synthetic"],
-        threads: THREADS
+        threads: PLAN.threads
         conda:
             ENV
         log:
@@ -37,11 +37,11 @@ rule frame_meta:
     """What the Time Machine reads of a frame (redshift, time, extent), from the header: its own
     small file, so the particles folder can be temp() (both modes)."""
     input:
-        lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
+        lambda wc: [] if PLAN.without_files else PLAN.snapshot_files[wc.snap],
     output:
         meta(),
     params:
-        path=lambda wc: SNAPSHOTS[wc.snap],
+        path=lambda wc: PLAN.snapshots[wc.snap],
     log:
         log("frame_meta"),
     benchmark:
@@ -49,5 +49,5 @@ rule frame_meta:
     run:
         from pipeline.plan import write_frame_meta
 
-        write_frame_meta(params.path, MATRIX, output[0], box=BOX_OVERRIDE, region=REGION)
+        write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region)
         shell("echo {output} > {log:q}")

@@ -3,24 +3,24 @@
 
 rule timemachine:
     input:
-        videos=[tm_row(level, row) for level, row in VIDEO_ROWS],
-        frames=FRAME_LIST,
+        videos=[tm_row(level, row) for level, row in PLAN.video_rows],
+        frames=PLAN.frame_list,
         # the frames' meta.json (in remap's particles folders, or frame_meta's in huge mode)
-        meta=[meta_input(name) for name in NAMES],
+        meta=[meta_input(name) for name in PLAN.names],
     output:
-        tm=f"{TM_DIR}/tm.json",
-        viewer=f"{TM_DIR}/index.html",
+        tm=f"{PLAN.tm_dir}/tm.json",
+        viewer=f"{PLAN.tm_dir}/index.html",
     params:
-        video_size=VIDEO_SIZE,
-        stride=TM["tile_stride"],
-        fps=TM["fps"],
-        crf=TM["crf"],
-        label=TM["label"],
-        title=TM["title"],
-        dataset=DATASET,
+        video_size=PLAN.video_size,
+        stride=PLAN.tm["tile_stride"],
+        fps=PLAN.tm["fps"],
+        crf=PLAN.tm["crf"],
+        label=PLAN.tm["label"],
+        title=PLAN.tm["title"],
+        dataset=PLAN.dataset,
         out=lambda wc, output: os.path.dirname(output.tm),
-        still=pyramid(snap=NAMES[-1]),
-        meta=[meta(name) for name in NAMES],
+        still=pyramid(snap=PLAN.names[-1]),
+        meta=[meta(name) for name in PLAN.names],
     conda:
         ENV
     log:

@@ -11,9 +11,9 @@ localrules:
 
 rule frame_list:
     input:
-        [pyramid(snap=name) for name in NAMES],
+        [pyramid(snap=name) for name in PLAN.names],
     output:
-        FRAME_LIST,
+        PLAN.frame_list,
     log:
         log("frame_list", "frame_list"),
     benchmark:
@@ -27,16 +27,16 @@ rule frame_list:
 
 rule video:
     input:
-        FRAME_LIST,
+        PLAN.frame_list,
     output:
         directory(tm_row()),
     params:
-        video_size=VIDEO_SIZE,
-        stride=TM["tile_stride"],
-        fps=TM["fps"],
-        crf=TM["crf"],
-        gop=TM["gop"],
-    threads: VIDEO_THREADS
+        video_size=PLAN.video_size,
+        stride=PLAN.tm["tile_stride"],
+        fps=PLAN.tm["fps"],
+        crf=PLAN.tm["crf"],
+        gop=PLAN.tm["gop"],
+    threads: PLAN.tm["encoders"]
     conda:
         ENV
     log:
@@ -44,7 +44,7 @@ rule video:
     benchmark:
         bench("video", "L{level}_R{row}")
     resources:
-        mem_mb=1000 + 4 * len(NAMES),
+        mem_mb=1000 + 4 * len(PLAN.names),
     shell:
         "pipeline video @{input:q} --level {wildcards.level} --row {wildcards.row}"
         " --out {output:q} --video-size {params.video_size} --tile-stride {params.stride}"
