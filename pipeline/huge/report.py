@@ -1,9 +1,10 @@
 """Huge mode's timing report: each stage's seconds per rank, the load imbalance η, tiles and
-peak memory per rank — printed by rank 0 as a table and written to ``NAME.huge.json``."""
+peak memory and host per rank — printed by rank 0 as a table and written to ``NAME.huge.json``."""
 from __future__ import annotations
 
 import json
 import resource
+import socket
 import sys
 from pathlib import Path
 
@@ -22,7 +23,8 @@ def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB -> MiB
     mine = {"seconds": stages.seconds, "particles": int(sum(received.values())),
             "particles_by_type": {str(p): int(n) for p, n in received.items()},
-            "tiles": tiles, "peak_rss_mib": rss, "files": [str(f) for f in files]}
+            "tiles": tiles, "peak_rss_mib": rss, "files": [str(f) for f in files],
+            "host": socket.gethostname()}
     everyone = comm.gather(mine)
     if comm.rank != 0:
         return
@@ -40,6 +42,7 @@ def report(comm, args, stages, wall: float, shape, layout, dec, received: dict, 
            "tiles_per_rank": [m["tiles"] for m in everyone],
            "peak_rss_mib_per_rank": [round(m["peak_rss_mib"], 1) for m in everyone],
            "files_per_rank": [m["files"] for m in everyone],
+           "hosts_per_rank": [m["host"] for m in everyone],
            "wall_seconds": round(wall, 3)}
     path = Path(args.report) if args.report else Path(args.out).with_suffix(".huge.json")
     write_text(path, json.dumps(doc, indent=2) + "\n")
