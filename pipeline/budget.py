@@ -78,8 +78,10 @@ class Budget:
                              + 4 * STRIPE_MB)
         raise KeyError(stage)
 
-    def report(self, frames: int) -> str:
-        """Lines for the planning log: per frame and for all ``frames``."""
+    def report(self, frames: int, in_flight: int | None = None) -> str:
+        """Lines for the planning log: per frame and for all ``frames``; ``in_flight``: the most
+        frames whose intermediates are on disk at once (``Plan.frames_in_flight``), giving the
+        run's scratch peak (None: not told, as in huge mode, which has no intermediates)."""
         d = self.disk()
 
         def size(b):
@@ -104,5 +106,8 @@ class Budget:
             f" ({self.kept_per_frame() / self.pixels:.2g} B/px; keep: {list(self.keep) or 'none'})",
             f"plan: total kept {size(frames * self.kept_per_frame())} for {frames} frame(s), "
             "plus the Time Machine's videos",
+            *([f"plan: scratch peak {size(in_flight * peak)}: at most {in_flight} frame(s) in "
+               f"flight (one per job slot; a frame's chain finishes before a new one starts)"]
+              if in_flight else []),
             f"plan: memory per job (MiB, + particles where they are read): {mem}",
         ])

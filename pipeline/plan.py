@@ -374,6 +374,38 @@ class Plan:
                       particles=particles, tile_size=self.pyramid_config["tile_size"],
                       keep=self.keep)
 
+    # -- the order jobs run in (docs/workflow.md, "Frames in flight") --------------------------
+    CHAIN = ("remap", "pyramid", "raster", "colormap", "composite", "limits")
+
+    def priority(self, stage: str, snap: str | None = None) -> int:
+        """The Snakemake priority of a frame's ``stage`` job: a later stage of the chain that
+        holds intermediates (remap → raster → colormap → composite) always outranks an earlier
+        one, and within a stage the reference frame (whose maps give the limits every colormap
+        waits for) comes first, then the frames in time order. A free job slot so goes to the
+        next step of a frame already started rather than to a new frame, which bounds the
+        frames in flight by the job slots (``frames_in_flight``). ``pyramid`` (its input, the
+        frame, is kept) ranks above starting a new frame, below finishing one; ``limits`` above
+        all."""
+        frames = len(self.names)
+        if stage == "limits" or snap is None:
+            rank = 0
+        elif snap == self.reference:
+            rank = 0
+        else:
+            rank = 1 + self.names.index(snap)
+        return self.CHAIN.index(stage) * (frames + 2) + (frames + 1 - rank)
+
+    def frames_in_flight(self, cores: int, nodes: int | None = None) -> int:
+        """The most frames whose intermediates are on disk at once: one per job slot
+        (``cores // threads`` here, or ``nodes``: Snakemake's --jobs on a cluster), never more
+        than the frames there are. A frame starts (its remap) only in a free slot when no
+        started frame's next job is ready (``priority``: those outrank it), and every frame but
+        the reference waits for the limits before it starts (remap.smk), so no started frame
+        ever waits on another: each in-flight frame holds a slot or takes the next free one.
+        Frames whose chain failed (``--keep-going``) keep their intermediates on top of this."""
+        slots = nodes if nodes else max(1, cores // max(1, min(self.threads, cores)))
+        return max(1, min(len(self.names), slots))
+
     def huge_report(self, snap="{snap}") -> str:
         """Stripes, particles per stripe, load imbalance and seconds per stage of a huge job."""
         return f"{self.out}/pyramids/{snap}.huge.json"

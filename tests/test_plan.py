@@ -140,3 +140,30 @@ def test_scale_bar_unit_from_the_files_own_units(shared_data):
         expected *= swift.header["HubbleParam"]
     assert length_unit_mpc_h(swift) == pytest.approx(expected, rel=1e-12)
     assert length_unit_mpc_h(swift) == pytest.approx(1e-3, rel=1e-2)   # its Units group says kpc
+
+
+def test_priorities_finish_a_frame_before_starting_one_reference_first():
+    """Any later stage of any frame outranks any earlier one; within a stage the reference
+    frame (the demo scene's: the last) first, then time order; limits above all."""
+    names = [f"/nowhere/snap_{i:03d}" for i in range(5)]
+    plan = Plan(_config(output="out", snapshots=names, resolution={"width": 64}, threads=2,
+                        plan={"without_files": True, "header": {"BoxSize": 1.0}}))
+    assert plan.reference == "snap_004"
+    chain = ("remap", "pyramid", "raster", "colormap", "composite")
+    prio = {(s, n): plan.priority(s, n) for s in chain for n in plan.names}
+    for early, late in zip(chain, chain[1:]):
+        assert max(prio[early, n] for n in plan.names) < min(prio[late, n] for n in plan.names)
+    for stage in chain:
+        order = sorted(plan.names, key=lambda n: -prio[stage, n])
+        assert order == ["snap_004", "snap_000", "snap_001", "snap_002", "snap_003"]
+    assert plan.priority("limits") > max(prio.values())
+    # one frame in flight per job slot: --cores / threads here, --jobs on a cluster
+    assert plan.frames_in_flight(cores=8) == 4 and plan.frames_in_flight(cores=1) == 1
+    assert plan.frames_in_flight(cores=64, nodes=3) == 3
+    assert plan.frames_in_flight(cores=64) == 5          # no more than the frames
+    report = plan.budget.report(5, plan.frames_in_flight(cores=8))
+    per_frame = plan.budget.peak_per_frame()
+    import re
+    m = re.search(r"scratch peak ([\d.]+) (k?B): at most 4 frame\(s\) in flight", report)
+    assert m, report
+    assert float(m[1]) * {"B": 1, "kB": 1e3}[m[2]] == pytest.approx(4 * per_frame, rel=5e-3)

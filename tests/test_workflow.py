@@ -389,3 +389,34 @@ def test_huge_mode_under_mpiexec_gives_the_staged_frames(tmp_path):
         # Within one 8-bit level: the staged limits come from the float32 maps on disk,
         # huge mode's from its in-memory maps (see docs/workflow.md).
         assert max(np.abs(a[k] - b[k]).max() for k in a) <= 1, snap
+
+
+@pytest.mark.slow
+def test_frames_in_flight_stay_within_the_plans_bound(tmp_path):
+    """A run of many frames on 2 cores with 1 thread per job: the plan prints at most 2 frames
+    in flight, and sampling out/work during the run never sees more frames' intermediates (a
+    particles folder, maps or layers) than that; the first frame to start is the reference."""
+    import threading
+    config = small_config(tmp_path, snapshots=10, width=256, video=(256, 144))
+    proc = subprocess.Popen(snakemake_command(tmp_path, config, "--cores", "2"),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seen, first = [], []
+
+    def watch():
+        work = tmp_path / "out" / "work"
+        while proc.poll() is None:
+            names = {e.split(".")[0] for e in (os.listdir(work) if work.exists() else [])
+                     if e.endswith((".particles", ".maps.exr", ".layers"))}
+            if names and not first:
+                first.append(sorted(names))
+            seen.append(len(names))
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    out = proc.communicate(timeout=900)[0]
+    thread.join()
+    assert proc.returncode == 0, out[-3000:]
+    assert "at most 2 frame(s) in flight" in out
+    assert max(seen) <= 2 and max(seen) >= 1
+    assert first[0] == ["snap_009"]                  # the demo scene's reference: the last

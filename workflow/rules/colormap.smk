@@ -17,6 +17,7 @@ if REFERENCE:
             log("limits", "limits"),
         benchmark:
             bench("limits", "limits")
+        priority: PLAN.priority("limits")
         resources:
             mem_mb=BUDGET.mem_mb("limits"),
         shell:
@@ -33,6 +34,7 @@ rule colormap:
     params:
         limits=f"--limits {q(LIMITS)}" if REFERENCE else "",
     threads: THREADS
+    priority: lambda wc: PLAN.priority("colormap", wc.snap)
     conda:
         ENV
     log:

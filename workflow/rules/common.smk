@@ -107,7 +107,10 @@ def intermediate(path, kind):
 
 
 if workflow.is_main_process:
-    print(BUDGET.report(len(NAMES)), file=sys.stderr)
+    # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
+    _SLOTS = dict(cores=workflow.cores, nodes=None if workflow.local_exec else workflow.nodes)
+    print(BUDGET.report(len(NAMES), None if HUGE else PLAN.frames_in_flight(**_SLOTS)),
+          file=sys.stderr)
 
 
 _DISK = {"peak": 0, "stop": None}

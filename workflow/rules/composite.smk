@@ -10,6 +10,7 @@ rule composite:
     output:
         frame(),
     threads: THREADS
+    priority: lambda wc: PLAN.priority("composite", wc.snap)
     conda:
         ENV
     log:

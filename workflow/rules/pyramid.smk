@@ -15,6 +15,7 @@ rule pyramid:
         overlap=PYR["overlap"],
         format=PYR["format"],
     threads: THREADS
+    priority: lambda wc: PLAN.priority("pyramid", wc.snap)
     conda:
         ENV
     log:

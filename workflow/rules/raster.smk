@@ -13,6 +13,7 @@ rule raster:
         accuracy=config["accuracy"],
         kernel=KERNEL_OPTION,
     threads: THREADS
+    priority: lambda wc: PLAN.priority("raster", wc.snap)
     conda:
         ENV
     log:

@@ -6,6 +6,9 @@ rule remap:
         # planning without the files (plan.without_files) only names them
         snapshot=lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
         scene=SCENE,
+        # no frame but the reference starts before the limits exist (its colormap would wait
+        # for them, its intermediates on disk): an order only (ancient: its time is not looked at)
+        gate=lambda wc: [ancient(LIMITS)] if REFERENCE and wc.snap != REFERENCE else [],
     output:
         intermediate(directory(work("particles")), "particles"),
     params:
@@ -19,8 +22,10 @@ rule remap:
         log("remap"),
     benchmark:
         bench("remap")
+    threads: THREADS
+    priority: lambda wc: PLAN.priority("remap", wc.snap)
     resources:
         mem_mb=lambda wc: BUDGET.mem_mb("remap", input_mb(SNAPSHOT_FILES[wc.snap])),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
-        " {params.box}{params.region} --out {output:q} > {log:q} 2>&1"
+        " --threads {threads} {params.box}{params.region} --out {output:q} > {log:q} 2>&1"
