@@ -180,7 +180,13 @@ class Run:
 
     def parsed(self) -> None:
         if self.main_process:
-            print(self.plan.budget.report(len(self.plan.names)), file=self.err)
+            # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
+            wf = self.workflow
+            local = getattr(wf, "local_exec", True)
+            cores = getattr(wf, "cores", None)
+            in_flight = None if self.plan.huge or not cores else self.plan.frames_in_flight(
+                cores=cores, nodes=None if local else getattr(wf, "nodes", None))
+            print(self.plan.budget.report(len(self.plan.names), in_flight), file=self.err)
             one_pending_reevaluation()
 
     def start(self) -> None:

@@ -17,6 +17,7 @@ if PLAN.reference:
             log("limits", "limits"),
         benchmark:
             bench("limits", "limits")
+        priority: PLAN.priority("limits")
         resources:
             mem_mb=PLAN.budget.mem_mb("limits"),
         shell:
@@ -33,6 +34,7 @@ rule colormap:
     params:
         limits=f"--limits {q(PLAN.limits)}" if PLAN.reference else "",
     threads: PLAN.threads
+    priority: lambda wc: PLAN.priority("colormap", wc.snap)
     conda:
         ENV
     log:

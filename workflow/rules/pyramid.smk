@@ -15,6 +15,7 @@ rule pyramid:
         overlap=PLAN.pyramid_config["overlap"],
         format=PLAN.pyramid_config["format"],
     threads: PLAN.threads
+    priority: lambda wc: PLAN.priority("pyramid", wc.snap)
     conda:
         ENV
     log:

@@ -13,6 +13,7 @@ rule raster:
         accuracy=PLAN.accuracy,
         kernel=PLAN.kernel_option,
     threads: PLAN.threads
+    priority: lambda wc: PLAN.priority("raster", wc.snap)
     conda:
         ENV
     log:
