@@ -37,7 +37,7 @@ test-fast: venv core
 # (the raster's vector paths; skipped where the CPU lacks AVX2).
 test-asan: venv sanitize
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
-	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_colormap.py tests/test_composite.py tests/test_png.py tests/test_remap.py tests/test_kernel.py tests/test_fuzz_core.py -p no:cacheprovider
+	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_colormap.py tests/test_composite.py tests/test_png.py tests/test_remap.py tests/test_kernel.py tests/test_fuzz_core.py tests/test_interpolate.py -p no:cacheprovider
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
 	  $(VENV)/bin/pytest -q -ra tests/test_raster_levels.py -k "bit_identical or odd_plane or means" -p no:cacheprovider
 	if grep -qw avx2 /proc/cpuinfo; then \

@@ -20,6 +20,7 @@ import sys
 COMMANDS = {
     "synth":       ("pipeline.synthetic",   "write a seeded synthetic LCDM-like snapshot sequence"),
     "inspect":     ("pipeline.snapshot",    "print a snapshot's header and blocks"),
+    "interpolate": ("pipeline.stages.interpolate", "a snapshot between two others, particles moved along their orbits"),
     "remap":       ("pipeline.remap",       "remap a snapshot's particles into the cuboid (stage)"),
     "raster":      ("pipeline.raster",      "rasterise remapped particles into float maps (stage)"),
     "limits":      ("pipeline.colormap",    "normalisation limits from reference raster maps"),

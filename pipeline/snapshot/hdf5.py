@@ -391,7 +391,9 @@ def _describe(dtype, shape) -> str:
 
 def write_file(path, particles: dict, header: dict, layout: str = "gadget3", byteorder: str = "<",
                double: bool = False, ids64: bool = False) -> None:
-    """Write one HDF5 snapshot file atomically in the GADGET-2/3 or GADGET-4 layout."""
+    """Write one HDF5 snapshot file atomically in the GADGET-2/3 or GADGET-4 layout. GADGET-4
+    layout: ``header["Parameters"]`` and ``header["Config"]`` (dicts) add attributes to
+    /Parameters (units, ComovingIntegrationOn) and /Config (kernel, PERIODIC)."""
     counts = [len(particles.get(t, {}).get("Coordinates", ())) for t in range(NTYPES)]
     total = [int(x) for x in header["NumPart_Total"]]
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
@@ -406,7 +408,12 @@ def write_file(path, particles: dict, header: dict, layout: str = "gadget3", byt
             p = f.create_group("Parameters").attrs
             for key in _COSMOLOGY + ("BoxSize",):
                 p[key] = np.float64(header.get(key, 0.0))
-            f.create_group("Config").attrs["NTYPES"] = np.int32(NTYPES)
+            for key, value in header.get("Parameters", {}).items():   # e.g. units, provenance
+                p[key] = value
+            config = f.create_group("Config").attrs
+            config["NTYPES"] = np.int32(NTYPES)
+            for key, value in header.get("Config", {}).items():       # compile options: kernel, PERIODIC
+                config[key] = value
         else:
             h["NumPart_ThisFile"] = np.asarray(counts, "u4")
             h["NumPart_Total"] = np.asarray([x & 0xFFFFFFFF for x in total], "u4")
