@@ -53,7 +53,7 @@ class Budget:
     def kept_per_frame(self) -> float:
         """What stays on disk per frame at the end: frame, pyramid, and what ``keep`` names."""
         d = self.disk()
-        return d["frame"] + d["pyramid"] + sum(d[k] or 0 for k in self.keep)
+        return d["frame"] + d["pyramid"] + sum(d.get(k) or 0 for k in self.keep)
 
     def peak_per_frame(self) -> float:
         """The most a frame holds at once while its chain runs: colormap reads the maps while
@@ -65,6 +65,8 @@ class Budget:
     def mem_mb(self, stage: str, input_mb: float = 0.0) -> int:
         px, nch = self.pixels, self.map_channels
         if stage == "remap":
+            return math.ceil(BASE_MB + 3 * input_mb)
+        if stage == "interpolate":   # both snapshots as float64 (2x their float32) + the output
             return math.ceil(BASE_MB + 3 * input_mb)
         if stage == "raster":
             band = min(RASTER_BAND_MB * 1.5, 12 * nch * px / MIB)   # float64 maps + float32 copy

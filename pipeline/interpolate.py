@@ -33,8 +33,11 @@ The rules, each in one function below:
   and B's from it on, with that snapshot's other fields, its mass linear as above (conserved);
   a particle present in A only (an AREPO cell derefined, gas swallowed by a black hole, a merged
   black hole) drifts on from A with A's velocity while its mass fades to 0 at B; one present in
-  B only (an AREPO cell refined, a SWIFT split particle, a spawned star) is drifted back from B
-  with B's velocity while its mass grows from 0; its other fields are those of the one snapshot.
+  B only (an AREPO cell refined, a SWIFT split particle) is drifted back from B with B's velocity
+  while its mass grows from 0; its other fields are those of the one snapshot. A star new in B
+  whose ``StellarFormationTime`` lies in (A, B] (a star spawned with an ID of its own) appears
+  at that time, whole, drifted back from B: a points layer shows it when it forms (the total
+  mass then exceeds the linear one by the part of its parent's loss not yet interpolated).
 - **Output**: the fields the scene needs (or every field stored in both), with Coordinates,
   Velocities, ParticleIDs and Masses, in the GADGET convention: Time = a, comoving positions and
   h (support radius), comoving density, physical internal energy, u = v_pec/√a, the input's unit
@@ -51,6 +54,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -302,14 +306,6 @@ class Match:
     repeated: int = 0      # IDs that repeat within A or B (paired by ID, type, order)
 
 
-def _dense_table(ids, lo, span):
-    table = np.full(span, -1, np.int64)
-    rows = np.arange(len(ids), dtype=np.int64)
-    table[ids - lo] = rows
-    unique = bool(np.array_equal(table[ids - lo], rows))
-    return table, unique
-
-
 def _pair_sorted(keys_a: list, keys_b: list):
     """Pairs (ra, rb) of rows with equal key tuples (each key unique within its side), by one
     lexsort of both sides together."""
@@ -350,18 +346,25 @@ def match(ids_a, ids_b, types_a=None, types_b=None, where_a="A", where_b="B") ->
     span = max(int(ids_a.max()), int(ids_b.max())) - lo + 1
     repeated = 0
     if span <= 4 * (na + nb) + 4096:        # IDs nearly dense (1..N, as most codes give): tables
-        ta, ua = _dense_table(ids_a, lo, span)
-        tb, ub = _dense_table(ids_b, lo, span)
-        if ua and ub:
-            pb_of_a = tb[ids_a - lo]
+        lib = _core.lib()
+        pb_of_a = np.empty(na, np.int64)
+        paired = np.empty(nb, np.uint8)
+        bad, side = _core.ffi.new("int64_t *"), _core.ffi.new("int32_t *")
+        code = lib.gaepsi_interp_match_dense(na, _core.ptr(ids_a, "const uint64_t *"), nb,
+                                             _core.ptr(ids_b, "const uint64_t *"), lo, span,
+                                             _core.ptr(pb_of_a, "int64_t *"), _core.ptr(paired, "uint8_t *"),
+                                             bad, side)
+        if code == lib.GAEPSI_OK:
             has = pb_of_a >= 0
-            pa = np.flatnonzero(has)
-            pb = pb_of_a[pa]
-            only_a = np.flatnonzero(~has)
-            only_b = np.flatnonzero(ta[ids_b - lo] < 0)
-            out = Match(pa, pb, only_a, only_b, "dense table")
-            return _checked(out, where_a, where_b)
-        del ta, tb
+            if has.all():
+                pa, pb, only_a = np.arange(na, dtype=np.int64), pb_of_a, np.zeros(0, np.int64)
+            else:
+                pa = np.flatnonzero(has)
+                pb, only_a = pb_of_a[pa], np.flatnonzero(~has)
+            only_b = np.zeros(0, np.int64) if paired.all() else np.flatnonzero(paired == 0)
+            return _checked(Match(pa, pb, only_a, only_b, "dense table"), where_a, where_b)
+        _core.check(code if code != lib.GAEPSI_EINPUT else lib.GAEPSI_OK, "gaepsi_interp_match_dense")
+        # a repeated ID: the sorted path below pairs them by (ID, type, order)
     # sorted path: sparse IDs, or IDs that repeat within a snapshot
     sa, sb = np.sort(ids_a), np.sort(ids_b)
     dup_a = np.unique(sa[1:][sa[1:] == sa[:-1]])
@@ -420,36 +423,47 @@ class _Side:
     mass: np.ndarray            # (n,) float64
     fields: dict = field(default_factory=dict)   # ptype -> {name: array} (the type's rows)
     double: bool = False
+    born: np.ndarray | None = None   # (n,) formation scale factor/time where stored (stars), else nan
 
 
 def _read_side(snap, needs: dict, types: list) -> _Side:
-    """Positions, velocities, masses and IDs of ``types``, the ``needs`` fields of each."""
+    """Positions, velocities, masses and IDs of ``types`` concatenated (positions and velocities
+    in the stored float precision, float64 if any type stores it), the ``needs`` fields of each."""
     e = epoch(snap)
     counts = [int(c) if t in types else 0 for t, c in enumerate(snap.counts)]
     start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     n = int(start[-1])
-    x = np.empty((n, 3), np.float64)
-    u = np.empty((n, 3), np.float64)
+    pos = {t: snap.read(t, "Coordinates") for t, c in enumerate(counts) if c}
+    double = any(p.dtype == np.float64 for p in pos.values())
+    ftype = np.float64 if double else np.float32
+    if len(pos) == 1:                       # one type: no copy
+        (t0, x), = pos.items()
+        x = np.ascontiguousarray(x, ftype)
+        u = np.ascontiguousarray(snap.read(t0, "Velocities"), ftype)
+    else:
+        x = np.empty((n, 3), ftype)
+        u = np.empty((n, 3), ftype)
     mass = np.empty(n, np.float64)
     ids = np.empty(n, np.uint64)
     types = np.empty(n, np.int8)
-    double = False
     fields = {}
+    born = np.full(n, np.nan)
     for t, c in enumerate(counts):
         if not c:
             continue
         sl = slice(start[t], start[t + 1])
-        pos = snap.read(t, "Coordinates")
-        double |= pos.dtype == np.float64
-        x[sl] = pos
-        u[sl] = snap.read(t, "Velocities")
+        if len(pos) > 1:
+            x[sl] = pos[t]
+            u[sl] = snap.read(t, "Velocities")
         mass[sl] = snap.read(t, "Masses")
         ids[sl] = snap.read(t, "ParticleIDs")
         types[sl] = t
         fields[t] = {}
+        if "StellarFormationTime" in snap.fields(t):
+            born[sl] = snap.read(t, "StellarFormationTime")
         for name in needs.get(t, ()):
             fields[t][name] = _physical_field(snap, e, t, name)
-    return _Side(e, counts, start, ids, types, x, u, mass, fields, double)
+    return _Side(e, counts, start, ids, types, x, u, mass, fields, double, born)
 
 
 def _physical_field(snap, e: Epoch, ptype: int, name: str) -> np.ndarray:
@@ -526,6 +540,9 @@ class Report:
     written: dict = field(default_factory=dict)   # ptype -> particles written
     method: str = ""
     repeated_ids: int = 0
+    born: int = 0          # of only_b: stars whose formation time lies in (A, B]
+    read_cpu_s: float = 0.0          # CPU seconds reading both snapshots
+    interpolate_cpu_s: float = 0.0   # CPU seconds of the rest: matching, Hermite, fields
 
 
 def _threads(threads):
@@ -545,23 +562,43 @@ def _idx(a):
     return _core.ptr(a, "const int64_t *") if a is not None else _core.ffi.NULL
 
 
-def hermite(x_a, u_a, x_b, u_b, ia, ib, ea: Epoch, eb: Epoch, tgt: Target, threads=None):
+def _float(a):
+    """(C-contiguous float32/float64 array, its core dtype code): other dtypes become float64."""
+    a = np.asarray(a)
+    if a.dtype not in (np.float32, np.float64):
+        a = a.astype(np.float64)
+    a = np.ascontiguousarray(a)
+    return a, (1 if a.dtype == np.float64 else 0)
+
+
+def _rows(idx):
+    return None if idx is None else np.ascontiguousarray(idx, np.int64)
+
+
+def _out_dtype(*arrays):
+    return np.float64 if any(np.asarray(a).dtype == np.float64 for a in arrays) else np.float32
+
+
+def hermite(x_a, u_a, x_b, u_b, ia, ib, ea: Epoch, eb: Epoch, tgt: Target, threads=None, dtype=None):
     """Positions (n, 3) and velocities (n, 3; GADGET convention u = v_pec/√a) of the pairs
-    (rows ``ia`` of A, ``ib`` of B; float64 C-contiguous arrays)."""
-    n = len(ia)
-    xo = np.empty((n, 3), np.float64)
-    vo = np.empty((n, 3), np.float64)
+    (rows ``ia`` of A, ``ib`` of B; float32 or float64 arrays, computed in double; the output
+    float64 if any input is, or ``dtype``)."""
+    (x_a, ta), (u_a, _), (x_b, tb), (u_b, _) = _float(x_a), _float(u_a), _float(x_b), _float(u_b)
+    u_a, u_b = u_a.astype(x_a.dtype, copy=False), u_b.astype(x_b.dtype, copy=False)
+    ia, ib = _rows(ia), _rows(ib)
+    n = len(ia) if ia is not None else len(x_a)
+    dtype = np.dtype(dtype or _out_dtype(x_a, x_b))
+    xo = np.empty((n, 3), dtype)
+    vo = np.empty((n, 3), dtype)
     _core.lib()                                  # declares the core's types first
     hm = _core.ffi.new("gaepsi_hermite_t *")
     hm.s, hm.delta = tgt.s, eb.p - ea.p
     hm.ca, hm.cb = ea.dxdp, eb.dxdp
     hm.cout = _velocity_out(ea, tgt)
     hm.box = ea.box
-    ia = np.ascontiguousarray(ia, np.int64)
-    ib = np.ascontiguousarray(ib, np.int64)
-    _call("gaepsi_interp_hermite", hm, n, _core.ptr(x_a, "const double *"), _core.ptr(u_a, "const double *"),
-          _idx(ia), len(x_a), _core.ptr(x_b, "const double *"), _core.ptr(u_b, "const double *"), _idx(ib),
-          len(x_b), _core.ptr(xo, "double *"), _core.ptr(vo, "double *"), _threads(threads))
+    _call("gaepsi_interp_hermite", hm, n, _core.ffi.from_buffer(x_a), _core.ffi.from_buffer(u_a), ta, _idx(ia),
+          len(x_a), _core.ffi.from_buffer(x_b), _core.ffi.from_buffer(u_b), tb, _idx(ib), len(x_b),
+          _core.ffi.from_buffer(xo), _core.ffi.from_buffer(vo), int(dtype == np.float64), _threads(threads))
     return xo, vo
 
 
@@ -572,33 +609,40 @@ def _velocity_out(e: Epoch, tgt: Target) -> float:
     return 1.0 / (e.dxdp_at(tgt.a) * math.sqrt(tgt.a))
 
 
-def drift(x, u, rows, e: Epoch, tgt: Target, threads=None):
-    """Particles of one snapshot only, drifted from it to the target with its own velocity."""
-    n = len(rows)
-    xo = np.empty((n, 3), np.float64)
-    vo = np.empty((n, 3), np.float64)
-    rows = np.ascontiguousarray(rows, np.int64)
+def drift(x, u, rows, e: Epoch, tgt: Target, threads=None, dtype=None):
+    """Particles of one snapshot only (``rows`` of it), drifted from it to the target with their
+    own velocity: (positions, velocities in GADGET's convention)."""
+    (x, t), (u, _) = _float(x), _float(u)
+    u = u.astype(x.dtype, copy=False)
+    rows = _rows(rows)
+    n = len(rows) if rows is not None else len(x)
+    dtype = np.dtype(dtype or x.dtype)
+    xo = np.empty((n, 3), dtype)
+    vo = np.empty((n, 3), dtype)
     c_dp = e.dxdp * (tgt.p - e.p)
     # stored velocity -> v_pec -> written u at the target
     vfac = e.velocity_to_peculiar / (math.sqrt(tgt.a) if tgt.cosmological else 1.0)
-    _call("gaepsi_interp_drift", n, _core.ptr(x, "const double *"), _core.ptr(u, "const double *"), _idx(rows),
-          len(x), c_dp, vfac, e.box, _core.ptr(xo, "double *"), _core.ptr(vo, "double *"), _threads(threads))
+    _call("gaepsi_interp_drift", n, _core.ffi.from_buffer(x), _core.ffi.from_buffer(u), t, _idx(rows), len(x),
+          c_dp, vfac, e.box, _core.ffi.from_buffer(xo), _core.ffi.from_buffer(vo), int(dtype == np.float64),
+          _threads(threads))
     return xo, vo
 
 
 def blend(fa, fb, ia, ib, w, log_ok=True, threads=None) -> np.ndarray:
     """One field for pairs (rows ``ia`` of ``fa``, ``ib`` of ``fb``): log-linear with weight
-    ``w`` where both ends are > 0 and ``log_ok``, linear otherwise; equal ends stay exact."""
-    fa = np.ascontiguousarray(fa, np.float64)
-    fb = np.ascontiguousarray(fb, np.float64)
+    ``w`` where both ends are > 0 and ``log_ok``, linear otherwise; equal ends stay exact. The
+    result has the wider of the two float dtypes."""
+    (fa, ta), (fb, tb) = _float(fa), _float(fb)
     comps = 1 if fa.ndim == 1 else int(np.prod(fa.shape[1:]))
-    n = len(ia)
-    out = np.empty((n,) + fa.shape[1:], np.float64)
-    ia = np.ascontiguousarray(ia, np.int64)
-    ib = np.ascontiguousarray(ib, np.int64)
-    _call("gaepsi_interp_field", n, comps, _core.ptr(fa, "const double *"), _idx(ia), len(fa),
-          _core.ptr(fb, "const double *"), _idx(ib), len(fb), float(w), int(bool(log_ok)),
-          _core.ptr(out, "double *"), _threads(threads))
+    if (1 if fb.ndim == 1 else int(np.prod(fb.shape[1:]))) != comps:
+        raise InputError(f"{comps} components in A, {fb.shape[1:]} in B", where="field")
+    ia, ib = _rows(ia), _rows(ib)
+    n = len(ia) if ia is not None else len(fa)
+    dtype = np.dtype(_out_dtype(fa, fb))
+    out = np.empty((n,) + fa.shape[1:], dtype)
+    _call("gaepsi_interp_field", n, comps, _core.ffi.from_buffer(fa), ta, _idx(ia), len(fa),
+          _core.ffi.from_buffer(fb), tb, _idx(ib), len(fb), float(w), int(bool(log_ok)),
+          _core.ffi.from_buffer(out), int(dtype == np.float64), _threads(threads))
     return out
 
 
@@ -606,7 +650,9 @@ def between(snap_a, snap_b, tgt: Target | None = None, needs=None, threads=None,
             **target_kw):
     """The particles at ``tgt`` (a ``Target``, or ``target``'s keywords) between open snapshots
     A and B: ``({ptype: {name: array}}, header)`` for ``write``. ``needs``: {ptype: [field, ...]}
-    (a scene's ``needs()``; None: every field stored in both). ``report`` is filled in."""
+    (a scene's ``needs()``; None: every field stored in both). ``report`` is filled in, with the
+    CPU seconds of reading and of the interpolation itself."""
+    clock = time.process_time()
     ea, eb = epoch(snap_a), epoch(snap_b)
     if tgt is None:
         tgt = target(ea, eb, **target_kw)
@@ -616,60 +662,86 @@ def between(snap_a, snap_b, tgt: Target | None = None, needs=None, threads=None,
     types = types_read(snap_a, snap_b, needs)
     A = _read_side(snap_a, plan, types)
     B = _read_side(snap_b, plan, types)
-    m = match(A.ids, B.ids, A.types, B.types, where_a=ea.path, where_b=eb.path)
     rep = report if report is not None else Report()
+    rep.read_cpu_s, clock = time.process_time() - clock, time.process_time()
+    m = match(A.ids, B.ids, A.types, B.types, where_a=ea.path, where_b=eb.path)
     rep.pairs, rep.only_a, rep.only_b, rep.method, rep.repeated_ids = (
         len(m.pa), len(m.only_a), len(m.only_b), m.method, m.repeated)
     s = tgt.s
-    x_pair, v_pair = hermite(A.x, A.u, B.x, B.u, m.pa, m.pb, ea, eb, tgt, threads)
-    ta, tb = A.types[m.pa].astype(np.int64), B.types[m.pb].astype(np.int64)
-    rep.type_changed = int(np.count_nonzero(ta != tb))
-    out_type = np.where(ta == tb, ta, np.where(s < 0.5, ta, tb))
-    # masses: linear in s, exact where unchanged (module doc)
-    ma, mb = A.mass[m.pa], B.mass[m.pb]
-    m_pair = np.where(ma == mb, ma, (1.0 - s) * ma + s * mb)
+    dtype = np.float64 if A.double or B.double else np.float32
+    x_pair, v_pair = hermite(A.x, A.u, B.x, B.u, m.pa, m.pb, ea, eb, tgt, threads, dtype)
+    ta, tb = A.types[m.pa], B.types[m.pb]
+    changed = ta != tb
+    rep.type_changed = int(np.count_nonzero(changed))
     singles = []
     if s < 1.0 and len(m.only_a):
-        xs, vs = drift(A.x, A.u, m.only_a, ea, tgt, threads)
-        singles.append(("A", m.only_a, A.types[m.only_a].astype(np.int64), xs, vs, (1.0 - s) * A.mass[m.only_a]))
+        xs, vs = drift(A.x, A.u, m.only_a, ea, tgt, threads, dtype)
+        singles.append(("A", m.only_a, A.types[m.only_a], xs, vs, (1.0 - s) * A.mass[m.only_a]))
     if s > 0.0 and len(m.only_b):
-        xs, vs = drift(B.x, B.u, m.only_b, eb, tgt, threads)
-        singles.append(("B", m.only_b, B.types[m.only_b].astype(np.int64), xs, vs, s * B.mass[m.only_b]))
-    particles = {}
+        # a star new in B with its formation time after A: there from that time on, whole;
+        # any other new particle (refined, split): its mass grows from 0 (module doc)
+        born = B.born[m.only_b]
+        dated = (born > ea.p) & (born <= eb.p)
+        keep = ~dated | (born <= tgt.p)
+        rows = m.only_b[keep]
+        grow = np.where(dated[keep], 1.0, s)
+        rep.born = int(np.count_nonzero(dated))
+        if len(rows):
+            xs, vs = drift(B.x, B.u, rows, eb, tgt, threads, dtype)
+            singles.append(("B", rows, B.types[rows], xs, vs, grow * B.mass[rows]))
+    out_type = np.where(changed, np.where(s < 0.5, ta, tb), ta) if rep.type_changed else ta
     shown = set(np.unique(out_type).tolist()) | {int(v) for one in singles for v in np.unique(one[2])}
+    particles = {}
     for t in sorted(shown & set(plan)):
-        parts = {n: [] for n in ALWAYS}
-        names = plan.get(t, [])
-        for n in names:
-            parts[n] = []
-        # 1. pairs of type t in both
-        sel = np.flatnonzero((ta == t) & (tb == t))
-        if len(sel):
-            ra, rb = m.pa[sel] - A.start[t], m.pb[sel] - B.start[t]
-            _append(parts, x_pair[sel], v_pair[sel], A.ids[m.pa[sel]], m_pair[sel])
-            for n in names:
+        parts = {n: [] for n in ALWAYS + tuple(plan[t])}
+        # 1. pairs of type t in both: a block of the pairs (pa ascends, A's rows go by type)
+        lo, hi = np.searchsorted(m.pa, A.start[t:t + 2])
+        block = slice(int(lo), int(hi))
+        same = ~changed[block]
+        sel = block if same.all() else np.flatnonzero(same) + lo
+        pa, pb = m.pa[sel], m.pb[sel]
+        if len(pa):
+            ra, rb = pa - A.start[t], pb - B.start[t]
+            contiguous = len(ra) == A.counts[t] and ra[0] == 0 and ra[-1] == len(ra) - 1
+            ids = A.ids[A.start[t]:A.start[t + 1]] if contiguous else A.ids[pa]
+            _append(parts, x_pair[sel], v_pair[sel], ids, _pair_masses(A, B, t, pa, pb, ra, s))
+            for n in plan[t]:
                 parts[n].append(_blend_field(n, A.fields[t][n], B.fields[t][n], ra, rb, tgt, threads))
         # 2. pairs that changed type, shown as t now: the fields of the snapshot where they are t
-        for side, tt, rows in (("A", ta, m.pa), ("B", tb, m.pb)):
-            sel = np.flatnonzero((out_type == t) & (ta != tb) & (tt == t))
-            if len(sel):
-                S = A if side == "A" else B
-                _append(parts, x_pair[sel], v_pair[sel], A.ids[m.pa[sel]], m_pair[sel])
-                for n in names:
-                    parts[n].append(S.fields[t][n][rows[sel] - S.start[t]])
+        if rep.type_changed:
+            for side, tt, rows in (("A", ta, m.pa), ("B", tb, m.pb)):
+                sel = np.flatnonzero((out_type == t) & changed & (tt == t))
+                if len(sel):
+                    S = A if side == "A" else B
+                    ma, mb = A.mass[m.pa[sel]], B.mass[m.pb[sel]]
+                    _append(parts, x_pair[sel], v_pair[sel], A.ids[m.pa[sel]],
+                            np.where(ma == mb, ma, (1.0 - s) * ma + s * mb))
+                    for n in plan[t]:
+                        parts[n].append(S.fields[t][n][rows[sel] - S.start[t]])
         # 3. particles of one snapshot only
         for side, rows, types, xs, vs, ms in singles:
             sel = np.flatnonzero(types == t)
             if len(sel):
                 S = A if side == "A" else B
                 _append(parts, xs[sel], vs[sel], S.ids[rows[sel]], ms[sel])
-                for n in names:
+                for n in plan[t]:
                     parts[n].append(S.fields[t][n][rows[sel] - S.start[t]])
-        arrays = {n: np.concatenate(v) for n, v in parts.items() if v}
+        arrays = {n: (v[0] if len(v) == 1 else np.concatenate(v)) for n, v in parts.items() if v}
         if len(arrays["Coordinates"]):
             particles[t] = arrays
             rep.written[t] = len(arrays["Coordinates"])
+    rep.interpolate_cpu_s = time.process_time() - clock
     return particles, _header(ea, tgt, A.double or B.double, snap_a, snap_b)
+
+
+def _pair_masses(A: _Side, B: _Side, t: int, pa, pb, ra, s: float) -> np.ndarray:
+    """Masses of pairs of type t: linear in s, exact where unchanged; one value for all where
+    both snapshots give every particle of the type the same mass (a mass table)."""
+    wa, wb = A.mass[A.start[t]:A.start[t + 1]], B.mass[B.start[t]:B.start[t + 1]]
+    if len(wa) and len(wb) and wa.min() == wa.max() == wb.min() == wb.max():
+        return np.full(len(pa), wa[0])
+    ma, mb = A.mass[pa], B.mass[pb]
+    return np.where(ma == mb, ma, (1.0 - s) * ma + s * mb)
 
 
 def _append(parts, x, v, ids, mass):

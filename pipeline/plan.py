@@ -17,6 +17,9 @@ import glob
 import json
 import math
 import os
+from dataclasses import dataclass
+
+import numpy as np
 
 from .errors import InputError
 
@@ -190,6 +193,86 @@ def frame_shape(resolution: dict, matrix, box, region=None) -> tuple[int, int]:
     return max(1, math.ceil(shape[0])), max(1, math.ceil(shape[1]))
 
 
+# -- frames between snapshots (config frames; docs/interpolation.md) ---------------------------
+FRAME_ON_SNAPSHOT = 1e-4   # a frame this close to a snapshot (fraction of its pair's interval) is it
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame of the run: a snapshot itself (``pair`` None), or interpolated at ``fraction``
+    (of ``spacing``) of the way from snapshot ``pair[0]`` to ``pair[1]`` (`pipeline interpolate`)."""
+    name: str
+    pair: tuple | None = None
+    fraction: float = 0.0
+    spacing: str = "log_a"
+
+
+def interpolated_name(a: str, j: int) -> str:
+    """The name of the j-th frame (1, 2, ...) interpolated after snapshot ``a``."""
+    return f"{a}_i{j:03d}"
+
+
+def plan_frames(spec, names: list, coordinate=None) -> dict:
+    """name -> ``Frame`` in time order, for config ``frames`` (None: the snapshots themselves).
+    ``between: N``: N frames evenly in ``spacing`` between each pair of consecutive snapshots;
+    ``count: K``: K frames in all, evenly in ``spacing`` from the first snapshot to the last,
+    ``coordinate`` giving each snapshot's value of the spacing variable (ln a, a or t)."""
+    if not spec:
+        return {n: Frame(n) for n in names}
+    spacing = spec.get("spacing", "log_a")
+    out: dict = {}
+    if "between" in spec:
+        n = int(spec["between"])
+        for i, a in enumerate(names):
+            out[a] = Frame(a)
+            if i + 1 < len(names):
+                for j in range(1, n + 1):
+                    name = _check_name(interpolated_name(a, j), names)
+                    out[name] = Frame(name, (a, names[i + 1]), j / (n + 1), spacing)
+    else:
+        k = int(spec["count"])
+        v = [float(x) for x in coordinate]
+        if len(names) < 2:
+            raise InputError("frames.count needs at least two snapshots", where="config: frames.count")
+        counts: dict = {}
+        for q in range(k):
+            target = v[0] + (v[-1] - v[0]) * q / (k - 1)
+            i = min(max(int(np.searchsorted(v, target, side="right")) - 1, 0), len(v) - 2)
+            f = (target - v[i]) / (v[i + 1] - v[i])
+            if f <= FRAME_ON_SNAPSHOT or f >= 1 - FRAME_ON_SNAPSHOT:
+                name = names[i] if f <= FRAME_ON_SNAPSHOT else names[i + 1]
+                out[name] = Frame(name)
+                continue
+            counts[i] = counts.get(i, 0) + 1
+            name = _check_name(interpolated_name(names[i], counts[i]), names)
+            out[name] = Frame(name, (names[i], names[i + 1]), f, spacing)
+    return out
+
+
+def _check_name(name: str, names) -> str:
+    if name in names:
+        raise InputError(f"the interpolated frame {name!r} would have the name of a snapshot; rename the "
+                         "snapshot files", where="config: frames")
+    return name
+
+
+def snapshot_coordinates(epochs, spacing: str, where="config: frames.spacing") -> list:
+    """Each snapshot's value of the spacing variable (ln a, a, or cosmic time), checking that
+    they increase: the snapshots must be in time order."""
+    cosmological = {e.cosmological for e in epochs}
+    if len(cosmological) > 1:
+        raise InputError("some snapshots are cosmological and some not: not one run", where="config: snapshots")
+    if not all(cosmological) and spacing != "time":
+        raise InputError("the snapshots are not of a cosmological run: use spacing: time", where=where,
+                         value=spacing)
+    v = [math.log(e.a) if spacing == "log_a" else e.a if spacing == "a" else e.t for e in epochs]
+    for k in range(1, len(v)):
+        if not v[k] > v[k - 1]:
+            raise InputError(f"{epochs[k].path} is not later than {epochs[k - 1].path}: frames between "
+                             "snapshots need them in time order", where=f"config: snapshots[{k}]")
+    return v
+
+
 def reference_snapshot(scene, scene_path, names: list):
     """The snapshot name the scene's reference-normalised layers take their limits from, or None."""
     refs = {layer.limits.reference for layer in scene.reference_layers()}
@@ -269,8 +352,9 @@ class Plan:
             files = {p: (snapshot_files(p) if not self.without_files else [p]) for p in paths}
         self.snapshots = by_name(paths)            # name -> path, in time order
         self.snapshot_files = {snapshot_name(p): f for p, f in files.items()}
-        self.names = list(self.snapshots)
+        self.snapshot_names = list(self.snapshots)  # the snapshots, in time order
         self.box = self._box(check_headers)
+        self._frames(config.get("frames"), check_headers)
         self.matrix = resolve_matrix(config["remap"])
         self.matrix_text = ";".join(",".join(str(int(v)) for v in row) for row in self.matrix)
         self.region, self.region_args = region_of(config)
@@ -279,9 +363,59 @@ class Plan:
         self.height, self.width = frame_shape(config["resolution"], self.matrix, self.box,
                                               self.region)
         self.shape = f"{self.height}x{self.width}"
-        self.reference = reference_snapshot(self.scene, self.scene_path, self.names)
+        self.reference = reference_snapshot(self.scene, self.scene_path, self.snapshot_names)
         self.limits = f"{self.out}/limits.json"
         self._timemachine()
+
+    def _frames(self, spec, check_headers: bool) -> None:
+        """The frames (config frames): ``names`` in time order, ``frames`` name -> Frame; each
+        interpolated frame's snapshot is the temp file ``work(name, "snapshot.hdf5")`` made by
+        the `interpolate` rule (in ``snapshots``/``snapshot_files`` like a real one)."""
+        coordinate = None
+        if spec and "count" in spec:
+            if self.without_files:
+                raise InputError("frames.count needs the snapshots' times: not with plan.without_files "
+                                 "(frames.between plans without them)", where="config: frames.count")
+            coordinate = snapshot_coordinates(self._epochs(), spec.get("spacing", "log_a"))
+        elif spec and check_headers and not self.without_files and not self.synthetic:
+            snapshot_coordinates(self._epochs(), spec.get("spacing", "log_a"))   # order and kind only
+        self.frames = plan_frames(spec, self.snapshot_names, coordinate)
+        self.names = list(self.frames)
+        self.interpolated = {n: f for n, f in self.frames.items() if f.pair}
+        for name in self.interpolated:
+            path = self.work("snapshot.hdf5", name)
+            self.snapshots[name] = path
+            self.snapshot_files[name] = [path]
+
+    def _epochs(self):
+        """Each snapshot's ``pipeline.interpolate.Epoch`` (headers only); the synthetic
+        universe's from its config (uniform in a from z_start to z_end)."""
+        from . import interpolate, snapshot
+        if self.synthetic:
+            from .synthetic import Cosmology
+            syn, cosmo = self.config["synthetic"], Cosmology()
+            n = syn["snapshots"]
+            scale = np.linspace(1 / (1 + syn["z_start"]), 1 / (1 + syn["z_end"]), n) if n > 1 else \
+                np.array([1 / (1 + syn["z_end"])])
+            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a),
+                                      t=interpolate.cosmic_time(a, cosmo.Omega0, cosmo.OmegaLambda, cosmo.HubbleParam),
+                                      omega_m=cosmo.Omega0, omega_l=cosmo.OmegaLambda, h=cosmo.HubbleParam,
+                                      length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
+                                      kernel="cubic", velocity_to_peculiar=1, dxdp=0)
+                    for p, a in zip(self.snapshots.values(), scale)]
+        return [interpolate.epoch(snapshot.open(p, box=self.box_override)) for p in self.snapshots.values()]
+
+    def snapshot_input(self, name) -> list:
+        """The files a frame's first job reads: its snapshot's (an interpolated frame's temp
+        snapshot even when planning without files, so that its interpolate job is planned)."""
+        if self.without_files and name not in self.interpolated:
+            return []
+        return self.snapshot_files[name]
+
+    def interpolate_input(self, name) -> list:
+        """What frame ``name``'s interpolate job reads: both snapshots' files."""
+        a, b = self.interpolated[name].pair
+        return [] if self.without_files else self.snapshot_files[a] + self.snapshot_files[b]
 
     def _box(self, check_headers: bool):
         """The simulation box (length unit), or None where it cannot be known yet."""
@@ -292,7 +426,7 @@ class Plan:
         if not check_headers:
             from . import snapshot
             from .frame import is_periodic
-            snap = snapshot.open(self.snapshots[self.names[0]], box=self.box_override)
+            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override)
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
         return common_box(self.snapshots, self.scene, self.box_override)
 

@@ -266,6 +266,32 @@ def test_type_change_at_the_midpoint_and_mass_conserved(tmp_path, a_target):
     assert periodic_error(xs["Coordinates"][sel][order], traj.x(a_target)[:10]).max() < 1e-8 * BOX
 
 
+def test_stars_new_in_b_appear_when_they_form(tmp_path):
+    """A star spawned between A and B with an ID of its own appears at its formation time,
+    whole (a points layer shows it then), drifted back from B."""
+    traj = Cubic(8)
+    A = {0: gas(traj, 0.25)}
+    A[0] = {k: v[:4] for k, v in A[0].items()}
+    b = gas(traj, 0.35)
+    B = {0: {k: v[:4] for k, v in b.items()},
+         4: dict({k: v[4:] for k, v in b.items()}, StellarFormationTime=np.array([0.26, 0.3, 0.34, 0.2]))}
+    sa = snapshot.open(gadget_file(tmp_path / "a.hdf5", 0.25, A))
+    sb = snapshot.open(gadget_file(tmp_path / "b.hdf5", 0.35, B))
+    for a_t, shown in ((0.255, [8]), (0.27, [5, 8]), (0.31, [5, 6, 8]), (0.345, [5, 6, 7, 8])):
+        rep = interpolate.Report()
+        parts, _ = interpolate.between(sa, sb, scale_factor=a_t, report=rep)
+        stars = parts[4]
+        assert sorted(stars["ParticleIDs"].tolist()) == shown and rep.born == 3
+        s = (a_t - 0.25) / 0.1
+        m = dict(zip(stars["ParticleIDs"].tolist(), stars["Masses"].tolist()))
+        assert m[8] == pytest.approx(s * 0.5)                 # formed before A: not dated, grows
+        assert all(m[i] == 0.5 for i in shown if i != 8)      # dated: whole from its birth
+        x = stars["Coordinates"][np.argsort(stars["ParticleIDs"])]
+        ids = np.sort(stars["ParticleIDs"]).astype(int) - 1
+        back = (traj.x(0.35)[ids] + traj.dxda(0.35)[ids] * (a_t - 0.35)) % BOX
+        assert periodic_error(x, back).max() < 1e-8 * BOX
+
+
 def test_ends_are_the_snapshots_themselves(tmp_path):
     traj, sa, sb = _two_with_types(tmp_path)
     parts, _ = interpolate.between(sa, sb, fraction=0.0)

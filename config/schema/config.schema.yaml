@@ -159,13 +159,31 @@ properties:
       encoders: {type: integer, minimum: 1, default: 2, description: parallel encoders (threads) of a video job}
       label: {type: string, enum: [redshift, time], default: redshift, description: capture-time labels}
       title: {type: string, default: gaepsi Time Machine}
+  frames:
+    description: >-
+      frames between the snapshots, their particles moved along their orbits (pipeline
+      interpolate; docs/interpolation.md): `between: N` puts N frames between each pair of
+      consecutive snapshots, evenly in `spacing`; `count: K` asks for K frames in all, evenly in
+      `spacing` from the first snapshot to the last (a frame on a snapshot's time is that
+      snapshot). spacing: log_a (default), a, or time (cosmic time; the only one of a
+      non-cosmological run)
+    type: object
+    additionalProperties: false
+    properties:
+      between: {type: integer, minimum: 0, maximum: 100000}
+      count: {type: integer, minimum: 2, maximum: 10000000}
+      spacing: {type: string, enum: [log_a, a, time], default: log_a}
+    oneOf:
+      - required: [between]
+      - required: [count]
   keep:
     description: >-
       intermediates to keep after the run (they are temp() otherwise, deleted once their
-      consumers are done): maps (re-colour a frame without re-rasterising), layers, particles
+      consumers are done): maps (re-colour a frame without re-rasterising), layers, particles,
+      snapshots (the interpolated frames' snapshot files, config frames)
     type: array
     uniqueItems: true
-    items: {type: string, enum: [particles, maps, layers]}
+    items: {type: string, enum: [particles, maps, layers, snapshots]}
     default: []
   plan:
     description: >-

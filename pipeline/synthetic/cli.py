@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hdf5-layout", choices=("gadget3", "gadget4"), default="gadget3",
                         help="HDF5 layout [gadget3]")
     parser.add_argument("--workers", type=int, default=None, help="processes [min(2, cores)]")
+    parser.add_argument("--velocities", action="store_true",
+                        help="also write every species' Velocities (frames interpolated between "
+                             "snapshots need them: pipeline interpolate)")
 
 
 def needs_from_args(args) -> dict[int, list[str]]:
@@ -69,6 +72,8 @@ def needs_from_args(args) -> dict[int, list[str]]:
 
 def run(args: argparse.Namespace) -> int:
     needs = needs_from_args(args)
+    if args.velocities:
+        needs = normalize_needs({p: list(v) + ["Velocities"] for p, v in needs.items()})
     summary = "; ".join(f"{SPECIES_NAME[p]}: {', '.join(ALWAYS + tuple(f for f in v if f not in ALWAYS))}"
                         for p, v in needs.items())
     print(f"synth: {args.snapshots} snapshots of {args.n}^3, box {args.box:g} kpc/h, seed {args.seed}, "

@@ -9,6 +9,7 @@
 # reads the first header only, to know the geometry the main process has checked already.
 
 import os
+import re
 import shlex
 import sys
 
@@ -47,7 +48,10 @@ TM = PLAN.tm
 SYNTHETIC = PLAN.synthetic
 SNAPSHOTS = PLAN.snapshots  # name -> snapshot path (as `pipeline.snapshot.open` takes it)
 SNAPSHOT_FILES = PLAN.snapshot_files
-NAMES = PLAN.names
+NAMES = PLAN.names  # the frames, in time order (config frames adds interpolated ones)
+SNAPSHOT_NAMES = PLAN.snapshot_names  # the snapshots, in time order
+INTERPOLATED = PLAN.interpolated  # name -> pipeline.plan.Frame of each interpolated frame
+snapshot_input = PLAN.snapshot_input
 BOX = PLAN.box
 MATRIX = PLAN.matrix
 MATRIX_TEXT = PLAN.matrix_text

@@ -4,7 +4,7 @@
 rule remap:
     input:
         # planning without the files (plan.without_files) only names them
-        snapshot=lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
+        snapshot=lambda wc: snapshot_input(wc.snap),
         scene=SCENE,
     output:
         intermediate(directory(work("particles")), "particles"),

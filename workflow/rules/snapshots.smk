@@ -1,5 +1,6 @@
 # The snapshots: the embedded demo writes them with `pipeline synth` (config: synthetic); a
-# user's snapshots (config: snapshots) are inputs already on disk, checked in common.smk.
+# user's snapshots (config: snapshots) are inputs already on disk, checked in common.smk. Frames
+# between them (config: frames) each get a temp snapshot from `pipeline interpolate`.
 
 if SYNTHETIC:
 
@@ -8,10 +9,11 @@ if SYNTHETIC:
         input:
             scene=SCENE,
         output:
-            [f for name in NAMES for f in SNAPSHOT_FILES[name]],
+            [f for name in SNAPSHOT_NAMES for f in SNAPSHOT_FILES[name]],
         params:
             out=lambda wc, output: os.path.dirname(output[0]),
             syn=config["synthetic"],
+            velocities=" --velocities" if INTERPOLATED else "",   # pipeline interpolate needs them
         threads: THREADS
         conda:
             ENV
@@ -26,7 +28,40 @@ if SYNTHETIC:
             " --snapshots {params.syn[snapshots]} --format {params.syn[format]}"
             " --files {params.syn[files]} --seed {params.syn[seed]} --box {params.syn[box]}"
             " --z-start {params.syn[z_start]} --z-end {params.syn[z_end]} --workers {threads}"
-            " > {log:q} 2>&1"
+            "{params.velocities} > {log:q} 2>&1"
+
+
+if INTERPOLATED:
+
+    rule interpolate:
+        """A frame between two snapshots (config frames): its particles moved along their orbits
+        to the frame's time, only the fields the scene needs (docs/interpolation.md)."""
+        input:
+            snapshots=lambda wc: PLAN.interpolate_input(wc.snap),
+            scene=SCENE,
+        output:
+            intermediate(work("snapshot.hdf5"), "snapshots"),
+        wildcard_constraints:
+            snap="|".join(re.escape(name) for name in INTERPOLATED),
+        params:
+            a=lambda wc: SNAPSHOTS[INTERPOLATED[wc.snap].pair[0]],
+            b=lambda wc: SNAPSHOTS[INTERPOLATED[wc.snap].pair[1]],
+            fraction=lambda wc: repr(INTERPOLATED[wc.snap].fraction),
+            spacing=lambda wc: INTERPOLATED[wc.snap].spacing,
+            box=f"--box {BOX_OVERRIDE}" if BOX_OVERRIDE else "",
+        threads: THREADS
+        conda:
+            ENV
+        log:
+            log("interpolate"),
+        benchmark:
+            bench("interpolate")
+        resources:
+            mem_mb=lambda wc: BUDGET.mem_mb("interpolate", input_mb(PLAN.interpolate_input(wc.snap))),
+        shell:
+            "pipeline interpolate {params.a:q} {params.b:q} --fraction {params.fraction}"
+            " --spacing {params.spacing} --scene {input.scene:q} {params.box} --threads {threads}"
+            " --out {output:q} > {log:q} 2>&1"
 
 
 localrules:
@@ -37,7 +72,7 @@ rule frame_meta:
     """What the Time Machine reads of a frame (redshift, time, extent), from the header: its own
     small file, so the particles folder can be temp() (both modes)."""
     input:
-        lambda wc: [] if PLAN_ONLY else SNAPSHOT_FILES[wc.snap],
+        lambda wc: snapshot_input(wc.snap),
     output:
         meta(),
     params:
