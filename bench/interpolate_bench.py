@@ -219,9 +219,10 @@ def bench_speed(n=128, repeat=3):
             for _ in range(repeat):
                 rep = interpolate.Report()
                 sa, sb = snapshot.open(paths[0]), snapshot.open(paths[1])
+                # one thread: CPU seconds are the cost (OpenMP's waiting threads spin on a loaded box)
                 parts, head = interpolate.between(sa, sb, fraction=0.5, needs={0: ["Density", "SmoothingLength",
                                                                                  "InternalEnergy"], 1: []},
-                                                  report=rep)
+                                                  report=rep, threads=1)
                 c0 = time.process_time()
                 interpolate.write(f"{tmp}/out.hdf5", parts, head)
                 write_s = time.process_time() - c0
@@ -299,35 +300,50 @@ def figures(res):
         plt.close(fig)
 
 
+def tables(res) -> dict:
+    """name -> markdown table of each part measured."""
+    out = {}
+    if res.get("synthetic"):
+        lines = ["| d | Hermite | straight line | displacement A→B |", "|---|---|---|---|"]
+        for d, r in sorted(res["synthetic"]["by_d"].items(), key=lambda kv: int(kv[0])):
+            lines.append(f"| {d} | {r['hermite']:.3g} | {r['linear']:.3g} | {r['displacement']:.3g} |")
+        out["synthetic"] = ("Mean position error in units of the mean interparticle spacing, at the midpoint "
+                            "of snapshots k−d and k+d:\n\n" + "\n".join(lines))
+    if res.get("real"):
+        lines = ["| d | interpolated | crossfade of Σ | crossfade of log Σ | ratio to the better | target ≤ 1/3 |",
+                 "|---|---|---|---|---|---|"]
+        for d, r in sorted(res["real"]["by_d"].items(), key=lambda kv: int(kv[0])):
+            lines.append(f"| {d} | {r['interpolated']:.4f} | {r['crossfade_sigma']:.4f} | {r['crossfade_log']:.4f} | "
+                         f"{r['ratio']:.3f} | {'met' if r['ratio'] <= 1 / 3 else 'not met'} |")
+        out["real"] = ("Mean |Δlog10 Σ| (dex) over the densest 10 % of pixels, averaged over the midpoints:"
+                       "\n\n" + "\n".join(lines))
+    if res.get("speed"):
+        sp = res["speed"]
+        lines = ["| particle order | particles | interpolation CPU s | particles / CPU s | read CPU s | write CPU s "
+                 "| with I/O, / CPU s | load |", "|---|---|---|---|---|---|---|---|"]
+        for order in ("morton", "random"):
+            r = sp[order]
+            lines.append(f"| {order} | {r['particles']} | {r['interpolate_cpu_s']:.3f} | {r['per_cpu_s']:.3g} | "
+                         f"{r['read_cpu_s']:.2f} | {r['write_cpu_s']:.2f} | {r['with_io_per_cpu_s']:.3g} | "
+                         f"{r['load']:.1f} |")
+        out["speed"] = ("Target: ≥ 1e7 particles per CPU second for the interpolation itself (matching, Hermite "
+                        "step, three log fields, assembling the output arrays; one thread, as the `interpolate` rule runs it), on 2 × 128³ particles of the "
+                        "synthetic universe written in each snapshot's own spatial (Morton) order as codes write "
+                        "them, and in random order (the worst case: every gather a cache miss); reading and "
+                        "writing the HDF5 files are counted apart. Machine: "
+                        f"{res['machine']['cpu']}, shared by several sessions (load beside each row).\n\n"
+                        + "\n".join(lines) + "\n\nRendering the same particles (Σ of gas and DM at 2048², default "
+                        f"accuracy, the dark matter's h derived by the reader): {sp['render_2048_cpu_s']:.2f} CPU s.")
+    return out
+
+
 def markdown(res) -> str:
     lines = ["# Interpolation between snapshots (bench/interpolate_bench.py)", "",
              f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores, load "
              f"{res['machine']['load_average'][0]:.1f} at the start", ""]
-    if res.get("synthetic"):
-        lines += ["## Synthetic universe: mean position error (mean spacings)", "",
-                  "| d | Hermite | straight line | displacement |", "|---|---|---|---|"]
-        for d, r in sorted(res["synthetic"]["by_d"].items(), key=lambda kv: int(kv[0])):
-            lines.append(f"| {d} | {r['hermite']:.3g} | {r['linear']:.3g} | {r['displacement']:.3g} |")
-        lines.append("")
-    if res.get("real"):
-        lines += ["## GADGET-4 run: mean |Δlog10 Σ| over the densest 10 % of pixels (dex)", "",
-                  "| d | interpolated | crossfade of Σ | crossfade of log Σ | ratio to the better | target ≤ 1/3 |",
-                  "|---|---|---|---|---|---|"]
-        for d, r in sorted(res["real"]["by_d"].items(), key=lambda kv: int(kv[0])):
-            lines.append(f"| {d} | {r['interpolated']:.4f} | {r['crossfade_sigma']:.4f} | {r['crossfade_log']:.4f} | "
-                         f"{r['ratio']:.3f} | {'met' if r['ratio'] <= 1 / 3 else 'not met'} |")
-        lines.append("")
-    if res.get("speed"):
-        sp = res["speed"]
-        lines += ["## Speed (CPU seconds; target ≥ 1e7 particles per CPU second)", "",
-                  "| order | particles | interpolation CPU s | particles / CPU s | read CPU s | write CPU s | with I/O / CPU s | load |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for order in ("morton", "random"):
-            r = sp[order]
-            lines.append(f"| {order} | {r['particles']} | {r['interpolate_cpu_s']:.3f} | {r['per_cpu_s']:.3g} | "
-                         f"{r['read_cpu_s']:.2f} | {r['write_cpu_s']:.2f} | {r['with_io_per_cpu_s']:.3g} | {r['load']:.1f} |")
-        lines += ["", f"Rendering the same particles (Σ of gas and DM, 2048², default accuracy, DM h derived): "
-                  f"{sp['render_2048_cpu_s']:.2f} CPU s.", ""]
+    titles = {"synthetic": "Synthetic universe", "real": "GADGET-4 run of the shared ICs", "speed": "Speed"}
+    for name, text in tables(res).items():
+        lines += [f"## {titles[name]}", "", text, ""]
     return "\n".join(lines)
 
 
@@ -340,6 +356,9 @@ def main(argv=None) -> int:
     only = set(args.only.split(","))
     path = RESULTS / "interpolate.json"
     res = json.loads(path.read_text()) if path.exists() else {}
+    for part in ("synthetic", "real"):         # JSON keys are strings: d back to int
+        if res.get(part):
+            res[part]["by_d"] = {int(k): v for k, v in res[part]["by_d"].items()}
     res["machine"] = machine()
     ks = [24, 40, 56] if args.quick else None
     if "synthetic" in only:
@@ -356,6 +375,9 @@ def main(argv=None) -> int:
     if res.get("real") is not None:
         res["real"]["example"] = example
     figures(res)
+    from raster_common import write_doc_section
+    for name, text in tables(res).items():
+        write_doc_section(DOCS / "interpolation.md", f"interpolation-{name}", text)
     print(f"wrote {path}, bench/results/interpolate.md, docs/interpolation_accuracy.png")
     return 0
 

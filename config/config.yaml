@@ -11,6 +11,8 @@ remap:
   matrix: "3,1,0;2,1,0;0,2,1"   # the paper's Table 1 slab: sides 3.61 : 2.02 : 0.137 of the box
 resolution:
   width: 2048
+# frames: {between: 2}   # 2 frames between each pair of snapshots, particles moved along their
+#                        # orbits (or {count: 60, spacing: log_a}); docs/interpolation.md
 accuracy: default
 kernel: null          # SPH kernel (cubic, quartic, quintic, wendland2|4|6); null: the snapshot's own
 threads: 2

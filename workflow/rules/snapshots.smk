@@ -49,7 +49,7 @@ if INTERPOLATED:
             fraction=lambda wc: repr(INTERPOLATED[wc.snap].fraction),
             spacing=lambda wc: INTERPOLATED[wc.snap].spacing,
             box=f"--box {BOX_OVERRIDE}" if BOX_OVERRIDE else "",
-        threads: THREADS
+        threads: 1  # memory-bound, ~1e7 particles per CPU second: a second thread saves little
         conda:
             ENV
         log:
