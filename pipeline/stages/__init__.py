@@ -18,6 +18,7 @@ import sys
 COMMANDS = {
     "synth":       ("pipeline.stages.synth",       "write a seeded synthetic LCDM-like snapshot sequence"),
     "inspect":     ("pipeline.stages.inspect",     "print a snapshot's header and blocks"),
+    "interpolate": ("pipeline.stages.interpolate", "a snapshot between two others, particles moved along their orbits"),
     "remap":       ("pipeline.stages.remap",       "remap a snapshot's particles into the cuboid (stage)"),
     "raster":      ("pipeline.stages.raster",      "rasterise remapped particles into float maps (stage)"),
     "limits":      ("pipeline.stages.limits",      "normalisation limits from reference raster maps"),

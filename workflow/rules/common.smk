@@ -11,6 +11,7 @@
 # reads the first header only, to know the geometry the main process has checked already.
 
 import os
+import re
 import shlex
 
 from pipeline.plan import Plan

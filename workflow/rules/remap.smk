@@ -4,7 +4,7 @@
 rule remap:
     input:
         # planning without the files (plan.without_files) only names them
-        snapshot=lambda wc: [] if PLAN.without_files else PLAN.snapshot_files[wc.snap],
+        snapshot=lambda wc: PLAN.snapshot_input(wc.snap),
         scene=PLAN.scene_path,
         # no frame but the reference starts before the limits exist (its colormap would wait
         # for them, its intermediates on disk): an order only (ancient: its time is not looked at)
