@@ -17,7 +17,7 @@ from pipeline.errors import InputError
 from pipeline.plan import Plan, interpolated_name, plan_frames
 from test_workflow_util import ROOT, SCENE, small_config, snakemake, started_jobs
 
-SCHEMA = ROOT / "config" / "schema" / "config.schema.yaml"
+SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
 
 
 def _config(**keys) -> dict:
