@@ -46,7 +46,10 @@ class Budget:
     def disk(self) -> dict:
         """Bytes per frame of each file between stages (particles: None where not known)."""
         px = self.pixels
-        return {"particles": None if self.particles is None else self.particles * PARTICLE_B,
+        particles = None if self.particles is None else self.particles * PARTICLE_B
+        # snapshots: an interpolated frame's temp snapshot (config frames), about the particles'
+        # size (the same fields, as pipeline interpolate writes only what the scene needs)
+        return {"particles": particles, "snapshots": particles,
                 "maps": 4 * self.map_channels * px, "layers": 8 * self.layers * px,
                 "frame": FRAME_PNG_B * px, "pyramid": PYRAMID_B * px}
 

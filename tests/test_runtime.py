@@ -125,7 +125,8 @@ class _Plan:
         self.out = str(out)
         self.names = ["a", "b"]
         self.height, self.width = 10, 20
-        self.budget = SimpleNamespace(report=lambda n: f"plan: {n} frames")
+        self.huge = False
+        self.budget = SimpleNamespace(report=lambda n, in_flight=None: f"plan: {n} frames")
 
     def bench(self, rule, key):
         return f"{self.out}/benchmarks/{rule}/{key}.tsv"

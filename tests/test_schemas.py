@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline import cli, kernel, raster, scene
-from pipeline.constants import SPECIES
+from pipeline import kernel, raster, scene, stages
+from pipeline.constants import SPECIES, TYPE_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
@@ -27,9 +27,8 @@ def _config_enum(*keys) -> list:
 
 def _choices(command: str, flag: str) -> list:
     """The choices of ``pipeline COMMAND FLAG`` (its argparse parser, as cli.main builds it)."""
-    add, _ = cli._module_for(command)
     parser = argparse.ArgumentParser()
-    add(parser)
+    stages.command_module(command).add_arguments(parser)
     for action in parser._actions:
         if flag in action.option_strings:
             assert action.choices is not None, f"pipeline {command} {flag} takes any value"
@@ -101,9 +100,17 @@ def _load(layer: dict):
 
 
 def test_species_are_the_codes():
-    assert sorted(_layer_schema()["properties"]["species"]["enum"]) == sorted(SPECIES)
-    for name, ptype in SPECIES.items():
+    """The schema takes a name (its pattern) or {type: N}; every name the code knows loads as its
+    type, a name it does not know is refused, and {type: N} loads as N."""
+    import re
+    name_schema, type_schema = _layer_schema()["properties"]["species"]["anyOf"]
+    for name, ptype in {**SPECIES, **TYPE_NAMES}.items():
+        assert re.fullmatch(name_schema["pattern"], name)
         assert _load({"name": "a", "kind": "points", "species": name}).layers[0].species == ptype
+    top = type_schema["properties"]["type"]["maximum"]
+    assert _load({"name": "a", "kind": "points", "species": {"type": top}}).layers[0].species == top
+    with pytest.raises(Exception, match="species"):
+        _load({"name": "a", "kind": "points", "species": "neutrinos_of_mars"})
 
 
 def test_layer_kinds_each_load():
