@@ -108,7 +108,8 @@ def deposits(particles: Path, shape):
     core comparison and c = Σ π hp² / P (kernel footprints, the baseline's contributions)."""
     from pipeline.stages.raster import load_particles_dir
     loaded = load_particles_dir(particles, {0: []})
-    x, y, h, m, _ = loaded["types"][0]
+    dep = loaded["types"][0]
+    x, y, h, m = dep.pos[:, 0], dep.pos[:, 1], dep.h, dep.m
     ny, nx = shape
     x0, x1, y0, y1 = loaded["extent"]
     dx = (x1 - x0) / nx

@@ -21,22 +21,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
+
 
 @dataclass(frozen=True)
 class Frame:
     """An opened snapshot and the frame's geometry. ``empty``: the species the scene needs that
     the snapshot has none of (nothing is read for them); ``scene``: the scene as this snapshot
-    serves it (``Scene.served``: without optional layers it lacks a field for); ``view``: what
-    the frame looks at (``pipeline.view.View``: the cuboid or a region of it, periodic images);
-    ``remap``: its ``Remap`` (None for a non-periodic snapshot); ``sides``: the frame box's sides
-    (the cuboid's L1, L2, L3 when there is no region); ``kernel``: the SPH kernel the raster uses
-    (pipeline.kernel.of_snapshot)."""
+    serves it (``Scene.served``: without optional layers it lacks a field for; None where the
+    frame was opened for ``needs`` alone); ``needs``: ptype -> the fields read (Coordinates
+    first); ``sph``: the types deposited by kernels (the others are points, kept inside the
+    frame box); ``view``: what the frame looks at (``pipeline.view.View``: the cuboid or a
+    region of it, periodic images); ``remap``: its ``Remap`` (None for a non-periodic snapshot);
+    ``sides``: the frame box's sides (the cuboid's L1, L2, L3 when there is no region);
+    ``kernel``: the SPH kernel the raster uses (pipeline.kernel.of_snapshot)."""
     snap: object
     view: object
     empty: frozenset
-    shape: tuple
+    shape: tuple | None
     scene: object = None
     kernel: str = "cubic"
+    needs: dict | None = None
+    sph: frozenset = frozenset()
 
     @property
     def remap(self):
@@ -64,29 +70,48 @@ class Frame:
         return {"pixel_area": self.dx * self.dy, "depth": self.view.depth}
 
 
-def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
-               region=None, kernel=None) -> Frame:
+def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: bool = False,
+               region=None, kernel=None, needs=None, true_box: bool = False) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
     ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
     run) is framed around its particles or the region's centre. ``kernel``: the SPH kernel,
-    overriding the snapshot's own (pipeline.kernel.of_snapshot)."""
+    overriding the snapshot's own (pipeline.kernel.of_snapshot). ``scene`` None: the frame of
+    ``needs`` (ptype -> fields; those with SmoothingLength are deposited by kernels), each
+    field checked against the snapshot. ``true_box``: refuse a periodic snapshot whose BoxSize
+    is a guess from its coordinates (the remap needs the true box)."""
     from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
-    from .geometry import parse_matrix, snapshot_view
+    from .geometry import check_true_box, parse_matrix, snapshot_view
     from .remap import check_matrix
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
     snap = snapshot_mod.open(snapshot_path, box=box)
-    hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
-    with hush:
-        scene = scene.served(snap, where=str(snapshot_path))
-        empty = frozenset(scene.check(snap, where=str(snapshot_path)))
-    view = snapshot_view(snap, scene.needs(), set(scene.raster_quantities()), shape, matrix, region,
-                         empty, where=str(snapshot_path))
-    return Frame(snap, view, empty, tuple(shape), scene, of_snapshot(snap, kernel))
+    where = str(snapshot_path)
+    if true_box:
+        check_true_box(snap, f"{where}: BoxSize", "give --box")
+    if scene is not None:
+        hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
+        with hush:
+            scene = scene.served(snap, where=where)
+            empty = frozenset(scene.check(snap, where=where))
+        needs, sph = scene.needs(), frozenset(scene.raster_quantities())
+    else:
+        empty = frozenset(p for p in needs if not snap.counts[p])
+        for ptype, fields in needs.items():      # refuse before any heavy work
+            have = snap.fields(ptype) if ptype not in empty else fields
+            missing = [f for f in fields if f not in have]
+            if missing:
+                raise InputError(f"the scene needs {missing}, the snapshot has (or can derive) "
+                                 f"only {have}", where=f"{where}: PartType{ptype}")
+        sph = frozenset(p for p, fields in needs.items() if "SmoothingLength" in fields)
+    needs = {int(t): ["Coordinates"] + [f for f in fields if f != "Coordinates"]
+             for t, fields in needs.items()}
+    view = snapshot_view(snap, needs, sph, shape, matrix, region, empty, where=where)
+    return Frame(snap, view, empty, None if shape is None else tuple(shape), scene,
+                 of_snapshot(snap, kernel), needs, sph)
 
 
 def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:
@@ -116,37 +141,14 @@ def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
                 progress=None, view=None, kernel="cubic"):
-    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows, with the SPH
-    kernel ``kernel`` (a name of pipeline.kernel.NAMES). With a ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
+    """ptype -> (mass map, {field: mean map}) for every species an sph layer shows
+    (``pipeline.raster.maps`` of ``scene.raster_quantities()``, the raster stage's loop): with a
+    ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
     fraction inside the frame's depth); without one (huge mode, whose records already hold the
     deposits) the particles as they are."""
-    from .raster import rasterize
-    ny, nx = shape
-    j0, j1 = rows or (0, ny)
-    out = {}
-    for ptype, names in scene.raster_quantities().items():
-        fields = particles.get(ptype) or {}
-        if not fields or len(fields["Coordinates"]) == 0:
-            out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
-            continue
-        pos, h, m = fields["Coordinates"], fields["SmoothingLength"], fields["Masses"]
-        values = {n: fields[n] for n in names}
-        images = 0
-        if view is not None:
-            dep = view.deposits(pos, h, kernel=kernel)
-            pos, h, m = dep.position, dep.take(h), dep.masses(m)
-            values = {n: dep.take(v) for n, v in values.items()}
-            images = dep.images
-        mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent,
-                                fields=values or None, accuracy=accuracy, threads=threads,
-                                rows=rows, kernel=kernel, source=f"PartType{ptype}")
-        out[ptype] = (mass, dict(means or {}))
-        if progress:
-            progress(f"rasterised {len(pos)} particles of type {ptype}"
-                     + (f" ({images} periodic images)" if images else "")
-                     + f" onto {nx}x{j1 - j0} pixels"
-                     + (f" with means of {', '.join(names)}" if names else ""))
-    return out
+    from .raster import maps
+    return maps(scene.raster_quantities(), particles, shape, extent, accuracy, threads, rows,
+                progress, view, kernel)
 
 
 def split_maps(maps: dict) -> tuple[dict, dict]:

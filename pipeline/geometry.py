@@ -3,7 +3,8 @@ snapshot is periodic, and its ``pipeline.view.View`` (the remap cuboid or a regi
 
 * ``parse_shape("NYxNX")`` -> (ny, nx); ``parse_matrix("a,b,c;d,e,f;g,h,i")`` -> 3×3 int64
   (``pipeline.remap.check_matrix``); ``resolve_matrix``: the workflow's matrix or shape;
-* ``is_periodic(snap)``: the snapshot's own word, else BoxSize > 0;
+* ``is_periodic(snap)``: the snapshot's own word, else BoxSize > 0; ``check_true_box``: refuse
+  a periodic one whose BoxSize is a guess;
 * ``make_view(box, periodic, matrix, region, bounds, shape)``: the View; ``snapshot_view``: the
   View of an opened snapshot (a non-periodic one framed around its particles' kernels).
 
@@ -60,6 +61,17 @@ def is_periodic(snap) -> bool:
     """The snapshot's own word (``snap.periodic``) where its reader gives one, else BoxSize > 0."""
     periodic = getattr(snap, "periodic", None)
     return bool(float(snap.header["BoxSize"]) > 0 if periodic is None else periodic)
+
+
+def check_true_box(snap, where: str, remedy: str) -> None:
+    """Refuse a periodic snapshot whose BoxSize is not the header's own (a header of 0, its
+    reader's guess from the coordinates): a remap needs the true periodic box. ``remedy``:
+    how the user gives it (``give --box``)."""
+    box = snap.header.get("BoxSize")
+    if is_periodic(snap) and (snap.header.get("BoxSize_source") == "inferred"
+                              or not box or not float(box) > 0):
+        raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {float(box or 0):g}); "
+                         f"the remap needs the true periodic box: {remedy}", where=where)
 
 
 def make_view(box, periodic: bool = True, matrix=None, region: Region | None = None,

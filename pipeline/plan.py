@@ -85,26 +85,26 @@ def by_name(paths) -> dict:
     return out
 
 
-def common_box(snapshots: dict, scene, box=None) -> float:
+def common_box(snapshots: dict, scene, box=None, open_snapshot=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
     isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
-    first. ``box``: config ``box`` (headers without a usable BoxSize)."""
+    first. ``box``: config ``box`` (headers without a usable BoxSize). ``open_snapshot(path)``:
+    how to open one (default ``pipeline.snapshot.open(path, box=box)``; the Plan's, which opens
+    each once)."""
     from . import snapshot
-    from .geometry import is_periodic
+    from .geometry import check_true_box, is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
         try:
-            snap = snapshot.open(path, box=box)
+            snap = open_snapshot(path) if open_snapshot else snapshot.open(path, box=box)
         except InputError:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
             raise InputError(f"cannot read the snapshot: {err}", where=path) from err
         boxes[name] = float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        if boxes[name] > 0 and box is None and snap.header.get("BoxSize_source") == "inferred":
-            raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {boxes[name]:g}); "
-                             "the remap needs the true periodic box: give the box side in the "
-                             "config key `box`", where=f"{path}: BoxSize")
+        if boxes[name] > 0 and box is None:
+            check_true_box(snap, f"{path}: BoxSize", "give the box side in the config key `box`")
         if name == first:   # optional layers the file cannot serve are skipped, as render does
             scene.served(snap, where=path).check(snap, where=path)
     for name, side in boxes.items():
@@ -292,20 +292,15 @@ def reference_snapshot(scene, scene_path, names: list):
 
 
 def frame_meta(path, matrix, box=None, region=None) -> dict:
-    """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
-    import numpy as np
+    """The keys of remap's meta.json that the Time Machine reads (``formats.particles.frame_meta``),
+    from the header alone, and ``length_unit_mpc_h``."""
     from . import snapshot
+    from .formats.particles import frame_meta as meta
     from .geometry import is_periodic, make_view
     snap = snapshot.open(path, box=box)
-    header = snap.header
-    view = make_view(header["BoxSize"], periodic=is_periodic(snap), matrix=matrix, region=region,
-                     where=str(path))
-    remap = view.remap
-    return {"snapshot": path, "box": remap.box if remap else 0.0,
-            "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
-            "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
-            **snap.time_meta(), "header": header,
-            "length_unit_mpc_h": length_unit_mpc_h(snap)}
+    view = make_view(snap.header["BoxSize"], periodic=is_periodic(snap), matrix=matrix,
+                     region=region, where=str(path))
+    return {**meta(path, snap, view), "length_unit_mpc_h": length_unit_mpc_h(snap)}
 
 
 def length_unit_mpc_h(snap) -> float:
@@ -340,6 +335,7 @@ class Plan:
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
+        self._opened = {}                       # path -> Snapshot (open_snapshot)
         self.huge = config["huge"]["enabled"]
         self.huge_config = config["huge"]               # ranks, balance, mem_mb_per_rank
         self.accuracy = config["accuracy"]              # the raster's preset (pipeline.raster.PRESETS)
@@ -398,7 +394,7 @@ class Plan:
     def _epochs(self):
         """Each snapshot's ``pipeline.interpolate.Epoch`` (headers only); the synthetic
         universe's from its config (uniform in a from z_start to z_end)."""
-        from . import interpolate, snapshot
+        from . import interpolate
         if self.synthetic:
             from .synthetic import Cosmology
             syn, cosmo = self.config["synthetic"], Cosmology()
@@ -411,7 +407,15 @@ class Plan:
                                       length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
                                       kernel="cubic", velocity_to_peculiar=1, dxdp=0)
                     for p, a in zip(self.snapshots.values(), scale)]
-        return [interpolate.epoch(snapshot.open(p, box=self.box_override)) for p in self.snapshots.values()]
+        return [interpolate.epoch(self.open_snapshot(p)) for p in self.snapshots.values()]
+
+    def open_snapshot(self, path):
+        """The snapshot at ``path`` (``pipeline.snapshot.open`` with config ``box``), opened once
+        in this process however many of the plan's steps read its header."""
+        if path not in self._opened:
+            from . import snapshot
+            self._opened[path] = snapshot.open(path, box=self.box_override)
+        return self._opened[path]
 
     def snapshot_input(self, name) -> list:
         """The files a frame's first job reads: its snapshot's (an interpolated frame's temp
@@ -432,11 +436,10 @@ class Plan:
         if self.synthetic:
             return self.config["synthetic"]["box"]  # `pipeline synth --box`
         if not check_headers:
-            from . import snapshot
             from .geometry import is_periodic
-            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override)
+            snap = self.open_snapshot(self.snapshots[self.snapshot_names[0]])
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        return common_box(self.snapshots, self.scene, self.box_override)
+        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot)
 
     def _timemachine(self) -> None:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields as dc_fields, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -267,3 +268,67 @@ def reach(h, dx, dy, accuracy="default"):
     with np.errstate(all="ignore"):
         k = np.frexp(np.where(np.isfinite(hp) & (hp >= 2 * S), hp / S, 1.0))[1] - 1
     return hp + np.where(k > 0, REACH_LEVEL * np.exp2(np.maximum(k, 0)), 0.0)
+
+
+
+@dataclass(frozen=True)
+class Deposited:
+    """What one particle type deposits on the plane: ``pos`` (N, ≥2) frame coordinates (x →
+    columns, y → rows), support radii ``h``, masses ``m`` (each deposit's share: its depth
+    fraction of the particle's mass) and ``values`` {field: per-deposit value} whose
+    mass-weighted means are made; ``images``: how many of them are periodic images."""
+    pos: object
+    h: object
+    m: object
+    values: dict
+    images: int = 0
+
+    @classmethod
+    def of(cls, fields: dict, names, view=None, kernel: str = "cubic") -> "Deposited":
+        """From a type's fields (``Coordinates``, ``SmoothingLength``, ``Masses`` and ``names``):
+        with a ``view``, what its ``deposits`` make of them (each particle's periodic images,
+        its mass fraction inside the frame's depth: pipeline.view.View.deposits); without one,
+        the particles as they are."""
+        pos, h, m = fields["Coordinates"], fields["SmoothingLength"], fields["Masses"]
+        values = {n: fields[n] for n in names}
+        if view is None:
+            return cls(pos, h, m, values)
+        dep = view.deposits(pos, h, kernel=kernel)
+        return cls(dep.position, dep.take(h), dep.masses(m),
+                   {n: dep.take(v) for n, v in values.items()}, dep.images)
+
+
+def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", threads=None,
+         rows=None, progress=None, view=None, kernel="cubic", source=None) -> dict:
+    """ptype -> (mass map, {field: mean map}) of rows ``rows`` (default all) for each
+    ``quantities`` ptype -> fields whose means are shown (``Scene.raster_quantities()``):
+    the one raster loop of a frame, for the raster stage and ``pipeline.frame`` alike.
+
+    ``particles``: ptype -> {"Coordinates" (frame x, y first), "SmoothingLength", "Masses",
+    field: array}, or a ``Deposited`` (the raster stage deposits once for all its bands); a
+    type without particles: {} or None, its maps zero mass and NaN means. With a ``view`` a
+    fields dict deposits what ``Deposited.of`` says; without one (huge mode, whose records hold
+    the deposits) the particles as they are. ``kernel``: a name of pipeline.kernel.NAMES;
+    ``source``: the folder named in error messages (``<source>/PartType<p>``);
+    ``progress(line)``: one line per type."""
+    ny, nx = shape
+    j0, j1 = rows or (0, ny)
+    out = {}
+    for ptype, names in quantities.items():
+        dep = particles.get(ptype) or {}
+        if not isinstance(dep, Deposited):
+            dep = Deposited.of(dep, names, view, kernel) if len(dep.get("Coordinates", ())) else None
+        if dep is None or len(dep.pos) == 0:
+            out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
+            continue
+        label = f"PartType{ptype}" if source is None else str(Path(source) / f"PartType{ptype}")
+        mass, means = rasterize(dep.pos[:, 0], dep.pos[:, 1], dep.h, dep.m, shape, extent,
+                                fields=dep.values or None, accuracy=accuracy, threads=threads,
+                                rows=rows, kernel=kernel, source=label)
+        out[ptype] = (mass, dict(means or {}))
+        if progress:
+            progress(f"rasterised {len(dep.pos)} particles of type {ptype}"
+                     + (f" ({dep.images} periodic images)" if dep.images else "")
+                     + f" onto {nx}x{j1 - j0} pixels"
+                     + (f" with means of {', '.join(names)}" if names else ""))
+    return out

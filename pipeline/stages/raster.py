@@ -19,7 +19,7 @@ from ..errors import InputError
 from ..geometry import parse_shape
 from ..kernel import kernel_name
 from ..progress import Progress
-from ..raster import PRESETS, rasterize
+from ..raster import PRESETS, Deposited, maps as raster_maps
 
 
 def parse_fields(text: str) -> dict[int, list[str]]:
@@ -44,9 +44,9 @@ def _load(directory: Path, ptype: int, name: str):
 
 def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None) -> dict:
     """What the raster of a ``{snap}.particles`` directory (docs/stages.md) deposits, read once
-    for all its bands: ``{"extent", "kernel", "attributes", "types": {ptype: (x, y, h, m,
-    fields) or None (no particles)}}``, each particle's periodic images and depth fractions
-    (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
+    for all its bands: ``{"extent", "kernel", "attributes", "types": {ptype:
+    pipeline.raster.Deposited or None (no particles)}}``, each particle's periodic images and
+    depth fractions (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
     if not meta_path.exists():
@@ -71,14 +71,10 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
         if pos.ndim != 2 or pos.shape[1] < 2:
             raise InputError(f"Coordinates must be (N, 3), not {pos.shape}",
                              where=str(directory / f"PartType{ptype}" / "Coordinates.npy"))
-        h = _load(directory, ptype, "SmoothingLength")
-        m = _load(directory, ptype, "Masses")
-        fields = {name: _load(directory, ptype, name) for name in names}
-        if view is not None:
-            dep = view.deposits(pos, h, kernel=kernel)
-            pos, h, m = dep.position, dep.take(h), dep.masses(m)
-            fields = {name: dep.take(v) for name, v in fields.items()}
-        types[ptype] = (pos[:, 0], pos[:, 1], h, m, fields)
+        fields = {"Coordinates": pos}
+        fields.update((name, _load(directory, ptype, name))
+                      for name in ("SmoothingLength", "Masses", *names))
+        types[ptype] = Deposited.of(fields, names, view, kernel)
     attributes = {"extent": json.dumps(list(extent)),
                   "sides": json.dumps(meta.get("sides")),
                   "redshift": json.dumps(meta.get("redshift")),
@@ -96,21 +92,11 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
     the bands of one frame read the particles and make their periodic images once."""
     if loaded is None:
         loaded = load_particles_dir(directory, quantities, kernel)
+    maps = raster_maps(quantities, loaded["types"], shape, loaded["extent"], accuracy, threads,
+                       rows, kernel=loaded["kernel"], source=str(directory))
     channels = {}
     for ptype, names in sorted(quantities.items()):
-        particles = loaded["types"][ptype]
-        if particles is None:
-            ny, nx = shape
-            ny = ny if rows is None else rows[1] - rows[0]
-            channels[f"PartType{ptype}.mass"] = np.zeros((ny, nx))
-            for name in names:
-                channels[f"PartType{ptype}.{name}"] = np.full((ny, nx), np.nan)
-            continue
-        x, y, h, m, fields = particles
-        mass, means = rasterize(x, y, h, m, shape, loaded["extent"], fields=fields,
-                                accuracy=accuracy, threads=threads, rows=rows,
-                                kernel=loaded["kernel"],
-                                source=str(Path(directory) / f"PartType{ptype}"))
+        mass, means = maps[ptype]
         channels[f"PartType{ptype}.mass"] = mass
         for name in names:
             channels[f"PartType{ptype}.{name}"] = means[name]

@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import is_periodic, parse_matrix, snapshot_view
-from ..kernel import of_snapshot
+from ..geometry import parse_matrix
 from ..remap import matrix_for_shape, parse_aspect
 
 
@@ -51,20 +50,6 @@ def parse_needs(text: str) -> dict[int, list[str]]:
     return needs
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, bytes):
-        return value.decode("latin-1")
-    return value
-
-
 def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     """Remap one type's Coordinates file by file into a memory-mapped .npy (memory: one file's
     particles, not the snapshot's). ``remap``: a ``Remap`` or a ``pipeline.view.View`` (the
@@ -92,7 +77,9 @@ def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
 
 def run(args) -> int:
     from ..atomic import atomic_dir
-    from .. import snapshot as snapshot_mod
+    from ..formats.particles import frame_meta, jsonable
+    from ..frame import open_frame
+    from ..view import Region
 
     if (args.scene is None) == (args.needs is None):
         raise InputError("give exactly one of --scene or --needs", where="pipeline remap")
@@ -100,41 +87,15 @@ def run(args) -> int:
     if args.scene is not None:
         from .. import scene as scene_mod
         scene = scene_mod.load(args.scene)
-        needs = scene.needs()
-    else:
-        needs = parse_needs(args.needs)
-    needs = {int(t): (["Coordinates"] + [f for f in fields if f != "Coordinates"])
-             for t, fields in needs.items()}
     if args.thickness is not None and args.shape_aspect is None:
         raise InputError("--thickness goes with --shape-aspect", where="--thickness", value=args.thickness)
     matrix = (parse_matrix(args.matrix) if args.matrix is not None else
               matrix_for_shape(parse_aspect(args.shape_aspect), thickness=args.thickness))
-
-    snap = snapshot_mod.open(args.snapshot, box=args.box)
-    header = dict(snap.header)
-    box = header.get("BoxSize")
-    from ..view import Region
     region = Region.from_cli(args.center, args.size, args.radius)
-    periodic = is_periodic(snap)
-    if periodic and (header.get("BoxSize_source") == "inferred" or not box or not float(box) > 0):
-        raise InputError(f"the header's BoxSize is 0 (a guess from the coordinates is {box}); the remap "
-                         "needs the true periodic box: give --box", where=f"{args.snapshot}: BoxSize")
-    skipped = []
-    if scene is not None:                    # names the layer that needs a missing field
-        served = scene.served(snap, where=str(args.snapshot))
-        skipped = [l.name for l in scene.layers if l not in served.layers]
-        served.check(snap, where=str(args.snapshot))
-        needs = {int(t): (["Coordinates"] + [f for f in fields if f != "Coordinates"])
-                 for t, fields in served.needs().items()}
-    for ptype, fields in needs.items():      # refuse before any heavy work
-        have = snap.fields(ptype) if snap.counts[ptype] else fields
-        missing = [f for f in fields if f not in have]
-        if missing:
-            raise InputError(f"the scene needs {missing}, the snapshot has (or can derive) only {have}",
-                             where=f"{args.snapshot}: PartType{ptype}")
-    sph = {p for p, fields in needs.items() if "SmoothingLength" in fields}
-    view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(args.snapshot))
-    remap = view.remap
+    fr = open_frame(args.snapshot, scene, matrix=matrix, box=args.box, region=region,
+                    needs=None if scene else parse_needs(args.needs), true_box=True)
+    snap, view, remap, needs, sph = fr.snap, fr.view, fr.remap, fr.needs, fr.sph
+    skipped = [l.name for l in scene.layers if l not in fr.scene.layers] if scene else []
 
     counts = {}
     with atomic_dir(args.out) as tmp:
@@ -156,15 +117,10 @@ def run(args) -> int:
             for name in fields[1:]:
                 values = np.asarray(snap.read(ptype, name))
                 np.save(folder / f"{name}.npy", values if keep is None else values[keep])
-        sides = [b - a for a, b in view.frame]
-        meta = {"snapshot": str(args.snapshot), "box": remap.box if remap else 0.0,
-                "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
-                "sides": sides, "extent": list(view.extent),
-                **snap.time_meta(), "header": _jsonable(header), "counts": counts,
-                "remap": remap.meta() if remap else None, "view": _jsonable(view.meta()),
-                "skipped_layers": skipped, "kernel": of_snapshot(snap)}
+        meta = {**frame_meta(args.snapshot, snap, view), "counts": counts,
+                "remap": remap.meta() if remap else None, "view": jsonable(view.meta()),
+                "skipped_layers": skipped, "kernel": fr.kernel}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
-          f"{' x '.join(f'{s:.6g}' for s in sides)}{'' if remap else ' (not periodic)'}")
+          f"{' x '.join(f'{s:.6g}' for s in fr.sides)}{'' if remap else ' (not periodic)'}")
     return 0
-
