@@ -62,7 +62,7 @@ def main(argv=None) -> int:
         "pyramid": py + ["pyramid", f"{f}.png", "--out", f"{f}.dzi", *th],
     }
     if args.smooth_maps:
-        from pipeline.images import write_maps
+        from pipeline.formats.maps import write_maps
         from scene_bench import smooth_field
         for name in ("synth", "remap", "raster"):
             del steps[name]

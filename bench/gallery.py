@@ -20,7 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline import images, scene, synthetic  # noqa: E402
+from pipeline import scene, synthetic  # noqa: E402
+from pipeline.formats import image as images
 from pipeline.render import reference_limits, render  # noqa: E402
 
 TEMPERATURE = {"name": "temperature", "layers": [

@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.images import write_image  # noqa: E402
+from pipeline.formats.image import write_image  # noqa: E402
 from pipeline.pyramid import DeepZoomWriter, build  # noqa: E402
 from pipeline.video import Layout, encode_row  # noqa: E402
 

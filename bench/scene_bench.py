@@ -10,7 +10,7 @@ second (user + system of the process) and peak RSS, against the targets of docs/
         [--baseline DIR]      # another checkout (core built): its stage commands in the same run
 
 The frame's maps are a smooth log-normal density field written as the raster stage writes them
-(pipeline.images.write_maps), so the raster itself is not timed. Ratios within one run; the
+(pipeline.formats.maps.write_maps), so the raster itself is not timed. Ratios within one run; the
 machine may be shared, so figures are noisy. Prints tables; writes bench/results/scene_bench.json
 (the stage figures under "stages", keyed by the frame shape).
 """
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     for k in one:
         print(f"{k:18s} {one[k]:10.4f} {two[k]:10.4f} s")
     print(f"numpy colour map   {t_np:10.4f} s  ({results['derived']['numpy_over_core_shade_1t']:.1f}x the core at 1 thread)")
-    from pipeline.images import quantize
+    from pipeline.quantize import quantize
     frame = np.clip(rgb + rng.random((n, n, 3), dtype=np.float32) * 0.1, 0, 1)
     t_q = {th: best(lambda: quantize(frame, 8, threads=th), args.repeat) for th in (1, 2)}
     results["timings_s"]["quantize8_dithered"] = t_q
@@ -186,7 +186,7 @@ def stages(args) -> dict:
     it): limits (on this frame), colormap, composite, pyramid."""
     import shutil
     import tempfile
-    from pipeline.images import write_maps
+    from pipeline.formats.maps import write_maps
     ny, nx = (int(v) for v in args.frame.lower().split("x"))
     px = ny * nx
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="scene-bench-"))

@@ -1,5 +1,5 @@
 /* PNG image data (the zlib stream inside IDAT chunks) for the frames and pyramid tiles
- * (pipeline/images.py, PngWriter and png_bytes; docs/stages.md, "PNG encoding").
+ * (pipeline/formats/png.py, PngStream and png_bytes; docs/stages.md, "PNG encoding").
  *
  * Rows are filtered with PNG's Sub filter (type 1: each byte minus the byte bpp to its left) and
  * deflated (RFC 1951) as Huffman codes of the bytes, with runs of one repeated byte (5 or more)
@@ -15,7 +15,7 @@
  * *adler (in/out) is the running Adler-32 of the filtered bytes (start: 1). The caller writes the
  * zlib header (78 01), the groups, a final empty block (03 00) and the Adler-32 (big-endian).
  * Since a group's first byte is a literal, each group also inflates on its own (the pyramid
- * stage decodes a frame group by group, pipeline/images.py, iter_stripes).
+ * stage decodes a frame group by group, pipeline/formats/image.py, iter_stripes).
  *
  * gaepsi_png_unfilter undoes PNG's row filters (any of types 0-4) of nrows filtered rows
  * (1 + rowbytes bytes each) into out; prev is the row above the first (NULL: the image's top).

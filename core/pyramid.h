@@ -10,7 +10,7 @@
  *                  (0 where S = 0), alpha = (S + 2) / 4 (integer divisions).
  *
  * gaepsi_png_tile_row encodes the tiles of one tile row as whole PNG files, the bytes that
- * pipeline/images.py's PngStream writes for each tile on its own (8 bits, groups of
+ * pipeline/formats/png.py's PngStream writes for each tile on its own (8 bits, groups of
  * max(1, group_bytes / (rowbytes + 1)) rows, core/png.c): rows is (nrows, width, channels)
  * uint8; tile t is columns [left[t], right[t]) of every row; its file goes to out + offsets[t]
  * (room: gaepsi_png_file_bound(nrows, right[t] - left[t], channels, group_bytes)), its length

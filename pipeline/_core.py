@@ -43,6 +43,15 @@ def _declarations() -> str:
     return "\n".join(parts)
 
 
+def passive_openmp() -> None:
+    """Let the C core's idle OpenMP threads sleep instead of spinning (OMP_WAIT_POLICY=passive,
+    unless the environment says otherwise): the per-pixel stages alternate short parallel C
+    steps with serial Python and file work, and spinning threads would bill that time as CPU.
+    Call before the core is first loaded (the stage commands do)."""
+    import os
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
+
 def lib():
     """The loaded core library (loaded on first use, so importing pipeline modules is cheap)."""
     global _lib

@@ -4,8 +4,8 @@
 One place for these numbers: the rules' ``mem_mb`` resources and the estimate the workflow
 prints at planning (``snakemake -n``) both come from ``Budget``. Byte counts per frame pixel:
 
-* maps (raster → colormap/limits): 4 B per channel (uncompressed float32 EXR, images.MapWriter);
-* layers (colormap → composite): 8 B per sph layer (uint16 RGBA, colormap.LayerWriter);
+* maps (raster → colormap/limits): 4 B per channel (uncompressed float32 EXR, formats.maps.MapWriter);
+* layers (colormap → composite): 8 B per sph layer (uint16 RGBA, formats.layers.LayerWriter);
 * the frame PNG and its pyramid: ``FRAME_PNG_B`` and ``PYRAMID_B`` below (the frame's bytes per
   pixel measured by bench/scene_bench.py, bench/results/scene_bench.json, "bytes_per_px"; the
   pyramid is the frame's bytes times ``PYRAMID_OVER_FRAME``; both depend on the picture);
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 MIB = 2**20
 BASE_MB = 500                 # a job's interpreter, numpy, OpenImageIO and the C core
-STRIPE_MB = 64                # colormap/composite stripe (colormap.RasterMaps, stages/composite.STRIPE_BYTES)
+STRIPE_MB = 64                # colormap/composite stripe (formats.maps.RasterMaps, stages/composite.STRIPE_BYTES)
 RASTER_BAND_MB = 1024         # stages/raster.BAND_BYTES
 FRAME_PNG_B = 0.65            # per frame pixel: core/png.c's encoder (bench/results/scene_bench.json)
 PYRAMID_OVER_FRAME = 1.5      # all levels' tiles (4/3 of the pixels, overlap, coarse levels denser)

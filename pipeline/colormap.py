@@ -20,9 +20,7 @@ pipeline/stages/).
 """
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -228,95 +226,7 @@ def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float
 
 
 # ---------------------------------------------------------------------------------------------
-# Files: raster maps in, limits and RGBA layers out
-
-
-def _attr(attrs: dict, key: str, path):
-    """A list-valued attribute of a maps file (stored as JSON or Python text)."""
-    import ast
-    if key not in attrs:
-        raise InputError(f"no attribute {key!r} (have {sorted(attrs)})", where=str(path))
-    value = attrs[key]
-    if not isinstance(value, str):
-        return value
-    try:
-        return json.loads(value)
-    except json.JSONDecodeError:
-        try:
-            return ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            raise InputError(f"attribute {key!r} is not a list", where=str(path),
-                             value=value) from None
-
-
-def _map_names(scene) -> list[str]:
-    names = []
-    for ptype, fields in scene.raster_quantities().items():
-        names += [f"PartType{ptype}.mass"] + [f"PartType{ptype}.{f}" for f in fields]
-    return names
-
-
-def _split_maps(scene, maps: dict):
-    """{channel: map} -> (mass by ptype, means by ptype)."""
-    quantities = scene.raster_quantities()
-    mass = {p: maps[f"PartType{p}.mass"] for p in quantities}
-    means = {p: {f: maps[f"PartType{p}.{f}"] for f in fields} for p, fields in quantities.items()}
-    return mass, means
-
-
-def _geometry(attrs: dict, shape, path) -> dict:
-    ny, nx = shape
-    extent = [float(e) for e in _attr(attrs, "extent", path)]
-    sides = [float(s) for s in _attr(attrs, "sides", path)]
-    return {"extent": extent, "sides": sides, "shape": (ny, nx), "attributes": attrs,
-            "pixel_area": (extent[1] - extent[0]) / nx * (extent[3] - extent[2]) / ny,
-            "depth": sides[2]}
-
-
-def read_raster_maps(path, scene, rows=None):
-    """Read a raster stage's maps for a scene -> (mass_by_ptype, means_by_ptype, geometry).
-
-    geometry: ``{"extent", "sides", "shape", "pixel_area", "depth", "attributes"}``."""
-    from .images import image_size, read_maps
-    maps, attrs = read_maps(path, _map_names(scene), rows=rows)
-    ny, nx, _ = image_size(path)
-    mass, means = _split_maps(scene, maps)
-    return mass, means, _geometry(attrs, (ny, nx), path)
-
-
-class RasterMaps:
-    """A raster stage's maps file, read stripe by stripe (pipeline.images.MapReader):
-    ``.geometry`` as ``read_raster_maps`` gives it, ``.stripes(channels_per_row)`` yields
-    (j0, j1, mass_by_ptype, means_by_ptype) for consecutive stripes of about 64 MB."""
-
-    def __init__(self, path, scene):
-        from .images import MapReader
-        self.path, self.scene = str(path), scene
-        self.reader = MapReader(path)
-        self.names = _map_names(scene)
-        self.geometry = _geometry(self.reader.attributes, (self.reader.height, self.reader.width),
-                                  path)
-
-    def stripes(self, layers=None):
-        """Stripes of the channels the given sph layers use (default: all of the scene's)."""
-        names = self.names
-        if layers is not None:
-            want = set()
-            for layer in layers:
-                want.add(f"PartType{layer.species}.mass")
-                if layer.field != DENSITY:
-                    want.add(f"PartType{layer.species}.{layer.field}")
-            names = [n for n in names if n in want]
-        rows = self.reader.stripe_rows(self.reader.width * (4 + 8) * max(1, len(names)))
-        quantities = self.scene.raster_quantities()
-        for j0, j1, maps in self.reader.stripes(names, rows):
-            mass = {p: maps.get(f"PartType{p}.mass") for p in quantities}
-            means = {p: {f: maps[f"PartType{p}.{f}"] for f in fields
-                         if f"PartType{p}.{f}" in maps} for p, fields in quantities.items()}
-            yield j0, j1, mass, means
-
-    def close(self) -> None:
-        self.reader.close()
+# Limits of a frame's layers (the files: pipeline/formats/maps.py, limits.py, layers.py)
 
 
 def split_limits(scene, reference: dict | None = None, where: str = "limits",
@@ -352,9 +262,9 @@ def frame_limits(scene, mass, means, geometry, reference: dict | None = None,
             for layer in scene.sph_layers}
 
 
-def stream_limits(maps: RasterMaps, layers) -> dict:
-    """Layer name -> limits of these layers by their own rules, over a maps file's stripes
-    (one pass; the same numbers as ``compute_limits`` on the whole maps)."""
+def stream_limits(maps, layers) -> dict:
+    """Layer name -> limits of these layers by their own rules, over the stripes of a maps file
+    (``formats.maps.RasterMaps``; one pass; the same numbers as ``compute_limits`` on the whole maps)."""
     geometry = maps.geometry
     accs = {layer.name: LayerLimits(layer, geometry["pixel_area"], geometry["depth"])
             for layer in layers}
@@ -363,131 +273,3 @@ def stream_limits(maps: RasterMaps, layers) -> dict:
             for layer in layers:
                 accs[layer.name].add(mass[layer.species], means[layer.species])
     return {name: acc.result() for name, acc in accs.items()}
-
-
-def read_limits(path) -> dict:
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError("no such limits file", where=str(path)) from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"not valid JSON: {err}", where=str(path)) from None
-    for name, lim in doc.items():
-        if not isinstance(lim, dict) or not {"vmin", "vmax"} <= set(lim):
-            raise InputError("each layer needs vmin and vmax", where=f"{path}: {name}")
-    return doc
-
-
-# ---------------------------------------------------------------------------------------------
-# The layers a colormap stage writes: a folder {snap}.layers/ of uint16 RGBA planes
-
-
-LAYER_DTYPE = np.uint16   # colour and alpha as round(c · 65535): never float RGBA on disk
-
-
-class LayerWriter:
-    """``{snap}.layers/``: ``meta.json`` (shape, layer names and files, limits, the maps'
-    attributes) and one ``<k>.npy`` per sph layer, (ny, nx, 4) uint16 straight-alpha RGBA,
-    uncompressed so that composite reads any stripe directly. Filled stripe by stripe, top to
-    bottom (``write``; plain file writes, not a memory map, so memory stays one stripe),
-    published whole at ``close()`` (pipeline.atomic.atomic_dir)."""
-
-    def __init__(self, path, names, shape, attributes: dict, limits: dict):
-        from .atomic import atomic_dir
-        self.path, self.names, self.shape = Path(path), list(names), tuple(shape)
-        self._ctx = atomic_dir(self.path)
-        self._tmp = Path(self._ctx.__enter__())
-        self.meta = {"shape": list(self.shape), "layers": self.names,
-                     "files": {n: f"{k}.npy" for k, n in enumerate(self.names)},
-                     "dtype": np.dtype(LAYER_DTYPE).name, "limits": limits,
-                     "attributes": attributes}
-        self.rows = {n: 0 for n in self.names}
-        self.files = {}
-        header = {"descr": np.lib.format.dtype_to_descr(np.dtype(LAYER_DTYPE)),
-                  "fortran_order": False, "shape": self.shape + (4,)}
-        for n in self.names:
-            f = open(self._tmp / self.meta["files"][n], "wb")
-            np.lib.format.write_array_header_1_0(f, header)
-            self.files[n] = f
-
-    def write(self, name: str, j0: int, rgba) -> None:
-        rgba = np.ascontiguousarray(rgba, dtype=LAYER_DTYPE)
-        if j0 != self.rows[name] or rgba.shape[1:] != (self.shape[1], 4):
-            raise InputError(f"stripe at row {j0} of shape {rgba.shape} out of order",
-                             where=f"{self.path}: {name}")
-        self.files[name].write(memoryview(rgba).cast("B"))
-        self.rows[name] += len(rgba)
-
-    def close(self) -> None:
-        for name, f in self.files.items():
-            f.close()
-            if self.rows[name] != self.shape[0]:
-                self.abort()
-                raise InputError(f"only {self.rows[name]} of {self.shape[0]} rows written",
-                                 where=f"{self.path}: {name}")
-        (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
-        self._ctx.__exit__(None, None, None)
-
-    def abort(self) -> None:
-        for f in self.files.values():
-            f.close()
-        self._ctx.__exit__(OSError, OSError("aborted"), None)
-
-
-class LayerPlane:
-    """One layer of a ``{snap}.layers/`` folder: ``plane[j0:j1]`` reads those rows from the file
-    ((rows, nx, 4) uint16), nothing else; ``.shape``, ``.dtype`` as an array's."""
-
-    def __init__(self, file, shape):
-        self.file, self.shape, self.dtype = Path(file), tuple(shape) + (4,), np.dtype(LAYER_DTYPE)
-        with open(self.file, "rb") as f:
-            version = np.lib.format.read_magic(f)
-            read = (np.lib.format.read_array_header_1_0 if version == (1, 0) else
-                    np.lib.format.read_array_header_2_0)
-            shape_, fortran, dtype = read(f)
-            self.offset = f.tell()
-        if tuple(shape_) != self.shape or fortran or dtype != self.dtype:
-            raise InputError(f"is {dtype} {shape_}, meta.json says {LAYER_DTYPE.__name__} "
-                             f"{self.shape}", where=str(self.file))
-        self.row_bytes = self.shape[1] * 4 * self.dtype.itemsize
-
-    def __getitem__(self, rows: slice) -> np.ndarray:
-        j0, j1, _ = rows.indices(self.shape[0])
-        return self.read_into(j0, np.empty((max(0, j1 - j0),) + self.shape[1:], self.dtype))
-
-    def read_into(self, j0: int, out: np.ndarray) -> np.ndarray:
-        """Rows [j0, j0 + len(out)) read into ``out`` (a C-contiguous array of this dtype and
-        row shape, e.g. a reused stripe buffer); returns it."""
-        if out.shape[1:] != self.shape[1:] or out.dtype != self.dtype or not out.flags.c_contiguous:
-            raise InputError(f"buffer {out.dtype} {out.shape} does not fit rows {self.shape[1:]}",
-                             where=str(self.file))
-        j1 = j0 + len(out)
-        if not 0 <= j0 <= j1 <= self.shape[0]:
-            raise InputError(f"rows [{j0}, {j1}) outside [0, {self.shape[0]})", where=str(self.file))
-        with open(self.file, "rb") as f:
-            f.seek(self.offset + j0 * self.row_bytes)
-            if f.readinto(memoryview(out).cast("B")) != out.nbytes:
-                raise InputError(f"truncated at rows [{j0}, {j1})", where=str(self.file))
-        return out
-
-    def __array__(self, dtype=None, copy=None):
-        return self[:].astype(dtype) if dtype is not None else self[:]
-
-
-def read_layers(path) -> tuple[dict, dict]:
-    """A ``{snap}.layers/`` folder -> (layer name -> ``LayerPlane`` (rows read on slicing), meta)."""
-    path = Path(path)
-    try:
-        meta = json.loads((path / "meta.json").read_text())
-    except FileNotFoundError:
-        raise InputError("no meta.json: not a colormap output", where=str(path)) from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"meta.json is not valid JSON: {err}", where=str(path)) from None
-    planes = {}
-    for name in meta.get("layers", []):
-        file = path / meta["files"][name]
-        try:
-            planes[name] = LayerPlane(file, meta["shape"])
-        except (FileNotFoundError, ValueError) as err:
-            raise InputError(f"cannot read layer {name!r}: {err}", where=str(file)) from None
-    return planes, meta

@@ -162,7 +162,7 @@ COLOUR_BLOCK_BYTES = 8 << 20   # float RGB rows composited and quantised at once
 def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict, extent, shape,
                 rows=None, threads=None, step=None, bits=None, out=None) -> np.ndarray:
     """The RGB of rows [j0, j1) (default: the whole frame): ``(rows, nx, 3) float32`` in [0, 1],
-    or with ``bits=8`` the ``uint8`` pixels ``images.quantize`` makes of them (dithered by the
+    or with ``bits=8`` the ``uint8`` pixels ``pipeline.quantize`` makes of them (dithered by the
     frame's global rows), written into ``out`` if given.
 
     The scene's stack, bottom to top over opaque black: every sph layer is shaded from ``maps``
@@ -174,7 +174,7 @@ def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict
     part of each block: "colour" (an sph layer), "points" (a points layer), "8-bit"."""
     from .colormap import shade_over
     from .composite import draw_points, point_values
-    from .images import quantize
+    from .quantize import quantize
     ny, nx = shape
     j0, j1 = rows or (0, ny)
     n = j1 - j0

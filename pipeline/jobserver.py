@@ -169,7 +169,7 @@ def serve(path: str, ready=None, stats_path: str | None = None) -> None:
     for name in PRELOAD:
         importlib.import_module(name)
     from . import _core, scene
-    from .images import passive_openmp
+    from ._core import passive_openmp
     passive_openmp()                   # before the core (libgomp) loads: what the stages want
     _core.lib()
     scene._schema()

@@ -34,7 +34,9 @@ import numpy as np
 
 from .atomic import write_text
 from .errors import InputError
-from .images import PNG_GROUP_BYTES, encode, image_size, iter_stripes, png_bytes, read_image
+from .formats.png import PNG_GROUP_BYTES, png_bytes
+from .formats.oiio import encode, image_size
+from .formats.image import iter_stripes, read_image
 from .progress import Progress
 
 DZI_NS = "http://schemas.microsoft.com/deepzoom/2008"
@@ -77,7 +79,7 @@ def downsample2(rows: np.ndarray, threads: int | None = 1) -> np.ndarray:
 
 
 def write_tile(path, tile: np.ndarray, format: str, quality: int = 90) -> None:
-    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (``images.png_bytes``:
+    """Encode one (h, w, c) uint8 tile (straight alpha) to ``path``: ``png`` (``formats.png.png_bytes``:
     Sub-filtered rows, Huffman-coded, core/png.c), or ``jpg`` at ``quality`` (OpenImageIO) with alpha
     composited over black."""
     if format == "png":

@@ -233,8 +233,8 @@ def skipped_layers(path) -> list[str]:
             return []       # the stage reading the folder reports what is wrong with it
         value = meta.get("skipped_layers", (meta.get("attributes") or {}).get("skipped_layers"))
     else:
-        from .images import _spec
-        value = next((a.value for a in _spec(path).extra_attribs if a.name == "skipped_layers"),
+        from .formats.oiio import spec_of
+        value = next((a.value for a in spec_of(path).extra_attribs if a.name == "skipped_layers"),
                      None)
     if value is None:
         return []

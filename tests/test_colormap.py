@@ -6,6 +6,7 @@ import pytest
 from pipeline import colormap, scene
 from pipeline.colormap import compute_limits, shade, table
 from pipeline.errors import InputError
+from pipeline.formats import layers as layer_files
 
 
 def layer(**kw):
@@ -199,19 +200,20 @@ def test_uint16_layers_are_the_float_colours_rounded(maps):
 def test_colormap_stage_streams_stripes_into_the_whole_frame_colours(tmp_path, maps, monkeypatch):
     """pipeline colormap reads the maps in stripes (here forced to a few rows) and writes the
     same uint16 planes and limits as shading the whole frame at once."""
-    from pipeline import cli, images
+    from pipeline import cli
+    from pipeline.formats import maps as map_files
     mass, means = maps
     ny, nx = mass.shape
-    images.write_maps(tmp_path / "m.exr", {"PartType0.mass": mass},
+    map_files.write_maps(tmp_path / "m.exr", {"PartType0.mass": mass},
                       attributes={"extent": [0.0, 2.0 * nx, 0.0, 3.0 * ny], "sides": [1, 1, 5.0]},
                       tile=8)
     sc = tmp_path / "s.yaml"
     sc.write_text("name: s\nlayers:\n  - {name: g, kind: sph, species: gas, mode: intensity,"
                   " limits: {method: percentile, percentiles: [1, 99]}}\n")
-    monkeypatch.setattr(images.MapReader, "stripe_rows", lambda self, *a, **k: 8)
+    monkeypatch.setattr(map_files.MapReader, "stripe_rows", lambda self, *a, **k: 8)
     assert cli.main(["colormap", str(tmp_path / "m.exr"), "--scene", str(sc), "--out",
                      str(tmp_path / "l")]) == 0
-    planes, meta = colormap.read_layers(tmp_path / "l")
+    planes, meta = layer_files.read_layers(tmp_path / "l")
     lay = scene.load(sc).layers[0]
     m32 = mass.astype(np.float32)                           # what the EXR file holds
     lim = compute_limits(lay, m32, {}, 2.0 * 3.0, 5.0)

@@ -1,10 +1,11 @@
 """frame.colour_rows: the fused colour pass (colormap.shade_over) and its blocks of rows give
 the bytes of the layer-by-layer path (colormap.shade, composite.over, composite.draw_points,
-images.quantize) for any block height and stripe of rows."""
+pipeline.quantize) for any block height and stripe of rows."""
 import numpy as np
 import pytest
 
-from pipeline import frame as frame_mod, images, scene
+from pipeline import frame as frame_mod, scene
+from pipeline import quantize
 from pipeline.colormap import shade, shade_over
 from pipeline.composite import draw_points, over, point_values
 
@@ -71,7 +72,7 @@ def test_blocks_give_the_layer_by_layer_bytes(monkeypatch, block_rows, rows):
     out = np.full((j1 - j0, NX, 3), 7, np.uint8)
     got8 = frame_mod.colour_rows(SCENE, sub, LIMITS, geometry, particles, EXTENT, (NY, NX),
                                  rows=rows, threads=2, bits=8, out=out, step=calls.append)
-    assert got8 is out and np.array_equal(out, images.quantize(want, 8, row0=j0))
+    assert got8 is out and np.array_equal(out, quantize.quantize(want, 8, row0=j0))
     blocks = -(-(j1 - j0) // min(block_rows, j1 - j0))
     assert calls.count("colour") == 2 * blocks and calls.count("points") == 2 * blocks
     assert calls.count("8-bit") == blocks

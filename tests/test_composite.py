@@ -136,7 +136,7 @@ def _block_error(q, truth, width=8):
 
 
 def test_dark_ramp_shows_no_band_wider_than_a_few_pixels():
-    from pipeline.images import quantize
+    from pipeline.quantize import quantize
     ramp = _ramp()
     q = quantize(ramp, 8)
     assert q.dtype == np.uint8
@@ -148,7 +148,7 @@ def test_dark_ramp_shows_no_band_wider_than_a_few_pixels():
 
 
 def test_dither_bytes_do_not_depend_on_stripes_or_threads():
-    from pipeline.images import quantize
+    from pipeline.quantize import quantize
     rng = np.random.default_rng(3)
     img = rng.random((50, 33, 3), dtype=np.float32)
     whole = quantize(img, 8, threads=1)
@@ -160,7 +160,7 @@ def test_dither_bytes_do_not_depend_on_stripes_or_threads():
 
 
 def test_dither_keeps_black_white_and_16_bits_undithered():
-    from pipeline.images import quantize
+    from pipeline.quantize import quantize
     img = np.zeros((4, 300, 3), np.float32)
     img[1] = 1.0
     img[2] = np.nan

@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import cli, images, kernel
+from pipeline import cli, kernel
+from pipeline.formats import image as images
+from pipeline.formats import maps as map_files
 from pipeline.errors import InputError
 from test_scene import write_snapshot
 
@@ -47,7 +49,7 @@ def test_raster_stage_takes_the_kernel_of_meta_json_or_the_flag(tmp_path, capsys
         out = tmp_path / f"{name}.maps.exr"
         assert pipeline("raster", parts, "--fields", "PartType0", "--shape", "24x24", *extra,
                         "--out", out) == 0
-        maps, attrs = images.read_maps(out)
+        maps, attrs = map_files.read_maps(out)
         return maps["PartType0.mass"], json.loads(attrs["kernel"])
 
     cubic, k0 = raster("cubic")

@@ -1,4 +1,4 @@
-"""PNG encoding in the C core (core/png.c through pipeline.images.PngStream / png_bytes) and the
+"""PNG encoding in the C core (core/png.c through pipeline.formats.png.PngStream / png_bytes) and the
 pyramid's group-by-group decoding: files that OpenImageIO (libpng) and zlib read back exactly,
 the same bytes for any stripe split and thread count, runs coded compactly, corrupt data refused."""
 import struct
@@ -7,9 +7,10 @@ import zlib
 import numpy as np
 import pytest
 
-from pipeline import images
+from pipeline.formats import image as images, png as png_format
 from pipeline.errors import InputError
-from pipeline.images import PngStream, iter_stripes, png_bytes, read_image
+from pipeline.formats.png import PngStream, png_bytes
+from pipeline.formats.image import iter_stripes, read_image
 
 
 def _chunks(data: bytes):
@@ -134,5 +135,5 @@ def test_frames_are_written_in_groups_the_decoder_reads_without_libdeflate(tmp_p
     img = np.random.default_rng(5).integers(0, 9, (300, 500, 3), dtype=np.uint8)
     path = tmp_path / "f.png"
     images.write_image(path, img)
-    monkeypatch.setattr(images, "_libdeflate", lambda: None)      # the OpenImageIO fallback
+    monkeypatch.setattr(png_format, "_libdeflate", lambda: None)      # the OpenImageIO fallback
     assert (np.concatenate(list(iter_stripes(path, 100))) == img).all()

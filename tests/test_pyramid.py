@@ -11,7 +11,8 @@ import pytest
 
 from pipeline import cli
 from pipeline.errors import InputError
-from pipeline.images import png_bytes, write_image
+from pipeline.formats.png import png_bytes
+from pipeline.formats.image import write_image
 from pipeline.pyramid import DZI_NS, DeepZoom, DeepZoomWriter, downsample2, files_dir, level_size, read_tile
 
 

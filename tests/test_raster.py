@@ -443,7 +443,7 @@ def _particles_dir(path, rng):
 
 
 def test_stage_writes_maps(tmp_path):
-    from pipeline.images import read_maps
+    from pipeline.formats.maps import read_maps
     rng = np.random.default_rng(9)
     parts = tmp_path / "snap_000.particles"
     pos = _particles_dir(parts, rng)

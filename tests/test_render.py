@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import cli, colormap, images, scene
+from pipeline import cli, scene
+from pipeline.formats import image as images
+from pipeline.formats import layers as layer_files, maps as map_files
 from test_scene import write_snapshot
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -27,7 +29,7 @@ def fake_maps(path, ny=48, nx=64, seed=0):
     mass[:3] = 0
     sfr = np.where(rng.random((ny, nx)) < 0.2, rng.lognormal(-3, 1, (ny, nx)), 0.0)
     sfr[mass == 0] = np.nan
-    images.write_maps(path, {"PartType0.mass": mass, "PartType0.StarFormationRate": sfr},
+    map_files.write_maps(path, {"PartType0.mass": mass, "PartType0.StarFormationRate": sfr},
                       attributes={"extent": [0.0, 1000.0, 0.0, 750.0],
                                   "sides": [1000.0, 750.0, 1000.0], "redshift": 0.5, "time": 0.66})
     return mass, sfr
@@ -51,7 +53,7 @@ def test_stage_commands(tmp_path):
     # colormap: uint16 RGBA planes per sph layer (never float RGBA)
     assert pipeline("colormap", maps, "--scene", "massiveblack", "--limits", tmp_path / "limits.json",
                     "--out", tmp_path / "snap_000.layers") == 0
-    layers, meta = colormap.read_layers(tmp_path / "snap_000.layers")
+    layers, meta = layer_files.read_layers(tmp_path / "snap_000.layers")
     assert sorted(layers) == ["gas", "sfr"]
     assert all(a.dtype == np.uint16 and a.shape == (48, 64, 4) for a in layers.values())
     layers = {name: plane[:] for name, plane in layers.items()}

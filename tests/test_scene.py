@@ -166,7 +166,8 @@ def test_optional_layers_are_skipped_with_one_line(tmp_path, capsys):
     assert mb.served(full) is mb and capsys.readouterr().err == ""
     bad({"name": "t", "layers": [sph(optional="yes")]}, r"layers\[0\]\.optional")
     # through the stages: remap records the skipped layer, raster/colormap/composite honour it
-    from pipeline import cli, images
+    from pipeline import cli
+    from pipeline.formats import image as images
     parts, maps = tmp_path / "p.particles", tmp_path / "p.maps.exr"
     args = ["--scene", "massiveblack"]
     assert cli.main(["remap", str(path), *args, "--matrix", "1,0,0;0,1,0;0,0,1", "--out", str(parts)]) == 0

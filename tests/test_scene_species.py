@@ -9,7 +9,8 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline import images, plan, scene, snapshot
+from pipeline import plan, scene, snapshot
+from pipeline.formats import image as images
 from pipeline.errors import InputError
 from pipeline.snapshot import derived
 from test_render import pipeline

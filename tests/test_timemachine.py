@@ -121,7 +121,7 @@ def test_time_labels_and_missing_pieces(small_tm, tmp_path):
 
 
 def test_cli_stages_end_to_end(tmp_path, capsys):
-    from pipeline.images import write_image
+    from pipeline.formats.image import write_image
     n, width, height = 3, 90, 70
     dzis, metas = [], write_metas(tmp_path, n)
     for t in range(n):

@@ -9,7 +9,9 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline import cli, images, snapshot
+from pipeline import cli, snapshot
+from pipeline.formats import image as images
+from pipeline.formats import maps as map_files
 
 MATRIX = "3,1,0;2,1,0;0,2,1"
 
@@ -75,7 +77,7 @@ def test_stages_give_renders_maps(universe, tmp_path, region):
                      *region, "--out", str(parts)]) == 0
     assert cli.main(["raster", str(parts), "--scene", str(scene_path), "--shape", "96x160",
                      "--out", str(maps)]) == 0
-    stage = images.read_maps(maps, ["PartType0.mass"])[0]["PartType0.mass"]
+    stage = map_files.read_maps(maps, ["PartType0.mass"])[0]["PartType0.mass"]
     scene = load(scene_path)
     reg = Region.from_cli(*(region[1::2] if region else ()))
     fr = open_frame(snap, scene, (96, 160), MATRIX, region=reg)
@@ -147,7 +149,7 @@ def test_workflow_region_reaches_remap_and_the_frame_shape(tmp_path):
     meta = json.loads((tmp_path / "out" / "work" / "snap_000.particles" / "meta.json").read_text())
     assert meta["sides"] == pytest.approx([20000.0, 10000.0, 2000.0])
     assert meta["view"]["region"]["center"] == [0.0, 0.0, 0.0]
-    mass = images.read_maps(tmp_path / "out" / "work" / "snap_000.maps.exr",
+    mass = map_files.read_maps(tmp_path / "out" / "work" / "snap_000.maps.exr",
                             ["PartType0.mass"])[0]["PartType0.mass"]
     assert mass.shape == (100, 200) and mass.min() > 0
     config["region"] = {"center": [0.0, 0.0, 0.0], "size": [1.0, -1.0, 1.0]}
@@ -196,7 +198,7 @@ def test_workflow_non_periodic_snapshot_needs_a_region_size_at_plan_time(tmp_pat
     meta = json.loads((tmp_path / "out/work/iso.particles/meta.json").read_text())
     assert not meta["view"]["periodic"]
     assert meta["sides"] == pytest.approx([60.0, 30.0, 60.0])
-    mass = images.read_maps(tmp_path / "out/work/iso.maps.exr",
+    mass = map_files.read_maps(tmp_path / "out/work/iso.maps.exr",
                             ["PartType0.mass"])[0]["PartType0.mass"].astype(np.float64)
     assert mass.shape == (60, 120)
     # the few kernels beyond |y| = 15 (3 sigma) are clipped; the rest is in, centred
@@ -228,7 +230,7 @@ def test_banded_raster_makes_the_periodic_images_once(universe, tmp_path, monkey
     assert cli.main(["raster", str(parts), "--scene", str(scene_path),
                      "--shape", "300x160", "--out", str(tmp_path / "b.exr")]) == 0
     assert len(calls) == 1
-    banded = images.read_maps(tmp_path / "b.exr")[0]
+    banded = map_files.read_maps(tmp_path / "b.exr")[0]
     assert whole["PartType0.mass"].max() > 0
     for name, plane in whole.items():
         np.testing.assert_array_equal(banded[name], plane.astype(np.float32))

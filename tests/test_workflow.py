@@ -355,7 +355,7 @@ def test_killed_raster_job_is_redone_and_nothing_else(tmp_path):
 
 
 def _tiles(folder: Path) -> dict[str, np.ndarray]:
-    from pipeline.images import read_image
+    from pipeline.formats.image import read_image
 
     return {str(p.relative_to(folder)): np.asarray(read_image(p), dtype=int)
             for p in sorted(folder.rglob("*.png"))}

@@ -152,7 +152,7 @@ def _layout(args, shape, ranks: int):
 def setup(args, rank: int, ranks: int) -> Job:
     """Every rank: check the arguments, load the scene, open the snapshot (``frame.open_frame``)
     and plan the tiles and the limits — all before any heavy work."""
-    from ..colormap import read_limits
+    from ..formats.limits import read_limits
     from ..frame import open_frame
     from ..geometry import parse_shape
     from ..view import Region
@@ -225,7 +225,7 @@ def _publish(args, comm, stages, tiles_dir, shape, layout, lims: dict, own_rows)
     (``--limits-out``) and the pyramid (``coarse.publish``, the descriptor last)."""
     import numpy as np
     from ..atomic import write_text
-    from ..images import write_image
+    from ..formats.image import write_image
     from .coarse import publish
     ny, nx = shape
     frame_parts = comm.gather(np.concatenate(own_rows) if own_rows else None) \

@@ -3,13 +3,16 @@ colormap stage.
 
 Limits first (a pass over the maps, only for the layers that compute their own), then each
 stripe of the maps shaded (``pipeline.colormap.shade``) into the uint16 straight-alpha RGBA
-layers (``pipeline.colormap.LayerWriter``): memory is a few stripes, whatever the frame.
+layers (``pipeline.formats.layers.LayerWriter``): memory is a few stripes, whatever the frame.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..colormap import LAYER_DTYPE, LayerWriter, RasterMaps, read_limits, shade, split_limits, stream_limits
+from ..colormap import shade, split_limits, stream_limits
+from ..formats.layers import LAYER_DTYPE, LayerWriter
+from ..formats.maps import RasterMaps
+from ..formats.limits import read_limits
 from ..errors import InputError
 from ..progress import Progress
 
@@ -29,7 +32,7 @@ def run(args) -> int:
     """Limits (a first pass over the maps, only for layers that compute their own), then each
     stripe of the maps shaded into the uint16 layers: memory is a few stripes, whatever the
     frame's size."""
-    from ..images import passive_openmp
+    from .._core import passive_openmp
     passive_openmp()
     from ..scene import load, skipped_layers
     scene = load(args.scene).without(skipped_layers(args.maps))   # optional layers it lacks

@@ -3,47 +3,16 @@
 
 Stripe by stripe: the layers' rows (read straight from their files) over black, the point
 layers drawn into the same rows (``pipeline.composite.frame``), quantised (8 bits: dithered by
-global row) and appended to the frame file (pipeline.images.FrameWriter), so memory is one
+global row) and appended to the frame file (pipeline.formats.image.FrameWriter), so memory is one
 stripe whatever the frame.
 """
 from __future__ import annotations
-
-import json
-from pathlib import Path
 
 import numpy as np
 
 from ..composite import frame
 from ..errors import InputError
 from ..progress import Progress
-
-
-def read_particles(directory, scene) -> tuple[dict, dict]:
-    """The point layers' particles from a remap stage's ``{snap}.particles`` directory ->
-    (ptype -> {field: array (memory-mapped)}, meta)."""
-    directory = Path(directory)
-    try:
-        meta = json.loads((directory / "meta.json").read_text())
-    except FileNotFoundError:
-        raise InputError("no meta.json: not a remap output", where=str(directory)) from None
-    needs = scene.needs()
-    out = {}
-    for layer in scene.layers:
-        if layer.kind == "sph" or layer.species in out:
-            continue
-        ptype = layer.species
-        if int(meta.get("counts", {}).get(str(ptype), 0)) == 0:
-            out[ptype] = {}
-            continue
-        fields = {}
-        for name in needs[ptype]:
-            path = directory / f"PartType{ptype}" / f"{name}.npy"
-            if not path.exists():
-                raise InputError(f"no {name} for particle type {ptype} (layer {layer.name!r})",
-                                 where=str(path))
-            fields[name] = np.load(path, mmap_mode="r")
-        out[ptype] = fields
-    return out, meta
 
 
 def add_arguments(parser) -> None:
@@ -61,9 +30,11 @@ STRIPE_BYTES = 64 << 20   # a stripe's float frame plus its layers' rows (bounde
 def run(args) -> int:
     """Stripe by stripe: the layers' rows (memory-mapped) over black, the point layers drawn
     into the same rows, quantised (8 bits: dithered) and appended to the frame file."""
-    from ..colormap import _attr, read_layers
-    from ..images import FrameWriter
-    from ..images import passive_openmp
+    from ..formats.maps import attribute
+    from ..formats.layers import read_layers
+    from ..formats.particles import read_points
+    from ..formats.image import FrameWriter
+    from .._core import passive_openmp
     passive_openmp()
     from ..scene import load, skipped_layers
     scene = load(args.scene).without(skipped_layers(args.layers))   # optional layers it lacks
@@ -74,14 +45,14 @@ def run(args) -> int:
     if point_layers and not args.particles:
         raise InputError(f"layers {[layer.name for layer in point_layers]} draw particles: "
                          "give --particles {snap}.particles", where=str(args.scene))
-    particles, _ = read_particles(args.particles, scene) if point_layers else ({}, {})
+    particles, _ = read_points(args.particles, scene) if point_layers else ({}, {})
     planes, meta = read_layers(args.layers)
     for layer in scene.sph_layers:
         if layer.name not in planes:
             raise InputError(f"no layer {layer.name!r} (have {sorted(planes)})",
                              where=str(args.layers))
     ny, nx = meta["shape"]
-    extent = [float(e) for e in _attr(meta["attributes"], "extent", args.layers)]
+    extent = [float(e) for e in attribute(meta["attributes"], "extent", args.layers)]
     rows = max(1, STRIPE_BYTES // (nx * (12 + 8 * len(scene.sph_layers) + 4)))
     out = FrameWriter(args.out, ny, nx, 3, bits=args.bits, threads=args.threads)
     progress = Progress(f"composite {args.out}", ny * nx, "px")

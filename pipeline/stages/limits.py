@@ -3,9 +3,8 @@ limits, by its own rule (``pipeline.colormap.compute_limits``), on reference ras
 stripe by stripe; several maps give the envelope (min of minima, max of maxima)."""
 from __future__ import annotations
 
-import json
-
-from ..colormap import RasterMaps, stream_limits
+from ..colormap import stream_limits
+from ..formats.maps import RasterMaps
 from ..errors import InputError
 
 
@@ -31,7 +30,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     """Each sph layer's limits, by its own rule, on the reference maps (several maps: the
     envelope, min of minima and max of maxima), read stripe by stripe."""
-    from ..atomic import write_text
+    from ..formats.limits import write_limits
     from ..scene import load, skipped_layers
     scene = load(args.scene)
     if not scene.sph_layers:
@@ -44,6 +43,6 @@ def run(args) -> int:
             per_file.append(stream_limits(maps, served.sph_layers))
         finally:
             maps.close()
-    write_text(args.out, json.dumps(_envelope(per_file), indent=2) + "\n")
+    write_limits(args.out, _envelope(per_file))
     return 0
 

@@ -18,7 +18,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..images import passive_openmp
+    from .._core import passive_openmp
     passive_openmp()
     dz = build(args.frame, args.out, args.tile_size, args.overlap, args.format, args.quality,
                args.stripe, args.threads)

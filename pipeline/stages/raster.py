@@ -4,8 +4,8 @@ raster stage.
 Reads a remap stage's particles folder once (``load_particles_dir``: each particle's periodic
 images and depth fractions, ``View.deposits``), rasterises it band by band
 (``pipeline.raster.rasterize(rows=...)``, bit-identical to a whole-frame render) and streams the
-bands into one float maps file (pipeline.images.MapWriter): channels ``PartType<p>.mass`` (mass
-per pixel, the snapshot's mass unit) and ``PartType<p>.<Field>`` (mass-weighted means).
+bands into one float maps file (pipeline.formats.maps.MapWriter): each type's mass per pixel (the
+snapshot's mass unit) and mass-weighted means (``formats.maps.channel``).
 Memory is one band, whatever the frame.
 """
 from __future__ import annotations
@@ -13,9 +13,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import InputError
+from ..formats import particles
+from ..formats.maps import channels_of
 from ..geometry import parse_shape
 from ..kernel import kernel_name
 from ..progress import Progress
@@ -35,13 +35,6 @@ def parse_fields(text: str) -> dict[int, list[str]]:
     return out
 
 
-def _load(directory: Path, ptype: int, name: str):
-    path = directory / f"PartType{ptype}" / f"{name}.npy"
-    if not path.exists():
-        raise InputError("missing (the remap stage writes what the scene needs)", where=str(path))
-    return np.load(path, mmap_mode="r")
-
-
 def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None) -> dict:
     """What the raster of a ``{snap}.particles`` directory (docs/stages.md) deposits, read once
     for all its bands: ``{"extent", "kernel", "attributes", "types": {ptype:
@@ -49,9 +42,7 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
     depth fractions (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
     directory = Path(directory)
     meta_path = directory / "meta.json"
-    if not meta_path.exists():
-        raise InputError("no meta.json: not a particles directory", where=str(directory))
-    meta = json.loads(meta_path.read_text())
+    meta = particles.read_meta(directory)
     if "extent" not in meta:
         raise InputError("no 'extent' key", where=f"{meta_path}")
     extent = tuple(float(v) for v in meta["extent"])
@@ -62,17 +53,16 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
     kernel = kernel_name(kernel if kernel is not None else meta.get("kernel"),
                          "--kernel" if kernel is not None else f"{meta_path}: kernel")
     types = {}
-    counts = {str(k): int(v) for k, v in (meta.get("counts") or {}).items()}
     for ptype, names in sorted(quantities.items()):
-        if counts.get(str(ptype), None) == 0 or not (directory / f"PartType{ptype}").exists():
+        if particles.count(meta, ptype) == 0 or not particles.has_type(directory, ptype):
             types[ptype] = None
             continue
-        pos = _load(directory, ptype, "Coordinates")
+        pos = particles.load(directory, ptype, "Coordinates")
         if pos.ndim != 2 or pos.shape[1] < 2:
             raise InputError(f"Coordinates must be (N, 3), not {pos.shape}",
                              where=str(directory / f"PartType{ptype}" / "Coordinates.npy"))
         fields = {"Coordinates": pos}
-        fields.update((name, _load(directory, ptype, name))
+        fields.update((name, particles.load(directory, ptype, name))
                       for name in ("SmoothingLength", "Masses", *names))
         types[ptype] = Deposited.of(fields, names, view, kernel)
     attributes = {"extent": json.dumps(list(extent)),
@@ -85,7 +75,7 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
 
 def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, accuracy="default",
                          threads=None, rows=None, kernel=None, loaded=None):
-    """Channels {"PartTypeN.mass": map, "PartTypeN.<Field>": mean map} and attributes of a
+    """Channels (``formats.maps.channel``: each type's mass map and mean maps) and attributes of a
     ``{snap}.particles`` directory (docs/stages.md); ``rows=(j0, j1)``: only those rows.
     ``kernel``: the SPH kernel, by default the snapshot's as remap recorded it in meta.json (the
     cubic spline where it names none). ``loaded``: ``load_particles_dir``'s result, so that
@@ -94,13 +84,7 @@ def raster_particles_dir(directory, quantities: dict[int, list[str]], shape, acc
         loaded = load_particles_dir(directory, quantities, kernel)
     maps = raster_maps(quantities, loaded["types"], shape, loaded["extent"], accuracy, threads,
                        rows, kernel=loaded["kernel"], source=str(directory))
-    channels = {}
-    for ptype, names in sorted(quantities.items()):
-        mass, means = maps[ptype]
-        channels[f"PartType{ptype}.mass"] = mass
-        for name in names:
-            channels[f"PartType{ptype}.{name}"] = means[name]
-    return channels, dict(loaded["attributes"])
+    return channels_of(quantities, maps), dict(loaded["attributes"])
 
 
 def add_arguments(parser) -> None:
@@ -123,8 +107,8 @@ BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each partic
 
 def run(args) -> int:
     """The maps band by band (``rasterize(rows=...)``, bit-identical to a whole-frame render)
-    into one streamed file (pipeline.images.MapWriter): memory is one band, whatever the frame."""
-    from ..images import MapWriter
+    into one streamed file (pipeline.formats.maps.MapWriter): memory is one band, whatever the frame."""
+    from ..formats.maps import MapWriter
     if (args.scene is None) == (args.fields is None):
         raise InputError("give exactly one of --scene and --fields", where="pipeline raster")
     if args.scene is not None:

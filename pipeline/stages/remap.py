@@ -8,11 +8,6 @@ writes the ``{snap}.particles`` folder (docs/stages.md): ``PartType<p>/<Field>.n
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
-import numpy as np
-
 from ..errors import InputError
 from ..geometry import parse_matrix
 from ..remap import matrix_for_shape, parse_aspect
@@ -50,34 +45,9 @@ def parse_needs(text: str) -> dict[int, list[str]]:
     return needs
 
 
-def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
-    """Remap one type's Coordinates file by file into a memory-mapped .npy (memory: one file's
-    particles, not the snapshot's). ``remap``: a ``Remap`` or a ``pipeline.view.View`` (the
-    frame's coordinates). Returns the particle count."""
-    per_file = [int(h["NumPart_ThisFile"][ptype]) for h in snap.file_headers]
-    total = sum(per_file)
-    out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(total, 3))
-    start = 0
-    for i, n in enumerate(per_file):
-        if not n:
-            continue
-        coords = snap.read_file(i, ptype, "Coordinates")   # the reader names its own bad values
-        try:
-            remap.apply(coords, threads=threads, out=out[start:start + n])
-        except InputError as err:
-            index = int(err.where[len("positions["):-1])      # "positions[<i>]" in this file
-            raise InputError(err.message, where=f"{snap.files[i]}: PartType{ptype}/Coordinates"
-                             f"[{start + index}] (particle {index} of this file)",
-                             value=err.value) from None
-        start += n
-    out.flush()
-    del out
-    return total
-
-
 def run(args) -> int:
     from ..atomic import atomic_dir
-    from ..formats.particles import frame_meta, jsonable
+    from ..formats.particles import frame_meta, jsonable, write_meta, write_type
     from ..frame import open_frame
     from ..view import Region
 
@@ -100,27 +70,12 @@ def run(args) -> int:
     counts = {}
     with atomic_dir(args.out) as tmp:
         for ptype, fields in needs.items():
-            folder = Path(tmp) / f"PartType{ptype}"
-            folder.mkdir()
-            coords = folder / "Coordinates.npy"
-            counts[str(ptype)] = _remap_coordinates(snap, ptype, view, coords, args.threads)
-            keep = None
-            if ptype not in sph and counts[str(ptype)]:   # points: those inside the frame box
-                pos = np.load(coords)
-                keep = view.inside(pos)
-                if keep.all():
-                    keep = None
-                else:
-                    np.save(coords, pos[keep])
-                    counts[str(ptype)] = int(keep.sum())
-                del pos
-            for name in fields[1:]:
-                values = np.asarray(snap.read(ptype, name))
-                np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+            counts[str(ptype)] = write_type(tmp, snap, view, ptype, fields, ptype not in sph,
+                                            args.threads)
         meta = {**frame_meta(args.snapshot, snap, view), "counts": counts,
                 "remap": remap.meta() if remap else None, "view": jsonable(view.meta()),
                 "skipped_layers": skipped, "kernel": fr.kernel}
-        (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+        write_meta(tmp, meta)
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
           f"{' x '.join(f'{s:.6g}' for s in fr.sides)}{'' if remap else ' (not periodic)'}")
     return 0

@@ -46,8 +46,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..colormap import read_limits
-    from ..images import write_image
+    from ..formats.limits import read_limits
+    from ..formats.image import write_image
     from ..scene import load
     if Path(args.out).suffix.lower() not in (".png", ".tif", ".tiff"):
         raise InputError("the output must be .png, .tif or .tiff", where="--out", value=args.out)
