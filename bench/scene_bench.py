@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pipeline import scene  # noqa: E402
-from pipeline.colormap import compute_limits, shade, table  # noqa: E402
+from pipeline.colormap import shade, table  # noqa: E402
+from pipeline.limits import compute_limits  # noqa: E402
 from pipeline.composite import draw_points, over  # noqa: E402
 
 

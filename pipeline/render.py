@@ -36,7 +36,7 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
                      progress=None, box=None, region=None, kernel=None) -> dict:
     """Layer name -> limits of every sph layer on this (reference) snapshot, by each layer's rule:
     what ``pipeline raster`` + ``pipeline limits`` give, in memory."""
-    from .colormap import compute_limits
+    from .limits import compute_limits
     progress = progress or (lambda message: None)
     _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
                         region, kernel)
@@ -57,7 +57,7 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     ``box``: the periodic box side where the header's BoxSize is 0 or wrong; ``region``: a
     ``pipeline.view.Region`` (docs/remap.md, Regions) or None (the whole cuboid); ``kernel``: the
     SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot)."""
-    from .colormap import frame_limits
+    from .limits import frame_limits
 
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress,

@@ -3,8 +3,9 @@ transparency; limits rules; stripe and thread independence."""
 import numpy as np
 import pytest
 
-from pipeline import colormap, scene
-from pipeline.colormap import compute_limits, shade, table
+from pipeline import colormap, limits, scene
+from pipeline.colormap import shade, table
+from pipeline.limits import compute_limits
 from pipeline.errors import InputError
 from pipeline.formats import layers as layer_files
 
@@ -181,7 +182,7 @@ def test_limits_over_stripes_equal_the_whole_frame(maps, rule):
     mass, means = maps
     lay = layer(mode="intensity", limits=rule)
     whole = compute_limits(lay, mass, means, 2.0, 3.0)
-    acc = colormap.LayerLimits(lay, 2.0, 3.0)
+    acc = limits.LayerLimits(lay, 2.0, 3.0)
     for a, b in ((0, 1), (1, 17), (17, len(mass))):
         acc.add(mass[a:b], {k: v[a:b] for k, v in means.items()})
     assert acc.result() == whole

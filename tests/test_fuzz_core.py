@@ -13,7 +13,8 @@ import pytest
 
 from conftest import fuzz_tries
 from pipeline import _core, scene
-from pipeline.colormap import compute_limits, shade
+from pipeline.colormap import shade
+from pipeline.limits import compute_limits
 from pipeline.composite import draw_points, over
 from pipeline.errors import InputError
 from pipeline.raster import PRESETS, rasterize

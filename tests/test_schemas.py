@@ -134,7 +134,7 @@ def test_sph_fields_are_fields_the_readers_know():
 
 def test_limit_methods_and_modes_each_give_limits():
     """Each limits method and each mode of the schema loads and gives finite limits in colormap."""
-    from pipeline.colormap import compute_limits
+    from pipeline.limits import compute_limits
     rng = np.random.default_rng(1)
     mass = rng.uniform(1, 10, (8, 8))
     means = {}

@@ -19,7 +19,7 @@ What each rank does (stage names as in the timing report), and the module that d
    sums the same contributions in the same order as the single-process render.
 4. ``limits`` (``limits``): normalisation is global: limits come from ``--limits`` (layers with a
    reference snapshot, as in ``pipeline render``), or are computed over the whole frame by
-   ``colormap.compute_limits`` — extremes by min/max reductions, percentiles from the positive
+   ``limits.compute_limits`` — extremes by min/max reductions, percentiles from the positive
    pixels gathered on rank 0 (frames up to ``PERCENTILE_PIXELS``) — in a first raster pass whose
    maps are kept when they fit ``--cache-mb``.
 5. ``raster`` / ``colour`` / ``points`` / ``tiles`` (``stripe``): the stripe is rendered in

@@ -1,7 +1,7 @@
 """Huge mode's normalisation: the limits of every sph layer over the whole still.
 
-Layers with a reference snapshot take theirs from ``--limits`` (``colormap.split_limits``, as
-``pipeline render`` does); the others are computed by ``colormap.compute_limits`` — the one rule —
+Layers with a reference snapshot take theirs from ``--limits`` (``limits.split_limits``, as
+``pipeline render`` does); the others are computed by ``limits.compute_limits`` — the one rule —
 on rank 0 from what every rank's stripe contributes in a first raster pass: the positive finite
 pixels (percentile limits; frames up to ``PERCENTILE_PIXELS``) or their [min, max] (extremes).
 That pass keeps its maps for the render when they fit ``--cache-mb``.
@@ -30,7 +30,7 @@ def plan(scene, reference, shape, limits_where: str, scene_where: str,
          note: bool = True) -> LimitPlan:
     """Which layers take limits from ``reference`` (a limits file's dict, or None), which are
     computed over the frame; refuses percentile limits of frames above ``PERCENTILE_PIXELS``."""
-    from ..colormap import split_limits
+    from ..limits import split_limits
     fixed, computed = split_limits(scene, reference, where=limits_where, note=note)
     ny, nx = shape
     if any(layer.limits.method == "percentile" for layer in computed) and ny * nx > PERCENTILE_PIXELS:
@@ -59,9 +59,9 @@ def _reduce(comm, layer, parts: list):
 
 
 def global_limits(comm, stages, limit_plan: LimitPlan, stripe, cache_mb: float):
-    """Collective: (layer name -> limits, identical to ``colormap.frame_limits`` on the whole
+    """Collective: (layer name -> limits, identical to ``limits.frame_limits`` on the whole
     frame; the maps kept by chunk of rows for ``Stripe.render``)."""
-    from ..colormap import compute_limits, layer_value
+    from ..limits import compute_limits, layer_value
     from ..scene import DENSITY
     cache: dict = {}
     if not limit_plan.computed:

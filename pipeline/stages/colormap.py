@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..colormap import shade, split_limits, stream_limits
+from ..colormap import shade
+from ..limits import split_limits, stream_limits
 from ..formats.layers import LAYER_DTYPE, LayerWriter
 from ..formats.maps import RasterMaps
 from ..formats.limits import read_limits

@@ -1,9 +1,9 @@
 """``pipeline limits MAPS... --scene SCENE --out limits.json``: each sph layer's normalisation
-limits, by its own rule (``pipeline.colormap.compute_limits``), on reference raster maps read
+limits, by its own rule (``pipeline.limits.compute_limits``), on reference raster maps read
 stripe by stripe; several maps give the envelope (min of minima, max of maxima)."""
 from __future__ import annotations
 
-from ..colormap import stream_limits
+from ..limits import stream_limits
 from ..formats.maps import RasterMaps
 from ..errors import InputError
 
