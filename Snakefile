@@ -89,7 +89,7 @@ rule all:
         rules.timemachine.output,
         [pyramid(name) for name in PLAN.names],
         [meta(name) for name in PLAN.names],
-        [] if PLAN.huge else [frame(name) for name in PLAN.names],
+        [] if PLAN.huge else [frame_image(name) for name in PLAN.names],
 
 
 onsuccess:

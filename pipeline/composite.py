@@ -4,7 +4,7 @@ layers (stars as antialiased points, black holes as antialiased circles) drawn b
 * ``over(rgb, rgba)``: C = α·T + (1 − α)·B per channel, in place (core/composite.c);
 * ``draw_points(rgb, layer, x, y, values, extent, shape, rows)``: a points or circles layer into a
   stripe of rows of the (ny, nx) plane (core/points.c; positions in the plane's length units);
-* ``frame(scene, sph_rgba, particles, extent, shape, rows)``: the whole stack for one stripe;
+* ``stack(scene, sph_rgba, particles, extent, shape, rows)``: the whole stack for one stripe;
 * the ``composite`` stage command (pipeline/stages/composite.py): ``{snap}.layers`` +
   ``{snap}.particles`` -> a PNG/TIFF frame.
 """
@@ -96,7 +96,7 @@ def point_values(layer, fields: dict):
     return None
 
 
-def frame(scene, sph_rgba: dict, particles: dict, extent, shape, rows=None,
+def stack(scene, sph_rgba: dict, particles: dict, extent, shape, rows=None,
           threads: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Stack a scene's layers, bottom to top, over opaque black for rows [j0, j1) -> float32
     (rows, nx, 3) in [0, 1]. ``sph_rgba``: layer name -> RGBA stripe; ``particles``: particle type

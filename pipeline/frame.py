@@ -9,7 +9,7 @@ the whole frame or on a stripe of rows ``rows = (j0, j1)``:
 * ``read_particles``: exactly the scene's fields, positions remapped (x → columns, y → rows);
 * ``raster_maps``: the mass and mean maps of every species an sph layer shows (``pipeline.raster``);
 * ``colour_rows``: shade every sph layer (``colormap.shade``) and composite the stack
-  (``composite.frame``) into RGB.
+  (``composite.stack``) into RGB.
 
 Nothing here writes files; the commands do (atomically, through their own outputs).
 """
@@ -50,7 +50,7 @@ class Frame:
 
     @property
     def sides(self) -> tuple:
-        return tuple(b - a for a, b in self.view.frame)
+        return tuple(b - a for a, b in self.view.frame_box)
 
     @property
     def extent(self) -> tuple:

@@ -109,7 +109,7 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
         for a in range(3):
             if size[a] == sides[a]:
                 frame[a] = (0.0, float(sides[a]))
-        return View(remap, frame=frame, shift=shift, region=region)
+        return View(remap, frame_box=frame, shift=shift, region=region)
     if matrix is not None and not np.array_equal(matrix, np.eye(3, dtype=int)):
         raise InputError("a remap needs a periodic box, and this snapshot is not periodic "
                          "(BoxSize 0 or an isolated run); give --box if it is", where=f"{where}: BoxSize")
@@ -134,7 +134,7 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
                 px = max(size[0] / nx, size[1] / ny)
                 size[0], size[1] = px * nx, px * ny
     frame = [(float(a - s / 2), float(a + s / 2)) for a, s in zip(c, size)]
-    return View(None, frame=frame, region=region)
+    return View(None, frame_box=frame, region=region)
 
 
 def kernel_bounds(positions_and_h) -> tuple[np.ndarray, np.ndarray] | None:

@@ -199,8 +199,8 @@ FRAME_ON_SNAPSHOT = 1e-4   # a frame this close to a snapshot (fraction of its p
 
 
 @dataclass(frozen=True)
-class Frame:
-    """One frame of the run: a snapshot itself (``pair`` None), or interpolated at ``fraction``
+class FrameTime:
+    """When one frame of the run is: a snapshot itself (``pair`` None), or interpolated at ``fraction``
     (of ``spacing``) of the way from snapshot ``pair[0]`` to ``pair[1]`` (`pipeline interpolate`)."""
     name: str
     pair: tuple | None = None
@@ -214,22 +214,22 @@ def interpolated_name(a: str, j: int) -> str:
 
 
 def plan_frames(spec, names: list, coordinate=None) -> dict:
-    """name -> ``Frame`` in time order, for config ``frames`` (None: the snapshots themselves).
+    """name -> ``FrameTime`` in time order, for config ``frames`` (None: the snapshots themselves).
     ``between: N``: N frames evenly in ``spacing`` between each pair of consecutive snapshots;
     ``count: K``: K frames in all, evenly in ``spacing`` from the first snapshot to the last,
     ``coordinate`` giving each snapshot's value of the spacing variable (ln a, a or t)."""
     if not spec:
-        return {n: Frame(n) for n in names}
+        return {n: FrameTime(n) for n in names}
     spacing = spec.get("spacing", "log_a")
     out: dict = {}
     if "between" in spec:
         n = int(spec["between"])
         for i, a in enumerate(names):
-            out[a] = Frame(a)
+            out[a] = FrameTime(a)
             if i + 1 < len(names):
                 for j in range(1, n + 1):
                     name = _check_name(interpolated_name(a, j), names)
-                    out[name] = Frame(name, (a, names[i + 1]), j / (n + 1), spacing)
+                    out[name] = FrameTime(name, (a, names[i + 1]), j / (n + 1), spacing)
     else:
         k = int(spec["count"])
         v = [float(x) for x in coordinate]
@@ -242,11 +242,11 @@ def plan_frames(spec, names: list, coordinate=None) -> dict:
             f = (target - v[i]) / (v[i + 1] - v[i])
             if f <= FRAME_ON_SNAPSHOT or f >= 1 - FRAME_ON_SNAPSHOT:
                 name = names[i] if f <= FRAME_ON_SNAPSHOT else names[i + 1]
-                out[name] = Frame(name)
+                out[name] = FrameTime(name)
                 continue
             counts[i] = counts.get(i, 0) + 1
             name = _check_name(interpolated_name(names[i], counts[i]), names)
-            out[name] = Frame(name, (names[i], names[i + 1]), f, spacing)
+            out[name] = FrameTime(name, (names[i], names[i + 1]), f, spacing)
     return out
 
 
@@ -372,7 +372,7 @@ class Plan:
         return f"--kernel {shlex.quote(str(self.kernel))}" if self.kernel else ""
 
     def _frames(self, spec, check_headers: bool) -> None:
-        """The frames (config frames): ``names`` in time order, ``frames`` name -> Frame; each
+        """The frames (config frames): ``names`` in time order, ``frames`` name -> FrameTime; each
         interpolated frame's snapshot is the temp file ``work(name, "snapshot.hdf5")`` made by
         the `interpolate` rule (in ``snapshots``/``snapshot_files`` like a real one)."""
         coordinate = None
@@ -478,7 +478,8 @@ class Plan:
         """A per-frame intermediate file under OUT/work/."""
         return f"{self.out}/work/{snap}.{name}"
 
-    def frame(self, snap="{snap}") -> str:
+    def frame_image(self, snap="{snap}") -> str:
+        """A frame's image (the composite stage's 8/16-bit PNG)."""
         return f"{self.out}/frames/{snap}.png"
 
     def log(self, rule, key="{snap}") -> str:

@@ -9,7 +9,7 @@ z → the line of sight, which the raster projects out) and says what every part
 * a **non-periodic** one (BoxSize 0, an isolated galaxy) through a region around its particles
   or around a given centre; its positions are used as they are.
 
-The frame's volume is the box F = [x0, x1) × [y0, y1) × [z0, z1) (``View.frame``; C itself when
+The frame's volume is the box F = [x0, x1) × [y0, y1) × [z0, z1) (``View.frame_box``; C itself when
 there is no region). ``View.deposits(pos, h)`` gives what the raster must draw so that the image
 is the projection of exactly the mass inside F:
 
@@ -212,21 +212,21 @@ class View:
     """The frame of a snapshot: the remap (or none), the region, the frame box F.
 
     Attributes: ``remap`` (``pipeline.remap.Remap`` or None when not periodic), ``periodic``,
-    ``frame`` ((x0, x1), (y0, y1), (z0, z1)), ``extent`` (x0, x1, y0, y1: the image plane),
+    ``frame_box`` ((x0, x1), (y0, y1), (z0, z1)), ``extent`` (x0, x1, y0, y1: the image plane),
     ``depth`` (z1 − z0), ``shift`` (added to positions, modulo the box, before remapping, so a
     region's centre lands at the cuboid's centre), ``lattice`` (3×3, columns: the lattice vectors
     in the frame's coordinates), ``column`` (column mode, see the module docstring).
     """
 
-    def __init__(self, remap=None, frame=None, shift=None, region=None):
+    def __init__(self, remap=None, frame_box=None, shift=None, region=None):
         self.remap = remap
         self.periodic = remap is not None
         self.region = region
         self.shift = None if shift is None else np.asarray(shift, dtype=np.float64)
-        if frame is None:
-            frame = tuple((0.0, float(s)) for s in remap.sides)
-        self.frame = tuple((float(a), float(b)) for a, b in frame)
-        (x0, x1), (y0, y1), (z0, z1) = self.frame
+        if frame_box is None:
+            frame_box = tuple((0.0, float(s)) for s in remap.sides)
+        self.frame_box = tuple((float(a), float(b)) for a, b in frame_box)
+        (x0, x1), (y0, y1), (z0, z1) = self.frame_box
         self.extent = (x0, x1, y0, y1)
         self.depth = z1 - z0
         if self.periodic:
@@ -240,12 +240,12 @@ class View:
             self.column = False
 
     def __repr__(self):
-        sides = " x ".join(f"{b - a:.6g}" for a, b in self.frame)
+        sides = " x ".join(f"{b - a:.6g}" for a, b in self.frame_box)
         return (f"View({'periodic ' + repr(self.remap) if self.periodic else 'not periodic'}, "
                 f"frame {sides}{', column mode' if self.column else ''})")
 
     def _full_depth(self) -> bool:
-        z0, z1 = self.frame[2]
+        z0, z1 = self.frame_box[2]
         return z0 == 0.0 and z1 == float(self.remap.sides[2])
 
     def _has_line_of_sight_vector(self) -> bool:
@@ -284,7 +284,7 @@ class View:
         """Mask of frame positions inside F (points and circles layers draw those)."""
         pos = np.asarray(pos)
         m = np.ones(len(pos), dtype=bool)
-        for a, (lo, hi) in enumerate(self.frame):
+        for a, (lo, hi) in enumerate(self.frame_box):
             m &= (pos[:, a] >= lo) & (pos[:, a] < hi)
         return m
 
@@ -309,7 +309,7 @@ class View:
             src, shift_n, position = np.arange(n), np.zeros((n, 3), np.int64), pos
         hs = h[src]
         slot = _slots(src, np.any(shift_n != 0, axis=1))
-        (x0, x1), (y0, y1), (z0, z1) = self.frame
+        (x0, x1), (y0, y1), (z0, z1) = self.frame_box
         gs = good[src]
         if self.column:
             z_shift = shift_n @ self._qr_lattice[self.remap.perm[2], :]
@@ -384,7 +384,7 @@ class View:
         return src[order], ns[order], position[order]
 
     def meta(self) -> dict:
-        return {"periodic": self.periodic, "frame": [list(f) for f in self.frame],
+        return {"periodic": self.periodic, "frame": [list(f) for f in self.frame_box],
                 "extent": list(self.extent), "depth": self.depth, "column": self.column,
                 "shift": None if self.shift is None else self.shift.tolist(),
                 "region": None if self.region is None else self.region.to_dict(),
@@ -398,7 +398,7 @@ class View:
         try:
             remap = Remap(meta["remap"]["matrix"], meta["remap"]["box"]) if meta["periodic"] else None
             region = Region.parse(meta.get("region"), where=f"{where}: view.region")
-            return cls(remap=remap, frame=[tuple(f) for f in meta["frame"]], shift=meta.get("shift"),
+            return cls(remap=remap, frame_box=[tuple(f) for f in meta["frame"]], shift=meta.get("shift"),
                        region=region)
         except (KeyError, TypeError) as err:
             raise InputError(f"not a view description ({err})", where=f"{where}: view") from None

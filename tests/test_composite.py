@@ -94,13 +94,13 @@ def test_stripes_and_threads_give_identical_bytes():
     particles = {4: {"Coordinates": np.stack([x, y, y], 1)},
                  5: {"Coordinates": np.stack([x[:40], y[:40], y[:40]], 1), "BH_Mass": rng.lognormal(-8, 2, 40)}}
     bg = rng.random((ny, nx, 4)).astype(np.float32)
-    whole = composite.frame(sc, {"g": bg}, particles, extent, (ny, nx), threads=1)
+    whole = composite.stack(sc, {"g": bg}, particles, extent, (ny, nx), threads=1)
     assert whole.max() > 0
     for threads in (2, 4):
-        assert composite.frame(sc, {"g": bg}, particles, extent, (ny, nx),
+        assert composite.stack(sc, {"g": bg}, particles, extent, (ny, nx),
                                threads=threads).tobytes() == whole.tobytes()
     for cuts in ((0, 16, 77), (0, 1, 2, 33, 50, 77), (0, 40, 77)):
-        parts = [composite.frame(sc, {"g": bg[a:b]}, particles, extent, (ny, nx), rows=(a, b),
+        parts = [composite.stack(sc, {"g": bg[a:b]}, particles, extent, (ny, nx), rows=(a, b),
                                  threads=3) for a, b in zip(cuts[:-1], cuts[1:])]
         assert np.concatenate(parts).tobytes() == whole.tobytes()
 
@@ -113,7 +113,7 @@ def test_nonfinite_positions_skipped_and_empty_layers():
     assert rgb.sum() == 0
     sc = layers({"name": "g", "kind": "sph", "species": "gas"}, STARS, BH)
     bg = np.zeros((8, 8, 4), np.float32)
-    out = composite.frame(sc, {"g": bg}, {4: {}, 5: {"Coordinates": np.zeros((0, 3))}},
+    out = composite.stack(sc, {"g": bg}, {4: {}, 5: {"Coordinates": np.zeros((0, 3))}},
                           (0, 8, 0, 8), (8, 8))
     assert out.shape == (8, 8, 3) and out.sum() == 0
 

@@ -108,7 +108,7 @@ def test_the_output_layout_of_both_modes():
     staged = Plan(_config(**keys))
     huge = Plan(_config(huge={"enabled": True}, **keys))
     assert staged.work("maps.exr", "snap_000") == "out/work/snap_000.maps.exr"
-    assert staged.pyramid() == "out/pyramids/{snap}.dzi" and staged.frame("s") == "out/frames/s.png"
+    assert staged.pyramid() == "out/pyramids/{snap}.dzi" and staged.frame_image("s") == "out/frames/s.png"
     # frame_meta's own small file in both modes (remap's particles folder is temp())
     assert staged.meta("s") == staged.meta_input("s") == "out/work/s.meta.json"
     assert huge.meta("s") == huge.meta_input("s") == "out/work/s.meta.json"

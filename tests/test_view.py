@@ -248,20 +248,20 @@ def test_non_periodic_frame_encloses_every_kernel():
     m = rng.uniform(0.5, 1.5, 2000)
     from pipeline.geometry import kernel_bounds
     view = make_view(0.0, periodic=False, bounds=kernel_bounds([(pos, h)]), shape=(90, 160))
-    (x0, x1), (y0, y1), _ = view.frame
+    (x0, x1), (y0, y1), _ = view.frame_box
     assert (x1 - x0) / 160 == pytest.approx((y1 - y0) / 90)     # square pixels
     mm = mass_map(view, view.apply(pos), h, m, (90, 160))
     assert mm.sum() == pytest.approx(m.sum(), rel=1e-9)
     with pytest.raises(InputError, match="periodic"):
         make_view(0.0, periodic=False, matrix="3,1,0;2,1,0;0,2,1", bounds=kernel_bounds([(pos, h)]))
     given = make_view(0.0, periodic=False, region=Region(center=(1, 2, 3), size=(4, 4, 4)))
-    assert given.frame == ((-1.0, 3.0), (0.0, 4.0), (1.0, 5.0))
+    assert given.frame_box == ((-1.0, 3.0), (0.0, 4.0), (1.0, 5.0))
 
 
 def test_view_meta_round_trip():
     view = make_view(10.0, matrix="3,1,0;2,1,0;0,2,1", region=Region(center=(1, 2, 3), size=(5, 4, 0.5)))
     again = View.from_meta(view.meta())
-    assert again.frame == view.frame and np.array_equal(again.shift, view.shift)
+    assert again.frame_box == view.frame_box and np.array_equal(again.shift, view.shift)
     pos, h, _ = particles(500, 10.0, 0.05)
     a, b = view.deposits(view.apply(pos), h), again.deposits(again.apply(pos), h)
     assert np.array_equal(a.key, b.key) and np.array_equal(a.position, b.position)

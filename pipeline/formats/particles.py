@@ -45,7 +45,7 @@ def frame_meta(path, snap, view) -> dict:
     remap = view.remap
     return {"snapshot": str(path), "box": remap.box if remap else 0.0,
             "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
-            "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
+            "sides": [b - a for a, b in view.frame_box], "extent": list(view.extent),
             **snap.time_meta(), "header": jsonable(dict(snap.header))}
 
 

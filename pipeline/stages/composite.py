@@ -2,7 +2,7 @@
 {snap}.png``: the composite stage.
 
 Stripe by stripe: the layers' rows (read straight from their files) over black, the point
-layers drawn into the same rows (``pipeline.composite.frame``), quantised (8 bits: dithered by
+layers drawn into the same rows (``pipeline.composite.stack``), quantised (8 bits: dithered by
 global row) and appended to the frame file (pipeline.formats.image.FrameWriter), so memory is one
 stripe whatever the frame.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..composite import frame
+from ..composite import stack
 from ..errors import InputError
 from ..progress import Progress
 
@@ -66,7 +66,7 @@ def run(args) -> int:
             progress.update((j1 - j0) * nx)
             sph = {name: planes[name].read_into(j0, buf[:j1 - j0])
                    for name, buf in sph_buf.items()}
-            out.write_rows(frame(scene, sph, particles, extent, (ny, nx), rows=(j0, j1),
+            out.write_rows(stack(scene, sph, particles, extent, (ny, nx), rows=(j0, j1),
                                  threads=args.threads, out=rgb[:j1 - j0]))
     except BaseException:
         out.abort()

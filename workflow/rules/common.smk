@@ -28,7 +28,7 @@ PLAN = Plan(config, check_headers=workflow.is_main_process)
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work
-frame = PLAN.frame
+frame_image = PLAN.frame_image
 log = PLAN.log
 bench = PLAN.bench
 pyramid = PLAN.pyramid

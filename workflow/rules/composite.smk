@@ -8,7 +8,7 @@ rule composite:
         particles=work("particles"),
         scene=PLAN.scene_path,
     output:
-        frame(),
+        frame_image(),
     threads: PLAN.threads
     priority: lambda wc: PLAN.priority("composite", wc.snap)
     conda:

@@ -6,7 +6,7 @@ import math
 
 rule pyramid:
     input:
-        frame(),
+        frame_image(),
     output:
         dzi=pyramid(),
         tiles=directory(pyramid_tiles()),
