@@ -19,7 +19,6 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..scene import DENSITY
 from .oiio import RowsOut, image_size, openimageio, read_region
 
 
@@ -265,15 +264,15 @@ class RasterMaps:
     def stripes(self, layers=None):
         """Stripes of the channels the given sph layers use (default: all of the scene's)."""
         names = self.names
+        quantities = self.scene.raster_quantities()
         if layers is not None:
             want = set()
             for layer in layers:
                 want.add(channel(layer.species))
-                if layer.field != DENSITY:
+                if layer.field in quantities.get(layer.species, ()):   # a mean (not density)
                     want.add(channel(layer.species, layer.field))
             names = [n for n in names if n in want]
         rows = self.reader.stripe_rows(self.reader.width * (4 + 8) * max(1, len(names)))
-        quantities = self.scene.raster_quantities()
         for j0, j1, maps in self.reader.stripes(names, rows):
             mass = {p: maps.get(channel(p)) for p in quantities}
             means = {p: {f: maps[channel(p, f)] for f in fields
