@@ -63,24 +63,10 @@ def shade(layer, mass, means, limits: dict, pixel_area: float, depth: float,
     if value.shape != mass.shape:
         raise InputError(f"map shape {value.shape} differs from the mass map's {mass.shape}",
                          where=f"layer {layer.name!r}")
-    scale = value_scale(layer, pixel_area, depth)
-    tab = table(layer.colormap)
-    ins = layer.intensity
     lib = _core.lib()
-    ctype = "float *" if f32 else "double *"
-    args = _core.ffi.new("gaepsi_colormap_args *", {
-        "value": _core.ptr(value, ctype), "mass": _core.ptr(mass, ctype), "f32": int(f32),
-        "value_scale": scale, "ny": ny, "nx": nx, "table": _core.ptr(tab, "float *"),
-        "ntable": len(tab), "vmin": limits["vmin"], "vmax": limits["vmax"],
-        "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
-        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
-        "opacity": layer.opacity, "out": _core.ptr(rgba, "void *"),
-        "output": lib.GAEPSI_SHADE_U16 if np.dtype(dtype) == np.uint16 else lib.GAEPSI_SHADE_F32})
-    code = lib.gaepsi_colormap(args, _core.threads(threads))
-    if code == lib.GAEPSI_EINVAL:
-        raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
-                         where=f"layer {layer.name!r}")
-    _core.check(code, "gaepsi_colormap")
+    _colormap(layer, value, mass, f32, value_scale(layer, pixel_area, depth), limits, rgba,
+              lib.GAEPSI_SHADE_U16 if np.dtype(dtype) == np.uint16 else lib.GAEPSI_SHADE_F32,
+              threads)
     return rgba
 
 
@@ -105,18 +91,28 @@ def shade_over(layer, mass, means, limits: dict, pixel_area: float, depth: float
     intensity = layer.mode == "intensity"
     if limits.get("vmin") is None or (intensity and limits.get("mmin") is None):
         return rgb
+    _colormap(layer, value, mass, False, value_scale(layer, pixel_area, depth), limits, rgb,
+              _core.lib().GAEPSI_SHADE_OVER, threads)
+    return rgb
+
+
+def _colormap(layer, value, mass, f32: bool, scale: float, limits: dict, out, output: int,
+              threads) -> None:
+    """One call of the core's colour map (core/colormap.c, ``gaepsi_colormap``): ``value`` and
+    ``mass`` (C-contiguous, float32 if ``f32`` else float64) into ``out`` as ``output`` says
+    (GAEPSI_SHADE_F32 / _U16: RGBA; GAEPSI_SHADE_OVER: composited over float32 RGB)."""
     tab, ins, lib = table(layer.colormap), layer.intensity, _core.lib()
+    ctype = "float *" if f32 else "double *"
     args = _core.ffi.new("gaepsi_colormap_args *", {
-        "value": _core.ptr(value, "double *"), "mass": _core.ptr(mass, "double *"), "f32": 0,
-        "value_scale": value_scale(layer, pixel_area, depth), "ny": ny, "nx": nx,
+        "value": _core.ptr(value, ctype), "mass": _core.ptr(mass, ctype), "f32": int(f32),
+        "value_scale": scale, "ny": mass.shape[0], "nx": mass.shape[1],
         "table": _core.ptr(tab, "float *"), "ntable": len(tab), "vmin": limits["vmin"],
-        "vmax": limits["vmax"], "intensity": int(intensity), "mmin": limits.get("mmin") or 0.0,
-        "mmax": limits.get("mmax") or 0.0, "a": ins.a, "b": ins.b, "gamma": ins.gamma,
-        "opacity": layer.opacity, "out": _core.ptr(rgb, "float *"),
-        "output": lib.GAEPSI_SHADE_OVER})
+        "vmax": limits["vmax"], "intensity": int(layer.mode == "intensity"),
+        "mmin": limits.get("mmin") or 0.0, "mmax": limits.get("mmax") or 0.0, "a": ins.a,
+        "b": ins.b, "gamma": ins.gamma, "opacity": layer.opacity,
+        "out": _core.ptr(out, "void *"), "output": output})
     code = lib.gaepsi_colormap(args, _core.threads(threads))
     if code == lib.GAEPSI_EINVAL:
         raise InputError(f"bad limits {limits} for layer {layer.name!r} (need 0 < min < max)",
                          where=f"layer {layer.name!r}")
     _core.check(code, "gaepsi_colormap")
-    return rgb
