@@ -62,11 +62,11 @@ def main(argv=None) -> int:
         "pyramid": py + ["pyramid", f"{f}.png", "--out", f"{f}.dzi", *th],
     }
     if args.smooth_maps:
-        from pipeline.formats.maps import write_maps
+        from pipeline.formats.maps import channel, write_maps
         from scene_bench import smooth_field
         for name in ("synth", "remap", "raster"):
             del steps[name]
-        write_maps(f"{f}.maps.exr", {"PartType0.mass": smooth_field(ny, nx)},
+        write_maps(f"{f}.maps.exr", {channel(0): smooth_field(ny, nx)},
                    attributes={"extent": json.dumps([0.0, float(nx), 0.0, float(ny)]),
                                "sides": json.dumps([float(nx), float(ny), 100.0])})
     out = {"shape": [ny, nx], "pixels": px, "n": args.n, "threads": args.threads,

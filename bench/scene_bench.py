@@ -187,7 +187,7 @@ def stages(args) -> dict:
     it): limits (on this frame), colormap, composite, pyramid."""
     import shutil
     import tempfile
-    from pipeline.formats.maps import write_maps
+    from pipeline.formats.maps import channel, write_maps
     ny, nx = (int(v) for v in args.frame.lower().split("x"))
     px = ny * nx
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="scene-bench-"))
@@ -195,7 +195,7 @@ def stages(args) -> dict:
     try:
         maps = work / "f.maps.exr"
         t0 = time.perf_counter()
-        write_maps(maps, {"PartType0.mass": smooth_field(ny, nx)},
+        write_maps(maps, {channel(0): smooth_field(ny, nx)},
                    attributes={"extent": json.dumps([0.0, float(nx), 0.0, float(ny)]),
                                "sides": json.dumps([float(nx), float(ny), 100.0])})
         print(f"\n{nx}x{ny} frame ({px / 1e6:.0f} Mpx), maps written in "
