@@ -67,15 +67,25 @@ def count(meta: dict, ptype: int):
     return int(counts[str(ptype)]) if str(ptype) in counts else None
 
 
+def type_folder(directory, ptype: int) -> Path:
+    """The ``PartType<p>`` subfolder of a ``{snap}.particles`` folder (the one spelling of it)."""
+    return Path(directory) / f"PartType{ptype}"
+
+
+def field_path(directory, ptype: int, name: str) -> Path:
+    """The file of field ``name`` of type ``ptype``: ``PartType<p>/<name>.npy``."""
+    return type_folder(directory, ptype) / f"{name}.npy"
+
+
 def has_type(directory, ptype: int) -> bool:
     """Whether the folder holds a ``PartType<p>`` subfolder."""
-    return (Path(directory) / f"PartType{ptype}").exists()
+    return type_folder(directory, ptype).exists()
 
 
 def load(directory, ptype: int, name: str, why: str = "the remap stage writes what the scene needs"):
     """Field ``name`` of type ``ptype`` (memory-mapped, read only); a missing file is refused,
     saying ``why`` it should be there."""
-    path = Path(directory) / f"PartType{ptype}" / f"{name}.npy"
+    path = field_path(directory, ptype, name)
     if not path.exists():
         raise InputError(f"missing ({why})", where=str(path))
     return np.load(path, mmap_mode="r")
@@ -87,9 +97,8 @@ def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=Non
     into a memory-mapped .npy: memory is one file's particles), the other fields as the
     snapshot gives them; ``points``: keep only the particles inside the frame box
     (``view.inside``). Returns the count written."""
-    folder = Path(folder) / f"PartType{ptype}"
-    folder.mkdir()
-    coords = folder / "Coordinates.npy"
+    type_folder(folder, ptype).mkdir()
+    coords = field_path(folder, ptype, "Coordinates")
     n = _remap_coordinates(snap, ptype, view, coords, threads)
     keep = None
     if points and n:
@@ -103,7 +112,7 @@ def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=Non
         del pos
     for name in fields[1:]:
         values = np.asarray(snap.read(ptype, name))
-        np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+        np.save(field_path(folder, ptype, name), values if keep is None else values[keep])
     return n
 
 

@@ -60,7 +60,7 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
         pos = particles.load(directory, ptype, "Coordinates")
         if pos.ndim != 2 or pos.shape[1] < 2:
             raise InputError(f"Coordinates must be (N, 3), not {pos.shape}",
-                             where=str(directory / f"PartType{ptype}" / "Coordinates.npy"))
+                             where=str(particles.field_path(directory, ptype, "Coordinates")))
         fields = {"Coordinates": pos}
         fields.update((name, particles.load(directory, ptype, name))
                       for name in ("SmoothingLength", "Masses", *names))
