@@ -291,15 +291,26 @@ def reference_snapshot(scene, scene_path, names: list):
     return ref
 
 
-def frame_meta(path, matrix, box=None, region=None) -> dict:
-    """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
+def frame_meta(path, matrix, box=None, region=None, scene=None) -> dict:
+    """The keys of remap's meta.json that the Time Machine reads, from the header alone; for a
+    non-periodic snapshot whose ``region`` leaves the centre or size open, the frame remap
+    makes (around the kernels of the ``scene``'s particles: ``geometry.snapshot_view``)."""
     import numpy as np
     from . import snapshot
-    from .geometry import is_periodic, make_view
+    from .geometry import is_periodic, make_view, snapshot_view
     snap = snapshot.open(path, box=box)
     header = snap.header
-    view = make_view(header["BoxSize"], periodic=is_periodic(snap), matrix=matrix, region=region,
-                     where=str(path))
+    periodic = is_periodic(snap)
+    if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
+        import contextlib
+        import io
+        with contextlib.redirect_stderr(io.StringIO()):     # the remap job's log has the notes
+            needs = scene.served(snap, where=str(path)).needs()
+        needs = {int(t): ["Coordinates"] + [f for f in fields if f != "Coordinates"] for t, fields in needs.items()}
+        sph = {t for t, fields in needs.items() if "SmoothingLength" in fields}
+        view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(path))
+    else:
+        view = make_view(header["BoxSize"], periodic=periodic, matrix=matrix, region=region, where=str(path))
     remap = view.remap
     return {"snapshot": path, "box": remap.box if remap else 0.0,
             "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
@@ -318,10 +329,10 @@ def length_unit_mpc_h(snap) -> float:
     return unit if snap.units.get("little_h") or not h > 0 else unit * h
 
 
-def write_frame_meta(path, matrix, target, box=None, region=None) -> None:
+def write_frame_meta(path, matrix, target, box=None, region=None, scene=None) -> None:
     """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
     from .atomic import write_text
-    write_text(target, json.dumps(frame_meta(path, matrix, box, region), indent=1, default=str)
+    write_text(target, json.dumps(frame_meta(path, matrix, box, region, scene), indent=1, default=str)
                + "\n")
 
 
@@ -336,7 +347,7 @@ class Plan:
         from . import scene as scene_mod
         self.config = config
         self.out = config["output"].rstrip("/")
-        self.scene_path = config["scene"]
+        self.scene_path = str(scene_mod.resolve(config["scene"]))   # a bare name as render takes it
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)

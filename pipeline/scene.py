@@ -304,13 +304,20 @@ def _schema_error(err, path) -> InputError:
     return InputError(err.message, where=where)
 
 
-def load(path) -> Scene:
-    """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
-    (``massiveblack``), looked up in config/scenes/."""
-    from .configcheck import check_text
+def resolve(path) -> Path:
+    """The scene file ``path`` names: itself, or for a bare scene name (``massiveblack``) that
+    is no file here, config/scenes/<name>.yaml. ``load`` and the workflow's plan use it."""
     path = Path(path)
     if not path.exists() and not path.suffix and (SCENES / f"{path}.yaml").exists():
         path = SCENES / f"{path}.yaml"
+    return path
+
+
+def load(path) -> Scene:
+    """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
+    (``massiveblack``), looked up in config/scenes/ (``resolve``)."""
+    from .configcheck import check_text
+    path = resolve(path)
     try:
         text = path.read_text(encoding="utf-8")
         check_text(text, str(path))

@@ -103,7 +103,14 @@ def test_gizmo_units_spelling_and_comoving_flag(tmp_path):
         g["Masses"] = np.ones(10, np.float32)
     snap = snapshot.open(path)
     assert snap.code == "gizmo" and snap.cosmological and snap.cosmological_source == "/Header/ComovingIntegrationOn"
-    assert snap.units["length_cm"] == 3.085678e24 and snap.units["source"] == "/Header" and snap.units["little_h"]
+    # GIZMO's UnitLength_In_CGS is UnitLength_in_cm / h (allvars.h UNIT_LENGTH_IN_CGS): the unit
+    # without h is 1 Mpc here, and h enters once, through little_h
+    assert snap.units["length_cm"] == pytest.approx(3.085678e24 * 0.68, rel=1e-15)
+    assert snap.units["mass_g"] == pytest.approx(1.989e43 * 0.68, rel=1e-15) and snap.units["velocity_cm_s"] == 1e5
+    assert snap.units["source"] == "/Header" and snap.units["little_h"]
+    x = snap.read(0, "Coordinates")
+    assert np.allclose(snap.read(0, "Coordinates", physical=True) * snap.units["length_cm"],
+                       x * 0.5 * 3.085678e24, rtol=1e-12)   # physical cm: code length × UnitLength_In_CGS × a
     c = snap.cosmology
     assert (c.Omega_m, c.Omega_Lambda, c.Omega_b, c.h) == (0.31, 0.69, 0.048, 0.68)
     assert snap.time == pytest.approx(Cosmology(0.31, 0.69, 0.68).age_gyr(0.5), rel=1e-12)

@@ -343,6 +343,13 @@ class HDF5File:
             hits = {k: next(((s, n) for s in (attrs, params) for n in _UNIT_NAMES[a] if n in s), None)
                     for k, a in keys.items()}
             found = {k: (hit[0].number(hit[1]) if hit else None) for k, hit in hits.items()}
+            # GIZMO writes its code units with their 1/h: UnitLength_In_CGS = UNIT_LENGTH_IN_CGS =
+            # UnitLength_in_cm / HubbleParam (allvars.h:1135-1137, io.c:4552-4557); units here are
+            # without it (kpc, 1e10 Msun), h entering through units["little_h"] as for GADGET
+            h = self.header["HubbleParam"]
+            for k in ("length_cm", "mass_g"):
+                if hits[k] and hits[k][1].endswith("_In_CGS") and h > 0:
+                    found[k] *= h
             out = codes.gadget_units()
             del out["time_s"]
             if any(v is not None for v in found.values()):

@@ -13,7 +13,9 @@
 import os
 import re
 import shlex
+import sys
 
+from pipeline.errors import InputError
 from pipeline.plan import Plan
 
 ENV = "../envs/pipeline.yaml"
@@ -24,7 +26,10 @@ def q(value):
     return shlex.quote(str(value))
 
 
-PLAN = Plan(config, check_headers=workflow.is_main_process)
+try:
+    PLAN = Plan(config, check_headers=workflow.is_main_process)
+except InputError as err:   # bad input: its one line (file, key, value), not a traceback through here
+    sys.exit(f"error: {err}")
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work

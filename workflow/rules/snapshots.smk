@@ -84,5 +84,6 @@ rule frame_meta:
     run:
         from pipeline.plan import write_frame_meta
 
-        write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region)
+        write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region,
+                         scene=PLAN.scene)
         shell("echo {output} > {log:q}")

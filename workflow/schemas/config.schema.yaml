@@ -45,7 +45,7 @@ properties:
     type: string
     minLength: 1
     default: config/scenes/demo.yaml
-    description: the scene (config/scenes/*.yaml) that says what a frame shows
+    description: the scene (a file, or a name of config/scenes/*.yaml such as massiveblack, as render takes it) that says what a frame shows
   remap:
     description: the domain remap of the periodic box into a cuboid (docs/stages.md, remap)
     type: object
