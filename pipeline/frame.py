@@ -65,13 +65,14 @@ class Frame:
 
 
 def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
-               region=None, kernel=None) -> Frame:
+               region=None, kernel=None, format1_blocks=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
     ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
     run) is framed around its particles or the region's centre. ``kernel``: the SPH kernel,
-    overriding the snapshot's own (pipeline.kernel.of_snapshot)."""
+    overriding the snapshot's own (pipeline.kernel.of_snapshot); ``format1_blocks``: the block
+    order of a GADGET format-1 file (``pipeline.snapshot.open``)."""
     from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
     from .geometry import parse_matrix, snapshot_view
@@ -79,7 +80,7 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
-    snap = snapshot_mod.open(snapshot_path, box=box)
+    snap = snapshot_mod.open(snapshot_path, box=box, format1_blocks=format1_blocks)
     hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
     with hush:
         scene = scene.served(snap, where=str(snapshot_path))

@@ -85,17 +85,18 @@ def by_name(paths) -> dict:
     return out
 
 
-def common_box(snapshots: dict, scene, box=None) -> float:
+def common_box(snapshots: dict, scene, box=None, format1_blocks=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
     isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
-    first. ``box``: config ``box`` (headers without a usable BoxSize)."""
+    first. ``box``: config ``box`` (headers without a usable BoxSize); ``format1_blocks``: config
+    ``format1_blocks`` (the block order of GADGET format-1 files)."""
     from . import snapshot
     from .geometry import is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
         try:
-            snap = snapshot.open(path, box=box)
+            snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
         except InputError:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
@@ -291,14 +292,14 @@ def reference_snapshot(scene, scene_path, names: list):
     return ref
 
 
-def frame_meta(path, matrix, box=None, region=None, scene=None) -> dict:
+def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads, from the header alone; for a
     non-periodic snapshot whose ``region`` leaves the centre or size open, the frame remap
     makes (around the kernels of the ``scene``'s particles: ``geometry.snapshot_view``)."""
     import numpy as np
     from . import snapshot
     from .geometry import is_periodic, make_view, snapshot_view
-    snap = snapshot.open(path, box=box)
+    snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
     header = snap.header
     periodic = is_periodic(snap)
     if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
@@ -329,10 +330,11 @@ def length_unit_mpc_h(snap) -> float:
     return unit if snap.units.get("little_h") or not h > 0 else unit * h
 
 
-def write_frame_meta(path, matrix, target, box=None, region=None, scene=None) -> None:
+def write_frame_meta(path, matrix, target, box=None, region=None, scene=None, format1_blocks=None) -> None:
     """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
     from .atomic import write_text
-    write_text(target, json.dumps(frame_meta(path, matrix, box, region, scene), indent=1, default=str)
+    write_text(target, json.dumps(frame_meta(path, matrix, box, region, scene, format1_blocks), indent=1,
+                                  default=str)
                + "\n")
 
 
@@ -351,6 +353,12 @@ class Plan:
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
+        from .snapshot.blocks import parse_order   # the block order of GADGET format-1 files
+        self.format1_blocks = parse_order(config.get("format1_blocks"), where="config: format1_blocks")
+        #: what every command that opens a user's snapshot is told of it: --box, --format1-blocks
+        self.open_options = " ".join(
+            ([f"--box {self.box_override}"] if self.box_override else [])
+            + ([f"--format1-blocks {','.join(self.format1_blocks)}"] if self.format1_blocks else []))
         self.huge = config["huge"]["enabled"]
         self.huge_config = config["huge"]               # ranks, balance, mem_mb_per_rank
         self.accuracy = config["accuracy"]              # the raster's preset (pipeline.raster.PRESETS)
@@ -422,7 +430,8 @@ class Plan:
                                       length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
                                       kernel="cubic", velocity_to_peculiar=1, dxdp=0)
                     for p, a in zip(self.snapshots.values(), scale)]
-        return [interpolate.epoch(snapshot.open(p, box=self.box_override)) for p in self.snapshots.values()]
+        return [interpolate.epoch(snapshot.open(p, box=self.box_override, format1_blocks=self.format1_blocks))
+                for p in self.snapshots.values()]
 
     def snapshot_input(self, name) -> list:
         """The files a frame's first job reads: its snapshot's (an interpolated frame's temp
@@ -445,9 +454,10 @@ class Plan:
         if not check_headers:
             from . import snapshot
             from .geometry import is_periodic
-            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override)
+            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override,
+                                 format1_blocks=self.format1_blocks)
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        return common_box(self.snapshots, self.scene, self.box_override)
+        return common_box(self.snapshots, self.scene, self.box_override, self.format1_blocks)
 
     def _timemachine(self) -> None:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""

@@ -15,9 +15,10 @@ from .frame import colour_rows, open_frame, raster_maps, read_particles, split_m
 
 
 def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
-          region=None, kernel=None):
+          region=None, kernel=None, format1_blocks=None):
     """Everything up to the raster maps: (particles, maps, frame)."""
-    fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region, kernel=kernel)
+    fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region, kernel=kernel,
+                    format1_blocks=format1_blocks)
     scene = fr.scene                      # without the optional layers this snapshot cannot show
     L1, L2, L3 = fr.sides
     ny, nx = shape
@@ -33,13 +34,13 @@ def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=
 
 
 def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default", threads=None,
-                     progress=None, box=None, region=None, kernel=None) -> dict:
+                     progress=None, box=None, region=None, kernel=None, format1_blocks=None) -> dict:
     """Layer name -> limits of every sph layer on this (reference) snapshot, by each layer's rule:
     what ``pipeline raster`` + ``pipeline limits`` give, in memory."""
     from .colormap import compute_limits
     progress = progress or (lambda message: None)
     _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
-                        region, kernel)
+                        region, kernel, format1_blocks)
     scene = fr.scene
     mass, means = split_maps(maps)
     geometry = fr.geometry
@@ -49,19 +50,21 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
 
 
 def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=None,
-           threads=None, progress=None, box=None, region=None, kernel=None) -> np.ndarray:
+           threads=None, progress=None, box=None, region=None, kernel=None,
+           format1_blocks=None) -> np.ndarray:
     """The frame (ny, nx, 3) float32 in [0, 1] of one snapshot with one scene.
 
     ``matrix``: the remap matrix (text or 3×3; default identity: the whole box, projected along z);
     ``limits``: a limits file's dict for layers whose limits come from a reference snapshot;
     ``box``: the periodic box side where the header's BoxSize is 0 or wrong; ``region``: a
     ``pipeline.view.Region`` (docs/remap.md, Regions) or None (the whole cuboid); ``kernel``: the
-    SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot)."""
+    SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot); ``format1_blocks``: the
+    block order of a GADGET format-1 file (``pipeline.snapshot.open``)."""
     from .colormap import frame_limits
 
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress,
-                                box, region, kernel)
+                                box, region, kernel, format1_blocks)
     scene = fr.scene
     mass, means = split_maps(maps)
     lims = frame_limits(scene, mass, means, fr.geometry, limits, where="--limits")

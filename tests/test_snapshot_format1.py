@@ -112,3 +112,104 @@ def test_file_cut_after_id_with_gas_is_still_refused(tmp_path):
               "NumFilesPerSnapshot": 1}
     with pytest.raises(InputError, match="needs MASS"):
         gadget.write_file(tmp_path / "cut", parts, header, "gadget1")
+
+
+# -- the user names the blocks in render, huge, remap and the workflow's config (issue 21.4) -------
+G3_ORDER = ["POS", "VEL", "ID", "MASS", "U", "RHO", "NE", "NH", "HSML", "SFR"]   # GADGET-3 with cooling
+
+
+def _g3_pair(tmp_path):
+    """The same gas written in GADGET-2's order and in a GADGET-3 cooling run's, where NE and NH
+    come before HSML: read by position in the default order, NE would be taken as h."""
+    rng = np.random.default_rng(5)
+    n = 2000
+    parts = {0: {"Coordinates": rng.random((n, 3)) * 10, "Velocities": rng.normal(size=(n, 3)),
+                 "ParticleIDs": np.arange(n), "Masses": np.ones(n), "InternalEnergy": np.full(n, 100.0),
+                 "Density": np.ones(n), "SmoothingLength": rng.uniform(0.8, 1.6, n),
+                 "ElectronAbundance": rng.uniform(0.0, 0.05, n), "NeutralHydrogenAbundance": rng.uniform(0, 1, n),
+                 "StarFormationRate": np.zeros(n)}}
+    head = {"BoxSize": 10.0, "Time": 1.0}
+    plain = snapshot.write(tmp_path / "g2", parts, head, format="gadget1")[0]
+    g3 = snapshot.write(tmp_path / "g3", parts, head, format="gadget1", format1_blocks=G3_ORDER)[0]
+    later = snapshot.write(tmp_path / "g3_later", parts, dict(head, Time=2.0), format="gadget1",
+                           format1_blocks=G3_ORDER)[0]
+    return plain, g3, later
+
+
+def test_render_names_format1_blocks(tmp_path, capsys):
+    plain, g3, _ = _g3_pair(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert not np.array_equal(snapshot.open(g3).read(0, "SmoothingLength"),
+                                  snapshot.open(plain).read(0, "SmoothingLength"))   # NE taken as h
+    out = {}
+    for name, path, extra in (("plain", plain, []), ("g3", g3, ["--format1-blocks", ",".join(G3_ORDER)]),
+                              ("wrong", g3, [])):
+        out[name] = tmp_path / f"{name}.png"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert main(["render", str(path), "--scene", "e5", "--shape", "48x48", "--quiet",
+                         "--out", str(out[name]), *extra]) == 0
+    from pipeline.images import read_image
+    assert np.array_equal(read_image(out["g3"]), read_image(out["plain"]))
+    assert not np.array_equal(read_image(out["wrong"]), read_image(out["plain"]))
+    assert main(["render", str(g3), "--scene", "e5", "--shape", "48x48", "--quiet", "--out",
+                 str(tmp_path / "x.png"), "--format1-blocks", "POS,VEL,IDS"]) != 0
+    assert "--format1-blocks: unknown block 'IDS'" in capsys.readouterr().err
+
+
+def test_remap_and_interpolate_name_format1_blocks(tmp_path):
+    plain, g3, later = _g3_pair(tmp_path)
+    order = ",".join(G3_ORDER)
+    for name, path, extra in (("plain", plain, []), ("g3", g3, ["--format1-blocks", order])):
+        assert main(["remap", str(path), "--scene", "e5", "--matrix", "1,0,0;0,1,0;0,0,1", "--threads", "1",
+                     "--out", str(tmp_path / f"{name}.particles"), *extra]) == 0
+    files = sorted(p.name for p in (tmp_path / "plain.particles" / "PartType0").glob("*.npy"))
+    assert "SmoothingLength.npy" in files
+    for name in files:
+        assert np.array_equal(np.load(tmp_path / "plain.particles" / "PartType0" / name),
+                              np.load(tmp_path / "g3.particles" / "PartType0" / name)), name
+    assert main(["interpolate", str(g3), str(later), "--fraction", "0.5", "--spacing", "a", "--scene", "e5",
+                 "--format1-blocks", order, "--out", str(tmp_path / "mid.hdf5")]) == 0
+    assert np.allclose(snapshot.open(tmp_path / "mid.hdf5").read(0, "SmoothingLength"),
+                       snapshot.open(plain).read(0, "SmoothingLength"))
+
+
+@pytest.mark.mpi
+def test_huge_names_format1_blocks(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+    venv = Path(sys.executable).parent / "mpiexec"
+    mpiexec = str(venv) if venv.exists() else shutil.which("mpiexec")
+    if mpiexec is None:
+        pytest.skip("mpiexec is not installed (pip install mpich into the venv)")
+    plain, g3, _ = _g3_pair(tmp_path)
+    for name, path, extra in (("plain", plain, []), ("g3", g3, ["--format1-blocks", ",".join(G3_ORDER)])):
+        res = subprocess.run([mpiexec, "-n", "1", sys.executable, "-m", "pipeline", "huge", str(path), "--scene", "e5",
+                              "--shape", "48x48", "--frame-out", str(tmp_path / f"{name}.png"),
+                              "--out", str(tmp_path / f"{name}.dzi"), *extra],
+                             capture_output=True, text=True, timeout=240)
+        assert res.returncode == 0, res.stderr[-2000:]
+    assert (tmp_path / "plain.png").read_bytes() == (tmp_path / "g3.png").read_bytes()
+
+
+def test_workflow_config_names_format1_blocks(tmp_path):
+    """config format1_blocks: the plan opens the files with it and every job that opens a
+    snapshot is told (--format1-blocks); a block it does not know is one line naming the key."""
+    import yaml
+    from test_workflow_util import snakemake
+    _, g3, _ = _g3_pair(tmp_path)
+    config = {"output": "out", "snapshots": [str(g3)], "scene": "e5", "resolution": {"width": 48},
+              "format1_blocks": G3_ORDER}
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(config))
+    proc = snakemake(tmp_path, path, "-n", "-p")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    assert f"pipeline remap {g3}" in proc.stdout and f"--format1-blocks {','.join(G3_ORDER)}" in proc.stdout
+    config["format1_blocks"] = ["POS", "VEL", "IDS"]
+    path.write_text(yaml.safe_dump(config))
+    proc = snakemake(tmp_path, path, "-n")
+    assert proc.returncode != 0
+    assert "error: config: format1_blocks: unknown block 'IDS'" in proc.stdout and "Traceback" not in proc.stdout

@@ -154,6 +154,7 @@ def setup(args, rank: int, ranks: int) -> Job:
     and plan the tiles and the limits — all before any heavy work."""
     from ..colormap import read_limits
     from ..frame import open_frame
+    from ..snapshot.blocks import parse_order
     from ..geometry import parse_shape
     from ..view import Region
     from ..scene import load
@@ -167,7 +168,8 @@ def setup(args, rank: int, ranks: int) -> Job:
     # the scene's warnings once, from rank 0
     frame = open_frame(args.snapshot, scene, shape, args.matrix, args.box, quiet=rank != 0,
                        region=Region.from_cli(args.center, args.size, args.radius),
-                       kernel=args.kernel)
+                       kernel=args.kernel,
+                       format1_blocks=parse_order(getattr(args, "format1_blocks", None), where="--format1-blocks"))
     scene = frame.scene                   # without the optional layers this snapshot cannot show
     layout = _layout(args, shape, ranks)
     limit_plan = limits.plan(scene, reference, shape, str(args.limits), str(args.scene),

@@ -62,6 +62,26 @@ FIT = {"NE": (0.0, 1.5), "NH": (0.0, 1.0), "SFR": (0.0, float("inf")), "AGE": (0
        "Z": (0.0, 1.0), "BHMA": (0.0, float("inf"))}
 
 
+def parse_order(text, where: str = "format1_blocks"):
+    """A format-1 block order given as ``"POS,VEL,ID"`` or a list of tags/names -> the list of
+    tags (None stays None: the default order); an InputError naming ``where`` for an unknown or
+    repeated block."""
+    from ..errors import InputError
+    if text is None:
+        return None
+    items = text.split(",") if isinstance(text, str) else list(text)
+    tags = []
+    for item in items:
+        block = lookup(str(item)) if str(item).strip() else None
+        if block is None:
+            raise InputError(f"unknown block {str(item).strip()!r}; known: {' '.join(b.tag for b in BLOCKS)}",
+                             where=where)
+        if block.tag in tags:
+            raise InputError(f"block {str(item).strip()!r} listed twice", where=where)
+        tags.append(block.tag)
+    return tags
+
+
 def lookup(tag_or_name: str) -> Block | None:
     """A block by format-2 tag (``"HSML"``, ``"BHMASS"``) or HDF5 name (``"SmoothingLength"``)."""
     key = tag_or_name.strip()

@@ -26,7 +26,7 @@ from ..errors import InputError
 from . import codes
 from .cosmology import Cosmology
 from .blocks import (BLOCKS, DEFAULT_FORMAT1_ORDER, FIT, GAS, NTYPES, OPTIONAL, Block, lookup,
-                     types_with_block)
+                     parse_order, types_with_block)
 
 HEADER_BYTES = 256
 _HEADER = np.dtype([
@@ -397,17 +397,7 @@ def incomplete(present, counts, mass_table, fmt) -> tuple[list[str], bool]:
 
 
 def _order(format1_blocks):
-    order = DEFAULT_FORMAT1_ORDER if format1_blocks is None else format1_blocks
-    out = []
-    for tag in order:
-        block = lookup(tag)
-        if block is None:
-            raise InputError(f"unknown block {tag!r}; known: {' '.join(b.tag for b in BLOCKS)}",
-                             where="format1_blocks")
-        if block.tag in out:
-            raise InputError(f"block {tag!r} listed twice", where="format1_blocks")
-        out.append(block.tag)
-    return out
+    return parse_order(DEFAULT_FORMAT1_ORDER if format1_blocks is None else format1_blocks)
 
 
 # -- writing ----------------------------------------------------------------------------------

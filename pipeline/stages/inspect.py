@@ -7,22 +7,21 @@ import sys
 import warnings
 
 from ..snapshot import open as open_snapshot
+from .options import add_format1_argument, format1_blocks_of
 
 
 # -- pipeline inspect ---------------------------------------------------------------------------
 def add_arguments(parser) -> None:
     parser.add_argument("snapshot", help="a snapshot file or the prefix of a multi-file snapshot")
     parser.add_argument("--box", type=float, default=None, help="box size when the header has 0")
-    parser.add_argument("--format1-blocks", default=None,
-                        help="format-1 block order, comma separated (default: POS,VEL,ID,MASS,U,RHO,HSML,"
-                             "NE,NH,SFR,AGE,Z,BHMA)")
+    add_format1_argument(parser)
     parser.add_argument("--chunk", action="store_true",
                         help="read the named file alone, even if its header says the snapshot has several")
     parser.add_argument("--json", action="store_true", help="print files, header and fields as JSON")
 
 
 def run(args) -> int:
-    blocks = args.format1_blocks.split(",") if args.format1_blocks else None
+    blocks = format1_blocks_of(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         snap = open_snapshot(args.snapshot, box=args.box, format1_blocks=blocks, chunk=args.chunk)

@@ -10,6 +10,7 @@ changed type or present in one snapshot only.
 from __future__ import annotations
 
 from ..errors import InputError
+from .options import add_format1_argument, format1_blocks_of
 
 
 def add_arguments(parser) -> None:
@@ -26,6 +27,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--scene", help="scene file or name: write only the fields it needs")
     parser.add_argument("--needs", help='instead of --scene: "0:Density,SmoothingLength;1:"')
     parser.add_argument("--box", type=float, default=None, help="periodic box side when the headers have 0")
+    add_format1_argument(parser)
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads (default: all cores)")
     parser.add_argument("--out", required=True, help="output snapshot, a .hdf5 file")
 
@@ -43,8 +45,9 @@ def run(args) -> int:
     if not str(args.out).endswith(".hdf5"):
         raise InputError("the output is an HDF5 snapshot: its name must end in .hdf5", where="--out",
                          value=args.out)
-    snap_a = snapshot.open(args.a, box=args.box)
-    snap_b = snapshot.open(args.b, box=args.box)
+    blocks = format1_blocks_of(args)
+    snap_a = snapshot.open(args.a, box=args.box, format1_blocks=blocks)
+    snap_b = snapshot.open(args.b, box=args.box, format1_blocks=blocks)
     ea, eb = interpolate.epoch(snap_a), interpolate.epoch(snap_b)
     tgt = interpolate.target(ea, eb, scale_factor=args.scale_factor, redshift=args.redshift, time=args.time,
                              fraction=args.fraction, spacing=args.spacing)

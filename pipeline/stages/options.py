@@ -21,6 +21,21 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
                         help="instead of --size: a cube of side 2R")
     parser.add_argument("--kernel", default=None,
                         help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
+    add_format1_argument(parser)
+
+
+def add_format1_argument(parser) -> None:
+    """``--format1-blocks``: the block order of GADGET format-1 files (they name no blocks)."""
+    parser.add_argument("--format1-blocks", default=None, metavar="POS,VEL,ID,...",
+                        help="block order of GADGET format-1 files, comma separated, every block taken as "
+                             "positional (default: GADGET-2's POS,VEL,ID,MASS,U,RHO,HSML, then NE,NH,SFR,"
+                             "AGE,Z,BHMA only where their values fit; docs/formats.md)")
+
+
+def format1_blocks_of(args):
+    """The ``--format1-blocks`` list (``pipeline.snapshot.open``'s ``format1_blocks``), or None."""
+    from ..snapshot.blocks import parse_order
+    return parse_order(getattr(args, "format1_blocks", None), where="--format1-blocks")
 
 
 def region_of(args):

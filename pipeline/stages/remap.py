@@ -17,6 +17,7 @@ from ..errors import InputError
 from ..geometry import is_periodic, parse_matrix, snapshot_view
 from ..kernel import of_snapshot
 from ..remap import matrix_for_shape, parse_aspect
+from .options import add_format1_argument, format1_blocks_of
 
 
 def add_arguments(parser) -> None:
@@ -36,6 +37,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R", help="instead of --size: a cube of side 2R")
+    add_format1_argument(parser)
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads (default: all cores)")
     parser.add_argument("--out", required=True, help="output directory {snap}.particles")
 
@@ -110,7 +112,7 @@ def run(args) -> int:
     matrix = (parse_matrix(args.matrix) if args.matrix is not None else
               matrix_for_shape(parse_aspect(args.shape_aspect), thickness=args.thickness))
 
-    snap = snapshot_mod.open(args.snapshot, box=args.box)
+    snap = snapshot_mod.open(args.snapshot, box=args.box, format1_blocks=format1_blocks_of(args))
     header = dict(snap.header)
     box = header.get("BoxSize")
     from ..view import Region

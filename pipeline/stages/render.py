@@ -14,7 +14,7 @@ from pathlib import Path
 from ..errors import InputError
 from ..geometry import parse_shape
 from ..render import reference_limits, render
-from .options import add_frame_arguments, region_of
+from .options import add_frame_arguments, format1_blocks_of, region_of
 
 
 class Progress:
@@ -55,15 +55,16 @@ def run(args) -> int:
     shape = parse_shape(args.shape)
     progress = Progress(quiet=args.quiet)
     region = region_of(args)
+    blocks = format1_blocks_of(args)
     limits = read_limits(args.limits) if args.limits else None
     if args.limits_from:
         limits = reference_limits(args.limits_from, scene, shape, matrix=args.matrix,
                                   accuracy=args.accuracy, threads=args.threads, progress=progress,
-                                  box=args.box, region=region, kernel=args.kernel)
+                                  box=args.box, region=region, kernel=args.kernel, format1_blocks=blocks)
         progress(f"took the limits of {args.limits_from}")
     rgb = render(args.snapshot, scene, shape, matrix=args.matrix, accuracy=args.accuracy,
                  limits=limits, threads=args.threads, progress=progress, box=args.box,
-                 region=region, kernel=args.kernel)
+                 region=region, kernel=args.kernel, format1_blocks=blocks)
     write_image(args.out, rgb, bits=args.bits)
     progress(f"wrote {args.out} ({shape[1]}x{shape[0]}, {args.bits} bit)")
     return 0

@@ -25,7 +25,7 @@ rule huge:
     params:
         path=lambda wc: PLAN.snapshots[wc.snap],
         options=HUGE_OPTIONS,
-        box=f"--box {PLAN.box_override}" if PLAN.box_override else "",
+        opens=PLAN.open_options,
         limits=f"--limits {q(PLAN.limits)}" if PLAN.reference else "",
     threads: PLAN.huge_config["ranks"] * PLAN.threads
     conda:
@@ -41,7 +41,7 @@ rule huge:
         mem_mb_per_cpu=PLAN.huge_config["mem_mb_per_rank"],
     shell:
         "{resources.mpi} -n {resources.tasks} pipeline huge {params.path:q}"
-        " --scene {input.scene:q} {params.options} {params.box} {params.limits}"
+        " --scene {input.scene:q} {params.options} {params.opens} {params.limits}"
         " --report {output.report:q} --out {output.dzi:q} > {log:q} 2>&1"
 
 

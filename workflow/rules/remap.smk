@@ -14,7 +14,7 @@ rule remap:
     params:
         path=lambda wc: PLAN.snapshots[wc.snap],
         matrix=PLAN.matrix_text,
-        box=f"--box {PLAN.box_override}" if PLAN.box_override else "",
+        opens=PLAN.open_options,
         region=f" {PLAN.region_args}" if PLAN.region_args else "",
     conda:
         ENV
@@ -28,4 +28,4 @@ rule remap:
         mem_mb=lambda wc: PLAN.budget.mem_mb("remap", input_mb(PLAN.snapshot_files[wc.snap])),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
-        " --threads {threads} {params.box}{params.region} --out {output:q} > {log:q} 2>&1"
+        " --threads {threads} {params.opens}{params.region} --out {output:q} > {log:q} 2>&1"

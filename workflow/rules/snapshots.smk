@@ -48,7 +48,7 @@ if PLAN.interpolated:
             b=lambda wc: PLAN.snapshots[PLAN.interpolated[wc.snap].pair[1]],
             fraction=lambda wc: repr(PLAN.interpolated[wc.snap].fraction),
             spacing=lambda wc: PLAN.interpolated[wc.snap].spacing,
-            box=f"--box {PLAN.box_override}" if PLAN.box_override else "",
+            opens=PLAN.open_options,
         threads: 1  # memory-bound, ~1e7 particles per CPU second: a second thread saves little
         conda:
             ENV
@@ -60,7 +60,7 @@ if PLAN.interpolated:
             mem_mb=lambda wc: PLAN.budget.mem_mb("interpolate", input_mb(PLAN.interpolate_input(wc.snap))),
         shell:
             "pipeline interpolate {params.a:q} {params.b:q} --fraction {params.fraction}"
-            " --spacing {params.spacing} --scene {input.scene:q} {params.box} --threads {threads}"
+            " --spacing {params.spacing} --scene {input.scene:q} {params.opens} --threads {threads}"
             " --out {output:q} > {log:q} 2>&1"
 
 
@@ -85,5 +85,5 @@ rule frame_meta:
         from pipeline.plan import write_frame_meta
 
         write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region,
-                         scene=PLAN.scene)
+                         scene=PLAN.scene, format1_blocks=PLAN.format1_blocks)
         shell("echo {output} > {log:q}")

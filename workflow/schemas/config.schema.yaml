@@ -41,6 +41,14 @@ properties:
     description: >-
       the periodic box side (length unit) where the snapshot headers lack it (GADGET ICs with
       BoxSize 0); otherwise every header's BoxSize is used and must agree
+  format1_blocks:
+    type: array
+    minItems: 1
+    items: {type: string, minLength: 1}
+    description: >-
+      the block order of GADGET format-1 snapshots, which name no blocks (e.g. [POS, VEL, ID, MASS,
+      U, RHO, HSML, NE, NH, SFR]); every block taken as positional. Default: GADGET-2's order, the
+      optional blocks NE NH SFR AGE Z BHMA only where their values fit (docs/formats.md)
   scene:
     type: string
     minLength: 1
