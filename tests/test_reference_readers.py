@@ -186,3 +186,25 @@ def test_arepo_against_pynbody(auriga):
         warnings.simplefilter("ignore")       # the 8 files its header names, warned in the fixture
         stated = snapshot.open(snap.files[0], mu=mu)
     close(stated.read(0, "Temperature"), (5 / 3 - 1) * mu * m_p * u_cgs / k_b, "Temperature (μ = 0.6)")
+
+
+# -- SWIFT-layout initial conditions written by pNbody: pynbody ------------------------------------
+def test_swift_layout_ics_against_pynbody(shared_data):
+    """swiftsimio cannot read these ICs (no Header/Time); pynbody reads them as GADGET-HDF. Its
+    units are not the file's (it takes Mpc a/h for the file's kpc and no h), so the stored
+    arrays are compared; our support radius is the stored SWIFT h × SWIFT's default cubic γ (the
+    file records no kernel: ``codes.SWIFT_DEFAULT_KERNEL``)."""
+    from pipeline.snapshot import codes
+    path = shared_data / "swift_mw_galaxy.hdf5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = pynbody.load(str(path))
+    snap = snapshot.open(path)
+    assert snap.units["length_cm"] == pytest.approx(3.085e21) and not snap.cosmological
+    for ptype, fam in ((0, ref.gas), (1, ref.dm), (4, ref.star)):
+        assert snap.counts[ptype] == len(fam) > 0
+        for ours, theirs in (("Coordinates", "pos"), ("Velocities", "vel"), ("Masses", "mass"), ("ParticleIDs", "iord")):
+            close(snap.read(ptype, ours), fam[theirs], f"type {ptype} {ours}")
+    close(snap.read(0, "InternalEnergy"), ref.gas["u"], "u")
+    gamma = codes.SWIFT_KERNELS[codes.SWIFT_DEFAULT_KERNEL][1]
+    close(snap.read(0, "SmoothingLength"), np.asarray(ref.gas["smooth"], np.float64) * gamma, "support radius")
