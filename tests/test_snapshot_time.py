@@ -179,3 +179,21 @@ def test_inspect_prints_the_time_model(uniform, capsys):
     assert "t           0.206879 Gyr (integrated from the file's cosmology (/Cosmology)" in out
     assert "temperature no ionisation state in the file: μ = 0.5882" in out
     assert "velocities  peculiar" in out and "comoving    yes (/Cosmology/Cosmological run)" in out
+
+
+def test_swift_without_unit_attributes_is_still_comoving(uniform, tmp_path):
+    """A SWIFT file whose datasets carry no unit attributes (older outputs, tools that strip
+    them): u is still comoving (SWIFT's writer convention, codes.SCALING, a^-3(γ-1)), not read
+    as physical — the temperatures equal those of the file with its attributes."""
+    import shutil
+    path = tmp_path / "bare.hdf5"
+    shutil.copyfile(uniform[1], path)
+    with h5py.File(path, "r+") as f:
+        for ds in f["PartType0"].values():
+            for key in list(ds.attrs):
+                del ds.attrs[key]
+    bare, full = snapshot.open(path, mu=1.0), snapshot.open(uniform[1], mu=1.0)
+    assert bare.field_units(0, "InternalEnergy") == {} and full.field_units(0, "InternalEnergy")
+    assert np.array_equal(bare.read(0, "Temperature"), full.read(0, "Temperature"))
+    for name in ("Coordinates", "Density", "SmoothingLength", "Velocities", "Masses"):
+        assert np.allclose(bare.read(0, name, physical=True), full.read(0, name, physical=True), rtol=1e-12), name
