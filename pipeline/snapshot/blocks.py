@@ -69,6 +69,8 @@ def parse_order(text, where: str = "format1_blocks"):
     from ..errors import InputError
     if text is None:
         return None
+    if not isinstance(text, (str, list, tuple)):
+        raise InputError("expected block names, comma separated or a list", where=where, value=text)
     items = text.split(",") if isinstance(text, str) else list(text)
     tags = []
     for item in items:
@@ -79,6 +81,8 @@ def parse_order(text, where: str = "format1_blocks"):
         if block.tag in tags:
             raise InputError(f"block {str(item).strip()!r} listed twice", where=where)
         tags.append(block.tag)
+    if not tags:
+        raise InputError("no block named", where=where, value=text)
     return tags
 
 
