@@ -85,19 +85,21 @@ def by_name(paths) -> dict:
     return out
 
 
-def common_box(snapshots: dict, scene, box=None, open_snapshot=None) -> float:
+def common_box(snapshots: dict, scene, box=None, open_snapshot=None, format1_blocks=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
     isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
-    first. ``box``: config ``box`` (headers without a usable BoxSize). ``open_snapshot(path)``:
-    how to open one (default ``pipeline.snapshot.open(path, box=box)``; the Plan's, which opens
-    each once)."""
+    first. ``box``: config ``box`` (headers without a usable BoxSize); ``format1_blocks``: config
+    ``format1_blocks`` (the block order of GADGET format-1 files). ``open_snapshot(path)``: how to
+    open one (default ``pipeline.snapshot.open(path, box=box, format1_blocks=format1_blocks)``;
+    the Plan's, which opens each once)."""
     from . import snapshot
     from .geometry import check_true_box, is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
         try:
-            snap = open_snapshot(path) if open_snapshot else snapshot.open(path, box=box)
+            snap = (open_snapshot(path) if open_snapshot else
+                    snapshot.open(path, box=box, format1_blocks=format1_blocks))
         except InputError:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
@@ -291,15 +293,27 @@ def reference_snapshot(scene, scene_path, names: list):
     return ref
 
 
-def frame_meta(path, matrix, box=None, region=None) -> dict:
+def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads (``formats.particles.frame_meta``),
-    from the header alone, and ``length_unit_mpc_h``."""
+    from the header alone, and ``length_unit_mpc_h``; for a non-periodic snapshot whose ``region``
+    leaves the centre or size open, the frame remap makes (around the kernels of the ``scene``'s
+    particles: ``geometry.snapshot_view``)."""
     from . import snapshot
     from .formats.particles import frame_meta as meta
-    from .geometry import is_periodic, make_view
-    snap = snapshot.open(path, box=box)
-    view = make_view(snap.header["BoxSize"], periodic=is_periodic(snap), matrix=matrix,
-                     region=region, where=str(path))
+    from .geometry import is_periodic, make_view, snapshot_view
+    snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
+    periodic = is_periodic(snap)
+    if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
+        import contextlib
+        import io
+        with contextlib.redirect_stderr(io.StringIO()):     # the remap job's log has the notes
+            needs = scene.served(snap, where=str(path)).needs()
+        needs = {int(t): ["Coordinates"] + [f for f in fields if f != "Coordinates"] for t, fields in needs.items()}
+        sph = {t for t, fields in needs.items() if "SmoothingLength" in fields}
+        view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(path))
+    else:
+        view = make_view(snap.header["BoxSize"], periodic=periodic, matrix=matrix,
+                         region=region, where=str(path))
     return {**meta(path, snap, view), "length_unit_mpc_h": length_unit_mpc_h(snap)}
 
 
@@ -313,10 +327,11 @@ def length_unit_mpc_h(snap) -> float:
     return unit if snap.units.get("little_h") or not h > 0 else unit * h
 
 
-def write_frame_meta(path, matrix, target, box=None, region=None) -> None:
+def write_frame_meta(path, matrix, target, box=None, region=None, scene=None, format1_blocks=None) -> None:
     """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
     from .atomic import write_text
-    write_text(target, json.dumps(frame_meta(path, matrix, box, region), indent=1, default=str)
+    write_text(target, json.dumps(frame_meta(path, matrix, box, region, scene, format1_blocks), indent=1,
+                                  default=str)
                + "\n")
 
 
@@ -331,11 +346,17 @@ class Plan:
         from . import scene as scene_mod
         self.config = config
         self.out = config["output"].rstrip("/")
-        self.scene_path = config["scene"]
+        self.scene_path = str(scene_mod.resolve(config["scene"]))   # a bare name as render takes it
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
         self._opened = {}                       # path -> Snapshot (open_snapshot)
+        from .snapshot.blocks import parse_order   # the block order of GADGET format-1 files
+        self.format1_blocks = parse_order(config.get("format1_blocks"), where="config: format1_blocks")
+        #: what every command that opens a user's snapshot is told of it: --box, --format1-blocks
+        self.open_options = " ".join(
+            ([f"--box {self.box_override}"] if self.box_override else [])
+            + ([f"--format1-blocks {','.join(self.format1_blocks)}"] if self.format1_blocks else []))
         self.huge = config["huge"]["enabled"]
         self.huge_config = config["huge"]               # ranks, balance, mem_mb_per_rank
         self.accuracy = config["accuracy"]              # the raster's preset (pipeline.raster.PRESETS)
@@ -414,7 +435,8 @@ class Plan:
         in this process however many of the plan's steps read its header."""
         if path not in self._opened:
             from . import snapshot
-            self._opened[path] = snapshot.open(path, box=self.box_override)
+            self._opened[path] = snapshot.open(path, box=self.box_override,
+                                                  format1_blocks=self.format1_blocks)
         return self._opened[path]
 
     def snapshot_input(self, name) -> list:
@@ -439,7 +461,8 @@ class Plan:
             from .geometry import is_periodic
             snap = self.open_snapshot(self.snapshots[self.snapshot_names[0]])
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot)
+        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot,
+                          self.format1_blocks)
 
     def _timemachine(self) -> None:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""

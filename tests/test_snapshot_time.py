@@ -103,7 +103,14 @@ def test_gizmo_units_spelling_and_comoving_flag(tmp_path):
         g["Masses"] = np.ones(10, np.float32)
     snap = snapshot.open(path)
     assert snap.code == "gizmo" and snap.cosmological and snap.cosmological_source == "/Header/ComovingIntegrationOn"
-    assert snap.units["length_cm"] == 3.085678e24 and snap.units["source"] == "/Header" and snap.units["little_h"]
+    # GIZMO's UnitLength_In_CGS is UnitLength_in_cm / h (allvars.h UNIT_LENGTH_IN_CGS): the unit
+    # without h is 1 Mpc here, and h enters once, through little_h
+    assert snap.units["length_cm"] == pytest.approx(3.085678e24 * 0.68, rel=1e-15)
+    assert snap.units["mass_g"] == pytest.approx(1.989e43 * 0.68, rel=1e-15) and snap.units["velocity_cm_s"] == 1e5
+    assert snap.units["source"] == "/Header" and snap.units["little_h"]
+    x = snap.read(0, "Coordinates")
+    assert np.allclose(snap.read(0, "Coordinates", physical=True) * snap.units["length_cm"],
+                       x * 0.5 * 3.085678e24, rtol=1e-12)   # physical cm: code length × UnitLength_In_CGS × a
     c = snap.cosmology
     assert (c.Omega_m, c.Omega_Lambda, c.Omega_b, c.h) == (0.31, 0.69, 0.048, 0.68)
     assert snap.time == pytest.approx(Cosmology(0.31, 0.69, 0.68).age_gyr(0.5), rel=1e-12)
@@ -172,3 +179,21 @@ def test_inspect_prints_the_time_model(uniform, capsys):
     assert "t           0.206879 Gyr (integrated from the file's cosmology (/Cosmology)" in out
     assert "temperature no ionisation state in the file: μ = 0.5882" in out
     assert "velocities  peculiar" in out and "comoving    yes (/Cosmology/Cosmological run)" in out
+
+
+def test_swift_without_unit_attributes_is_still_comoving(uniform, tmp_path):
+    """A SWIFT file whose datasets carry no unit attributes (older outputs, tools that strip
+    them): u is still comoving (SWIFT's writer convention, codes.SCALING, a^-3(γ-1)), not read
+    as physical — the temperatures equal those of the file with its attributes."""
+    import shutil
+    path = tmp_path / "bare.hdf5"
+    shutil.copyfile(uniform[1], path)
+    with h5py.File(path, "r+") as f:
+        for ds in f["PartType0"].values():
+            for key in list(ds.attrs):
+                del ds.attrs[key]
+    bare, full = snapshot.open(path, mu=1.0), snapshot.open(uniform[1], mu=1.0)
+    assert bare.field_units(0, "InternalEnergy") == {} and full.field_units(0, "InternalEnergy")
+    assert np.array_equal(bare.read(0, "Temperature"), full.read(0, "Temperature"))
+    for name in ("Coordinates", "Density", "SmoothingLength", "Velocities", "Masses"):
+        assert np.allclose(bare.read(0, name, physical=True), full.read(0, name, physical=True), rtol=1e-12), name
