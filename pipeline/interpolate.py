@@ -46,20 +46,21 @@ The rules, each in one function below:
 Bad input is an ``InputError`` naming the file and key: A and B of different runs (box, cosmology,
 units, kernel or code differ), no common IDs, A not earlier than B, a target outside [A, B].
 
-The time model here (``Epoch``) is an adapter over the snapshot header until
-``pipeline.snapshot`` gives ``Snapshot.scale_factor``/``.cosmology`` (issue 21); it reads the
-header's scale factor and Ω_m, Ω_Λ, h only (Ω_k = 1 − Ω_m − Ω_Λ; no radiation).
+The time model is the snapshot's (``Snapshot.scale_factor``, ``.time``, ``.cosmology``: H(a)
+and cosmic time from the file's own Ω_m, Ω_Λ, Ω_r, w, h; docs/formats.md); ``Epoch`` holds it
+with the velocity scaling of the file (``snapshot.fields.physical_factor``).
 """
 from __future__ import annotations
 
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import _core
+from .constants import GYR_S, MPC_CM
 from .errors import InputError
 
 SPACINGS = ("log_a", "a", "time")
@@ -68,31 +69,26 @@ LINEAR = frozenset({"Potential", "Acceleration", "MagneticField", "Velocities", 
                     "StellarFormationTime", "DivergenceOfVelocity", "VelocityDivergence"})
 #: what every output type carries, whatever the scene needs
 ALWAYS = ("Coordinates", "Velocities", "ParticleIDs", "Masses")
-_MPC_CM = 3.0856775814913673e24
-_H0_PER_S = 1e7 / _MPC_CM               # 100 km/s/Mpc in 1/s (times h)
-_GYR_S = 3.15576e16
 
 
 # -- time -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Epoch:
-    """One snapshot's place in time and how its velocities become dx/dp (p = a, or t).
+    """One snapshot's place in time (from ``pipeline.snapshot``'s time model) and how its
+    stored velocities become dx/dp (p = a for a comoving run, else the time t in Gyr).
 
-    ``a``: scale factor (1 for a non-cosmological run); ``t``: the time in the file's time unit
-    (non-cosmological) or cosmic time in Gyr (cosmological); ``velocity_to_peculiar``: v_pec per
-    stored velocity (√a for GADGET/AREPO/GIZMO, 1 for SWIFT and non-cosmological runs);
+    ``cosmology``: the file's ``pipeline.snapshot.cosmology.Cosmology``; ``t``: cosmic time in
+    Gyr (the code's time in Gyr without cosmology); ``velocity_to_peculiar``: v_pec per stored
+    velocity (√a for GADGET/AREPO/GIZMO, 1 for SWIFT; the snapshot's scaling of Velocities);
     ``dxdp``: comoving length units per unit p per stored velocity unit."""
     path: str
     code: str
     cosmological: bool
     a: float
     t: float
-    omega_m: float
-    omega_l: float
-    h: float
+    cosmology: object
     length_cm: float      # one comoving length unit, cm (1/h folded in)
     velocity_cm_s: float
-    time_s: float
     box: float
     periodic: bool
     kernel: str
@@ -105,86 +101,58 @@ class Epoch:
         return self.a if self.cosmological else self.t
 
     def hubble(self, a: float) -> float:
-        """H(a) in 1/s from the file's Ω_m, Ω_Λ and h (Ω_k = 1 − Ω_m − Ω_Λ)."""
-        return hubble(a, self.omega_m, self.omega_l, self.h)
+        """H(a) in 1/s, from the file's cosmology."""
+        return self.cosmology.hubble(a) * 1e5 / MPC_CM
 
     def dxdp_at(self, a: float) -> float:
-        """dx/da (comoving length units) per unit peculiar velocity (velocity units) at ``a``."""
+        """dx/dp (comoving length units) per unit peculiar velocity (velocity units) at ``a``:
+        1/(a² H(a)) for p = a, one Gyr of travel for p = t."""
         if not self.cosmological:
-            return self.velocity_cm_s * self.time_s / self.length_cm
+            return self.velocity_cm_s * GYR_S / self.length_cm
         return self.velocity_cm_s / (a * a * self.hubble(a) * self.length_cm)
 
+    def age_gyr(self, a: float) -> float:
+        return self.cosmology.age_gyr(a)
 
-def hubble(a, omega_m, omega_l, h):
-    """H(a) [1/s] = 100 h km/s/Mpc · sqrt(Ω_m a⁻³ + Ω_k a⁻² + Ω_Λ)."""
-    a = np.asarray(a, np.float64)
-    e2 = omega_m / a**3 + (1.0 - omega_m - omega_l) / a**2 + omega_l
-    return h * _H0_PER_S * np.sqrt(e2)
-
-
-def cosmic_time(a, omega_m, omega_l, h):
-    """Cosmic time at scale factor ``a`` in Gyr, ∫₀ᵃ da'/(a' H(a')) (Simpson in ln a from 1e-8;
-    relative error < 1e-9 for ΛCDM)."""
-    a = np.atleast_1d(np.asarray(a, np.float64))
-    out = np.empty_like(a)
-    for k, ak in enumerate(a):
-        x = np.linspace(math.log(1e-8), math.log(ak), 4097)
-        y = 1.0 / hubble(np.exp(x), omega_m, omega_l, h)
-        dx = x[1] - x[0]
-        out[k] = dx / 3.0 * (y[0] + y[-1] + 4.0 * y[1:-1:2].sum() + 2.0 * y[2:-1:2].sum())
-    out /= _GYR_S
-    return out if out.size > 1 else float(out[0])
-
-
-def scale_factor_at(t_gyr, omega_m, omega_l, h, lo=1e-6, hi=10.0):
-    """The scale factor at cosmic time ``t_gyr`` (Gyr): the inverse of ``cosmic_time`` (bisection)."""
-    for _ in range(80):
-        mid = math.sqrt(lo * hi)
-        if cosmic_time(mid, omega_m, omega_l, h) < t_gyr:
-            lo = mid
-        else:
-            hi = mid
-    return math.sqrt(lo * hi)
+    def scale_factor_at(self, t_gyr: float, lo: float, hi: float) -> float:
+        """The scale factor in [lo, hi] at cosmic time ``t_gyr`` (the inverse of age_gyr)."""
+        for _ in range(60):
+            mid = math.sqrt(lo * hi)
+            if self.age_gyr(mid) < t_gyr:
+                lo = mid
+            else:
+                hi = mid
+        return math.sqrt(lo * hi)
 
 
 def epoch(snap) -> Epoch:
-    """The ``Epoch`` of an open ``pipeline.snapshot.Snapshot`` (an adapter over its header; the
-    snapshot module's own time model replaces it once it gives ``scale_factor``)."""
-    head, where = snap.header, str(snap.files[0])
-    cosmological = bool(head.get("Cosmological"))
+    """The ``Epoch`` of an open ``pipeline.snapshot.Snapshot``: its ``scale_factor``, ``time``,
+    ``cosmology`` and the physical scaling of its Velocities (``snapshot.fields``)."""
+    from .snapshot.fields import physical_factor
+    where = str(snap.files[0])
+    cosmo = snap.cosmology
+    cosmological = bool(snap.cosmological)
     units = snap.units
-    h = float(head.get("HubbleParam") or 0.0)
+    h = cosmo.h
     length = units["length_cm"] / (h if units.get("little_h") and h > 0 else 1.0)
-    if cosmological:
-        if getattr(snap, "scale_factor", None) is not None:
-            a = float(snap.scale_factor)
-        elif snap.code == "swift":      # SWIFT's /Header/Time is cosmic time; Redshift is exact
-            a = 1.0 / (1.0 + float(head["Redshift"]))
-        else:
-            a = float(head["Time"])
-        if not (a > 0 and math.isfinite(a)):
-            raise InputError("a cosmological snapshot needs a scale factor > 0", where=f"{where}: header Time",
-                             value=a)
-        if not h > 0:
-            raise InputError("a cosmological snapshot needs HubbleParam > 0 (dx/da = v/(a² H))",
-                             where=f"{where}: header HubbleParam", value=h)
-        t = cosmic_time(a, head["Omega0"], head["OmegaLambda"], h)
-    else:
-        a, t = 1.0, float(head["Time"])
-    gadget_like = snap.code in ("gadget", "arepo", "gizmo")
-    vpec = math.sqrt(a) if cosmological and gadget_like else 1.0
-    e = Epoch(path=where, code=snap.code, cosmological=cosmological, a=a, t=t,
-              omega_m=float(head.get("Omega0") or 0.0), omega_l=float(head.get("OmegaLambda") or 0.0), h=h,
+    a = float(snap.scale_factor) if cosmological else 1.0
+    if cosmological and not (a > 0 and math.isfinite(a)):
+        raise InputError("a cosmological snapshot needs a scale factor > 0", where=f"{where}: scale factor", value=a)
+    if cosmological and not cosmo.stated:
+        raise InputError(f"dx/da = v/(a² H(a)) needs the run's cosmology, and the file states Ω_m = "
+                         f"{cosmo.Omega_m:g}, h = {cosmo.h:g} ({cosmo.source})", where=f"{where}: cosmology")
+    if snap.time is None:
+        raise InputError(f"the snapshot's time is unknown ({snap.time_source})", where=f"{where}: time")
+    vpec = 1.0
+    for t in range(len(snap.counts)):
+        if snap.counts[t] and "Velocities" in snap.fields(t):
+            vpec = physical_factor(snap, t, "Velocities")
+            break
+    e = Epoch(path=where, code=snap.code, cosmological=cosmological, a=a, t=float(snap.time), cosmology=cosmo,
               length_cm=length, velocity_cm_s=units["velocity_cm_s"],
-              time_s=units.get("time_s", units["length_cm"] / units["velocity_cm_s"]),
-              box=float(head["BoxSize"]) if snap.periodic else 0.0, periodic=bool(snap.periodic),
-              kernel=snap.kernel, velocity_to_peculiar=vpec, dxdp=0.0)
-    return _replace(e, dxdp=vpec * e.dxdp_at(a))
-
-
-def _replace(e: Epoch, **kw) -> Epoch:
-    from dataclasses import replace
-    return replace(e, **kw)
+              box=float(snap.header["BoxSize"]) if snap.periodic else 0.0, periodic=bool(snap.periodic),
+              kernel=snap.kernel, velocity_to_peculiar=float(vpec), dxdp=0.0)
+    return replace(e, dxdp=e.velocity_to_peculiar * e.dxdp_at(a))
 
 
 @dataclass(frozen=True)
@@ -212,10 +180,14 @@ def check_pair(ea: Epoch, eb: Epoch) -> None:
     if ea.cosmological != eb.cosmological:
         raise InputError(f"A ({ea.path}) is {'' if ea.cosmological else 'not '}cosmological, B is "
                          f"{'' if eb.cosmological else 'not '}: not one run", where=f"{where} Cosmological")
-    for key, x, y in (("BoxSize", ea.box, eb.box), ("Omega0", ea.omega_m, eb.omega_m),
-                      ("OmegaLambda", ea.omega_l, eb.omega_l), ("HubbleParam", ea.h, eb.h),
+    ca, cb = ea.cosmology, eb.cosmology
+    for key, x, y in (("BoxSize", ea.box, eb.box), ("Omega0", ca.Omega_m, cb.Omega_m),
+                      ("OmegaLambda", ca.Omega_Lambda, cb.Omega_Lambda), ("HubbleParam", ca.h, cb.h),
+                      ("OmegaBaryon", ca.Omega_b or 0.0, cb.Omega_b or 0.0),
                       ("UnitLength_in_cm", ea.length_cm, eb.length_cm),
                       ("UnitVelocity_in_cm_per_s", ea.velocity_cm_s, eb.velocity_cm_s)):
+        if key == "OmegaBaryon" and not (ca.Omega_b and cb.Omega_b):
+            continue                      # stated by one file only (GADGET-4 writes it, ICs do not)
         if not math.isclose(x, y, rel_tol=1e-6, abs_tol=0.0):
             raise InputError(f"{key} = {y:.10g} differs from A's {x:.10g} ({ea.path}): A and B are not "
                              "from one run", where=f"{where} {key}")
@@ -227,9 +199,9 @@ def check_pair(ea: Epoch, eb: Epoch) -> None:
     if ea.kernel != eb.kernel:
         raise InputError(f"kernel {eb.kernel}, A's ({ea.path}) {ea.kernel}: not one run", where=f"{eb.path}: kernel")
     if not eb.p > ea.p:
-        key = "scale factor" if ea.cosmological else "Time"
+        key = "scale factor" if ea.cosmological else "time"
         raise InputError(f"{key} {eb.p:.10g} is not later than A's {ea.p:.10g} ({ea.path}): give A the "
-                         "earlier snapshot", where=f"{where} {'Time' if not ea.cosmological else 'Time (scale factor)'}")
+                         "earlier snapshot", where=f"{where} Time ({key})")
 
 
 def target(ea: Epoch, eb: Epoch, scale_factor=None, redshift=None, time=None, fraction=None,
@@ -256,13 +228,12 @@ def target(ea: Epoch, eb: Epoch, scale_factor=None, redshift=None, time=None, fr
     cosmo = ea.cosmological
     if not cosmo and key in ("scale-factor", "redshift"):
         raise InputError("A and B are not cosmological: give --time or --fraction", where=name)
-    args = (ea.omega_m, ea.omega_l, ea.h)
     if key == "fraction":
         if not 0.0 <= value <= 1.0:
             raise InputError("must lie in [0, 1]", where=name, value=value)
         if not cosmo or spacing == "time":
             t = (1 - value) * ea.t + value * eb.t
-            a = scale_factor_at(t, *args, lo=ea.a * 0.999, hi=eb.a * 1.001) if cosmo else 1.0
+            a = ea.scale_factor_at(t, lo=ea.a * 0.999, hi=eb.a * 1.001) if cosmo else 1.0
             a = min(max(a, ea.a), eb.a) if cosmo else a
         elif spacing == "a":
             a = (1 - value) * ea.a + value * eb.a
@@ -273,7 +244,7 @@ def target(ea: Epoch, eb: Epoch, scale_factor=None, redshift=None, time=None, fr
     elif key == "time":
         if not (ea.t * (1 - 1e-12) <= value <= eb.t * (1 + 1e-12)):
             raise InputError(f"outside [{ea.t:.6g}, {eb.t:.6g}], the times of A and B", where=name, value=value)
-        a = scale_factor_at(value, *args, lo=ea.a * 0.999, hi=eb.a * 1.001) if cosmo else 1.0
+        a = ea.scale_factor_at(value, lo=ea.a * 0.999, hi=eb.a * 1.001) if cosmo else 1.0
         a = min(max(a, ea.a), eb.a) if cosmo else a
         if not cosmo:
             t = value
@@ -287,7 +258,7 @@ def target(ea: Epoch, eb: Epoch, scale_factor=None, redshift=None, time=None, fr
     if cosmo:
         s = (a - ea.a) / (eb.a - ea.a)
         w = math.log(a / ea.a) / math.log(eb.a / ea.a)
-        t = cosmic_time(a, *args)
+        t = ea.age_gyr(a)
     else:
         s = w = (t - ea.t) / (eb.t - ea.t)
     return Target(a=a, t=t, s=min(max(s, 0.0), 1.0), w=min(max(w, 0.0), 1.0), cosmological=cosmo)
@@ -467,13 +438,15 @@ def _read_side(snap, needs: dict, types: list) -> _Side:
 
 
 def _physical_field(snap, e: Epoch, ptype: int, name: str) -> np.ndarray:
-    """A field in the GADGET convention written out: SWIFT's comoving internal energy made
-    physical (its a-scale exponent), every other field as the reader returns it."""
+    """A field in the GADGET convention written out: the internal energy physical (SWIFT stores
+    it comoving: its a-scale exponent, ``snapshot.fields.physical_factor``), every other field as
+    stored (comoving, as GADGET writes them)."""
     arr = snap.read(ptype, name)
     if name == "InternalEnergy" and e.cosmological:
-        exp = snap.field_units(ptype, name).get("a-scale exponent", 0)
-        if exp:
-            arr = arr * e.a ** float(exp)
+        from .snapshot.fields import physical_factor
+        factor = physical_factor(snap, ptype, name)
+        if factor != 1.0:
+            arr = (arr * factor).astype(arr.dtype, copy=False)
     return arr
 
 
@@ -761,9 +734,11 @@ def _blend_field(name, fa, fb, ra, rb, tgt: Target, threads):
 
 def _header(e: Epoch, tgt: Target, double: bool, snap_a, snap_b) -> dict:
     """The written header (GADGET-4 layout): time, box, cosmology, units, kernel, provenance."""
-    head = {"Time": tgt.a if tgt.cosmological else tgt.t, "Redshift": tgt.redshift, "BoxSize": e.box,
-            "Omega0": e.omega_m, "OmegaLambda": e.omega_l, "HubbleParam": e.h}
-    h = e.h if e.h > 0 else 1.0
+    c = e.cosmology
+    side = float(snap_a.header["BoxSize"])       # written whether periodic or not, as GADGET-4 does
+    head = {"Time": tgt.a if tgt.cosmological else tgt.t * GYR_S / _time_unit_s(snap_a), "Redshift": tgt.redshift,
+            "BoxSize": side, "Omega0": c.Omega_m, "OmegaLambda": c.Omega_Lambda, "HubbleParam": c.h}
+    h = c.h if c.h > 0 else 1.0
     # the unit system as GADGET-4 records it (lengths and masses per h: the reader divides by h)
     length_h = snap_a.units["length_cm"] * (1.0 if snap_a.units.get("little_h") else h)
     mass_h = snap_a.units["mass_g"] * (1.0 if snap_a.units.get("little_h") else h)
@@ -774,13 +749,20 @@ def _header(e: Epoch, tgt: Target, double: bool, snap_a, snap_b) -> dict:
     head["Parameters"] = {
         "UnitLength_in_cm": length_h, "UnitMass_in_g": mass_h,
         "UnitVelocity_in_cm_per_s": snap_a.units["velocity_cm_s"],
-        "ComovingIntegrationOn": int(tgt.cosmological), "BoxSize": e.box,
-        "Omega0": e.omega_m, "OmegaLambda": e.omega_l, "HubbleParam": e.h,
+        "ComovingIntegrationOn": int(tgt.cosmological), "BoxSize": side,
+        "Omega0": c.Omega_m, "OmegaLambda": c.Omega_Lambda, "HubbleParam": c.h,
+        **({"OmegaBaryon": c.Omega_b} if c.Omega_b else {}),
         "InterpolatedFrom": f"{snap_a.files[0]} | {snap_b.files[0]}",
         "InterpolatedFraction": tgt.s, "InterpolatedRule": "pipeline interpolate (docs/interpolation.md)"}
     head["Config"] = {kernel: 1, **({"PERIODIC": 1} if e.periodic else {})}
     head["double"] = bool(double)
     return head
+
+
+def _time_unit_s(snap) -> float:
+    """The code's time unit in s (÷ h where its units carry 1/h), as the time model uses it."""
+    from .snapshot.cosmology import reader_h
+    return snap.units["time_s"] / reader_h(snap.readers[0], snap.units)
 
 
 _GADGET4_KERNEL = {"cubic": "CUBIC_SPLINE_KERNEL", "wendland2": "WENDLAND_C2_KERNEL",

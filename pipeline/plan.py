@@ -399,16 +399,16 @@ class Plan:
         """Each snapshot's ``pipeline.interpolate.Epoch`` (headers only); the synthetic
         universe's from its config (uniform in a from z_start to z_end)."""
         from . import interpolate, snapshot
-        if self.synthetic:
-            from .synthetic import Cosmology
-            syn, cosmo = self.config["synthetic"], Cosmology()
+        if self.synthetic:     # the files do not exist yet: their times from the config
+            from .snapshot.cosmology import Cosmology
+            from .synthetic import Cosmology as Synthetic
+            syn, c = self.config["synthetic"], Synthetic()
+            cosmo = Cosmology(Omega_m=c.Omega0, Omega_Lambda=c.OmegaLambda, h=c.HubbleParam, source="synthetic")
             n = syn["snapshots"]
             scale = np.linspace(1 / (1 + syn["z_start"]), 1 / (1 + syn["z_end"]), n) if n > 1 else \
                 np.array([1 / (1 + syn["z_end"])])
-            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a),
-                                      t=interpolate.cosmic_time(a, cosmo.Omega0, cosmo.OmegaLambda, cosmo.HubbleParam),
-                                      omega_m=cosmo.Omega0, omega_l=cosmo.OmegaLambda, h=cosmo.HubbleParam,
-                                      length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
+            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a), t=cosmo.age_gyr(a),
+                                      cosmology=cosmo, length_cm=0, velocity_cm_s=0, box=0, periodic=True,
                                       kernel="cubic", velocity_to_peculiar=1, dxdp=0)
                     for p, a in zip(self.snapshots.values(), scale)]
         return [interpolate.epoch(snapshot.open(p, box=self.box_override)) for p in self.snapshots.values()]

@@ -107,9 +107,6 @@ def test_schema_refuses_bad_frames(frames):
 
 def test_non_cosmological_runs_space_in_time(shared_data, tmp_path):
     files = [str(shared_data / f"swift_evrard_000{k}.hdf5") for k in (0, 4, 8)]
-    from pipeline import snapshot
-    if not hasattr(snapshot.Snapshot, "scale_factor"):
-        pytest.skip("the SWIFT 2026 files need issue 21's reader (byte-string /Parameters), not landed yet")
     with pytest.raises(InputError, match="spacing: time"):
         Plan(_config(output=str(tmp_path), snapshots=files, frames={"count": 5}, region={"size": [2, 2, 2]}))
 

@@ -342,9 +342,10 @@ def test_core_refuses_rows_outside_its_arrays():
             interpolate.blend(fa, fb, ia, ib, 0.5)
     x = np.zeros((2, 3))
     with pytest.raises(CoreError, match="first bad row 1"):
-        interpolate.drift(x, x, [0, 2], interpolate.Epoch(*["p", "gadget", False, 1.0, 0.0, 0, 0, 0, 1, 1, 1, 0,
-                                                               False, "cubic", 1.0, 1.0]),
-                          interpolate.Target(1.0, 1.0, 0.5, 0.5, False))
+        e = interpolate.Epoch(path="p", code="gadget", cosmological=False, a=1.0, t=0.0, cosmology=None,
+                              length_cm=1.0, velocity_cm_s=1.0, box=0.0, periodic=False, kernel="cubic",
+                              velocity_to_peculiar=1.0, dxdp=1.0)
+        interpolate.drift(x, x, [0, 2], e, interpolate.Target(1.0, 1.0, 0.5, 0.5, False))
 
 
 # -- bad input ---------------------------------------------------------------------------------------
@@ -410,17 +411,37 @@ def test_command_line_one_line_errors_and_output(tmp_path):
 def test_real_swift_evrard_sphere_non_cosmological(shared_data, tmp_path):
     """SWIFT's non-cosmological Evrard collapse (t = 0, 0.4, 0.8): time is the parameter, and
     the interpolated midpoint is closer to the real t = 0.4 snapshot than straight lines are."""
-    if not hasattr(snapshot.Snapshot, "scale_factor"):
-        pytest.skip("the SWIFT 2026 files need issue 21's reader (byte-string /Parameters), not landed yet")
     sa, sb = snapshot.open(shared_data / "swift_evrard_0000.hdf5"), snapshot.open(shared_data / "swift_evrard_0008.hdf5")
     real = snapshot.open(shared_data / "swift_evrard_0004.hdf5")
-    parts, head = interpolate.between(sa, sb, time=0.4)
+    parts, head = interpolate.between(sa, sb, time=real.time)      # the time model's Gyr
     assert head["Time"] == pytest.approx(0.4) and not sa.periodic
+    out = interpolate.write(tmp_path / "t04.hdf5", parts, head)[0]
+    back = snapshot.open(out)
+    assert back.time == pytest.approx(real.time, rel=1e-9) and not back.periodic and not back.cosmological
     x = parts[0]["Coordinates"][np.argsort(parts[0]["ParticleIDs"])]
     xr, xa, xb = by_id(real, 0, "Coordinates"), by_id(sa, 0, "Coordinates"), by_id(sb, 0, "Coordinates")
     err = np.linalg.norm(x - xr, axis=1).mean()
     line = np.linalg.norm(0.5 * (xa + xb) - xr, axis=1).mean()
     assert err < 0.5 * line, (err, line)
+
+
+def test_real_swift_cosmological_internal_energy_and_temperature(shared_data, tmp_path):
+    """SWIFT's uniform cosmological box (z = 100, 8.98, 0): its comoving internal energy is made
+    physical before the log step, so the adiabatic T ∝ a⁻² comes out exact at the middle file's a,
+    and the written GADGET-layout file derives the same Temperature as the real middle file."""
+    sa, sm, sb = (snapshot.open(shared_data / f"swift_cosmo_uniform_{k}.hdf5") for k in ("0000", "0060", "0119"))
+    ea = interpolate.epoch(sa)
+    assert ea.velocity_to_peculiar == 1.0 and ea.cosmological
+    parts, head = interpolate.between(sa, sb, scale_factor=sm.scale_factor, needs={0: ["Temperature"]})
+    out = snapshot.open(interpolate.write(tmp_path / "mid.hdf5", parts, head)[0])
+    assert out.scale_factor == pytest.approx(sm.scale_factor, rel=1e-12)
+    t_mid, t_real = by_id(out, 0, "Temperature"), by_id(sm, 0, "Temperature")
+    # within 0.5 % (the run's own departures from adiabatic between z = 100 and 0); a comoving u
+    # taken as physical would be ~100x off
+    assert np.allclose(t_mid, t_real, rtol=5e-3), (t_mid[:3], t_real[:3])
+    box = sm.header["BoxSize"]
+    x, xr = by_id(out, 0, "Coordinates"), by_id(sm, 0, "Coordinates")
+    assert periodic_error(x, xr, box).max() < 1e-3 * box / 16
 
 
 def _sim(k):
