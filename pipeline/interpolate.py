@@ -183,7 +183,8 @@ def check_pair(ea: Epoch, eb: Epoch) -> None:
     ca, cb = ea.cosmology, eb.cosmology
     for key, x, y in (("BoxSize", ea.box, eb.box), ("Omega0", ca.Omega_m, cb.Omega_m),
                       ("OmegaLambda", ca.Omega_Lambda, cb.Omega_Lambda), ("HubbleParam", ca.h, cb.h),
-                      ("OmegaBaryon", ca.Omega_b or 0.0, cb.Omega_b or 0.0),
+                      ("OmegaBaryon", ca.Omega_b or 0.0, cb.Omega_b or 0.0), ("Omega_r", ca.Omega_r, cb.Omega_r),
+                      ("w_0", ca.w_0, cb.w_0), ("w_a", ca.w_a, cb.w_a),
                       ("UnitLength_in_cm", ea.length_cm, eb.length_cm),
                       ("UnitVelocity_in_cm_per_s", ea.velocity_cm_s, eb.velocity_cm_s)):
         if key == "OmegaBaryon" and not (ca.Omega_b and cb.Omega_b):
@@ -752,6 +753,10 @@ def _header(e: Epoch, tgt: Target, double: bool, snap_a, snap_b) -> dict:
         "ComovingIntegrationOn": int(tgt.cosmological), "BoxSize": side,
         "Omega0": c.Omega_m, "OmegaLambda": c.Omega_Lambda, "HubbleParam": c.h,
         **({"OmegaBaryon": c.Omega_b} if c.Omega_b else {}),
+        # what GADGET-4 does not write, for the time model (pipeline.snapshot reads them back)
+        **({"Omega_Radiation": c.Omega_r} if c.Omega_r else {}),
+        **({"Omega_k": c.Omega_k} if c.Omega_k is not None else {}),
+        **({"w_0": c.w_0, "w_a": c.w_a} if (c.w_0, c.w_a) != (-1.0, 0.0) else {}),
         "InterpolatedFrom": f"{snap_a.files[0]} | {snap_b.files[0]}",
         "InterpolatedFraction": tgt.s, "InterpolatedRule": "pipeline interpolate (docs/interpolation.md)"}
     head["Config"] = {kernel: 1, **({"PERIODIC": 1} if e.periodic else {})}

@@ -67,8 +67,9 @@ def gas(traj, a, ids=None, mass=None, **fields):
     return out
 
 
-def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP):
-    """A SWIFT snapshot (Mpc without h, peculiar velocities, cosmic time in Time) of gas."""
+def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP, cosmology=None):
+    """A SWIFT snapshot (Mpc without h, peculiar velocities, cosmic time in Time) of gas;
+    ``cosmology``: more /Cosmology attributes (Omega_r, w_0, ...)."""
     n = len(x)
     with h5py.File(path, "w") as f:
         hd = f.create_group("Header").attrs
@@ -86,6 +87,8 @@ def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP):
         c = f.create_group("Cosmology").attrs
         c["Cosmological run"] = np.array([1])
         c["Omega_m"], c["Omega_lambda"], c["h"] = np.array([OM]), np.array([OL]), np.array([HP])
+        for key, value in (cosmology or {}).items():
+            c[key] = np.array([value])
         u = f.create_group("Units").attrs
         u["Unit length in cgs (U_L)"] = np.array([3.08567758e24])
         u["Unit mass in cgs (U_M)"] = np.array([1.98841e43])
@@ -169,6 +172,34 @@ def test_swift_peculiar_velocities_and_units(tmp_path):
         pytest.approx(3.08567758e24, rel=1e-9)
     v = by_id(back, 0, "Velocities")
     assert np.abs(v - traj.v_pec(0.3) / math.sqrt(0.3)).max() < 1e-5 * np.abs(v).max()
+
+
+def test_written_cosmology_keeps_the_time_model(tmp_path):
+    """A SWIFT run with radiation and w0waCDM dark energy: the frame written in GADGET's
+    layout states the same cosmology (Ω_r, Ω_k, w_0, w_a in /Parameters), so its cosmic time, the
+    Time Machine's label, is the one of the run's own snapshots at that a."""
+    traj = Cubic(50)
+    mpc = 1e-3 / HP
+    ids = np.arange(1, 51, dtype=np.uint64)
+    m = np.full(50, 0.5 / HP)
+    extra = {"Omega_r": 8e-5, "Omega_k": 0.0, "w_0": -0.9, "w_a": 0.2}
+    A, B = (swift_file(tmp_path / f"{k}.hdf5", a, traj.x(a) * mpc, traj.v_pec(a), ids, m, cosmology=extra)
+            for k, a in (("a", 0.25), ("b", 0.35)))
+    sa, sb = snapshot.open(A), snapshot.open(B)
+    assert sa.cosmology.w_0 == -0.9 and sa.cosmology.Omega_r == 8e-5
+    out = snapshot.open(interpolate.write(tmp_path / "mid.hdf5", *interpolate.between(sa, sb, scale_factor=0.3))[0])
+    assert out.code == "gadget"
+    for key in ("Omega_m", "Omega_Lambda", "h", "Omega_r", "Omega_k", "w_0", "w_a"):
+        assert getattr(out.cosmology, key) == pytest.approx(getattr(sa.cosmology, key), rel=1e-12), key
+    assert out.time == pytest.approx(sa.cosmology.age_gyr(0.3), rel=1e-12)
+    # without w_0, w_a the label would be off by more than its rounding (0.001 Gyr)
+    from dataclasses import replace
+    assert abs(replace(sa.cosmology, w_0=-1.0, w_a=0.0).age_gyr(0.3) - out.time) > 2e-3
+    # B from a run with other dark energy is not the same run
+    C = swift_file(tmp_path / "c.hdf5", 0.35, traj.x(0.35) * mpc, traj.v_pec(0.35), ids, m,
+                   cosmology={**extra, "w_0": -1.0})
+    with pytest.raises(InputError, match="w_0"):
+        interpolate.between(sa, snapshot.open(C), scale_factor=0.3)
 
 
 def test_minimum_image_across_the_box_face(tmp_path):

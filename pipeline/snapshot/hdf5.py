@@ -251,7 +251,7 @@ class HDF5File:
             head[key] = found[key][0].number(found[key][1]) if found[key] else 0.0
         self.clock = self._clock(attrs, cosmo, params, head, redshift)
         head["Redshift"] = redshift if redshift is not None else self.clock["z"]
-        self.cosmology = self._cosmology(found, cosmo, head)
+        self.cosmology = self._cosmology(found, cosmo if self.code == "swift" else params, head)
         for key in _FLAGS:
             flag = attrs.numbers(key, "i") if key in attrs else [0]
             head[key] = int(any(flag))   # SWIFT writes per-type flag arrays
@@ -304,8 +304,8 @@ class HDF5File:
     def _cosmology(self, found, cosmo, head):
         """The cosmology as the file states it (codes write it under different names and groups)."""
         value = {key: (hit[0].number(hit[1]) if hit else None) for key, hit in found.items()}
-        extra = {k: cosmo.number(n) for k, n in (("Omega_k", "Omega_k"), ("w_0", "w_0"), ("w_a", "w_a"))
-                 if n in cosmo} if self.code == "swift" else {}
+        # SWIFT's /Cosmology; in other files /Parameters, where `pipeline interpolate` records them
+        extra = {k: cosmo.number(k) for k in ("Omega_k", "w_0", "w_a") if k in cosmo}
         where = sorted({f"{hit[0].where}" for hit in found.values() if hit}) or ["not stated"]
         return Cosmology(Omega_m=head["Omega0"], Omega_Lambda=head["OmegaLambda"], h=head["HubbleParam"],
                          Omega_b=value["OmegaBaryon"], Omega_r=value["OmegaRadiation"] or 0.0,

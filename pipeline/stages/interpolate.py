@@ -19,7 +19,7 @@ def add_arguments(parser) -> None:
     when.add_argument("--scale-factor", type=float, help="target scale factor, in [a_A, a_B]")
     when.add_argument("--redshift", type=float, help="target redshift, in [z_B, z_A]")
     when.add_argument("--time", type=float,
-                      help="target cosmic time in Gyr (a non-cosmological run: in the file's time unit)")
+                      help="target time in Gyr: cosmic time (a non-cosmological run: the code's time, in Gyr)")
     when.add_argument("--fraction", type=float, help="fraction of the way from A to B, in [0, 1], of --spacing")
     parser.add_argument("--spacing", default="log_a", choices=("log_a", "a", "time"),
                         help="what --fraction is a fraction of (default: ln a)")
@@ -51,7 +51,7 @@ def run(args) -> int:
     report = interpolate.Report()
     particles, header = interpolate.between(snap_a, snap_b, tgt, needs=needs, threads=args.threads, report=report)
     interpolate.write(args.out, particles, header)
-    when = f"a = {tgt.a:.6g} (z = {tgt.redshift:.4g}, t = {tgt.t:.4g} Gyr)" if tgt.cosmological else f"t = {tgt.t:.6g}"
+    when = f"a = {tgt.a:.6g} (z = {tgt.redshift:.4g}, t = {tgt.t:.4g} Gyr)" if tgt.cosmological else f"t = {tgt.t:.6g} Gyr"
     print(f"interpolate: {args.out} at {when}, s = {tgt.s:.4f}: {report.pairs} paired ({report.method}), "
           f"{report.type_changed} changed type, {report.only_a} in A only, {report.only_b} in B only; "
           f"written {sum(report.written.values())}")
