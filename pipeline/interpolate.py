@@ -643,7 +643,9 @@ def between(snap_a, snap_b, tgt: Target | None = None, needs=None, threads=None,
         len(m.pa), len(m.only_a), len(m.only_b), m.method, m.repeated)
     s = tgt.s
     dtype = np.float64 if A.double or B.double else np.float32
-    x_pair, v_pair = hermite(A.x, A.u, B.x, B.u, m.pa, m.pb, ea, eb, tgt, threads, dtype)
+    # pa ascends without repeats: every row of A paired means pa is A's rows in order (no gather)
+    x_pair, v_pair = hermite(A.x, A.u, B.x, B.u, None if len(m.pa) == len(A.ids) else m.pa, m.pb, ea, eb, tgt,
+                             threads, dtype)
     ta, tb = A.types[m.pa], B.types[m.pb]
     changed = ta != tb
     rep.type_changed = int(np.count_nonzero(changed))
@@ -675,10 +677,12 @@ def between(snap_a, snap_b, tgt: Target | None = None, needs=None, threads=None,
         sel = block if same.all() else np.flatnonzero(same) + lo
         pa, pb = m.pa[sel], m.pb[sel]
         if len(pa):
-            ra, rb = pa - A.start[t], pb - B.start[t]
-            contiguous = len(ra) == A.counts[t] and ra[0] == 0 and ra[-1] == len(ra) - 1
+            # every row of A's type t, in order (pa ascends): no gather on A's side
+            contiguous = len(pa) == A.counts[t] and pa[0] == A.start[t] and pa[-1] == A.start[t + 1] - 1
+            ra = None if contiguous else pa - A.start[t]
+            rb = pb - B.start[t] if B.start[t] else pb
             ids = A.ids[A.start[t]:A.start[t + 1]] if contiguous else A.ids[pa]
-            _append(parts, x_pair[sel], v_pair[sel], ids, _pair_masses(A, B, t, pa, pb, ra, s))
+            _append(parts, x_pair[sel], v_pair[sel], ids, _pair_masses(A, B, t, ra, rb, s, threads))
             for n in plan[t]:
                 parts[n].append(_blend_field(n, A.fields[t][n], B.fields[t][n], ra, rb, tgt, threads))
         # 2. pairs that changed type, shown as t now: the fields of the snapshot where they are t
@@ -708,14 +712,11 @@ def between(snap_a, snap_b, tgt: Target | None = None, needs=None, threads=None,
     return particles, _header(ea, tgt, A.double or B.double, snap_a, snap_b)
 
 
-def _pair_masses(A: _Side, B: _Side, t: int, pa, pb, ra, s: float) -> np.ndarray:
-    """Masses of pairs of type t: linear in s, exact where unchanged; one value for all where
-    both snapshots give every particle of the type the same mass (a mass table)."""
+def _pair_masses(A: _Side, B: _Side, t: int, ra, rb, s: float, threads) -> np.ndarray:
+    """Masses of pairs of type t (rows ``ra`` of A's type t, None: all in order; ``rb`` of B's):
+    (1 − s) m_A + s m_B in double, m_A bit for bit where unchanged (the core's linear blend)."""
     wa, wb = A.mass[A.start[t]:A.start[t + 1]], B.mass[B.start[t]:B.start[t + 1]]
-    if len(wa) and len(wb) and wa.min() == wa.max() == wb.min() == wb.max():
-        return np.full(len(pa), wa[0])
-    ma, mb = A.mass[pa], B.mass[pb]
-    return np.where(ma == mb, ma, (1.0 - s) * ma + s * mb)
+    return blend(wa, wb, ra, rb, s, log_ok=False, threads=threads)
 
 
 def _append(parts, x, v, ids, mass):
@@ -726,8 +727,8 @@ def _append(parts, x, v, ids, mass):
 
 
 def _blend_field(name, fa, fb, ra, rb, tgt: Target, threads):
-    if fa.dtype.kind in "iub":          # integers: the nearer snapshot's
-        return (fa[ra] if tgt.s < 0.5 else fb[rb])
+    if fa.dtype.kind in "iub":          # integers: the nearer snapshot's (ra None: A's rows in order)
+        return ((fa if ra is None else fa[ra]) if tgt.s < 0.5 else fb[rb])
     log_ok = name not in LINEAR
     out = blend(fa, fb, ra, rb, tgt.w if log_ok else tgt.s, log_ok, threads)
     return out.astype(np.result_type(fa.dtype, fb.dtype), copy=False)
