@@ -141,6 +141,8 @@ def test_workflow_with_frames_between_keeps_reference_and_limits(tmp_path):
     assert a_k[1] == pytest.approx(math.sqrt(a_k[0] * a_k[2]), rel=1e-9)
     assert not list((b / "work").glob("*.snapshot.hdf5"))        # temp: deleted once read
     tm = json.loads((b / "timemachine" / "tm.json").read_text())
-    assert len(tm["capture-times"]) == 5
+    # each interpolated frame labelled with its own redshift, between its neighbours'
+    assert tm["capture-times"] == [f"z = {zk:.2f}" for zk in z]
+    assert len(set(tm["capture-times"])) == 5
     img = np.asarray(Image.open(b / "frames" / "snap_000_i001.png"))
     assert img.shape[:2] == np.asarray(Image.open(b / "frames" / "snap_000.png")).shape[:2] and img.std() > 0
