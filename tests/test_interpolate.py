@@ -439,6 +439,32 @@ def test_command_line_one_line_errors_and_output(tmp_path):
 
 
 # -- real files ---------------------------------------------------------------------------------------
+def test_command_line_writes_the_scenes_fields_only(tmp_path):
+    """`--scene demo` (gas Σ from SmoothingLength and Masses, stars and black holes as points):
+    the frame has the scene's types and fields (with Coordinates, Velocities, ParticleIDs and
+    Masses), not the dark matter nor the gas's other fields; without a scene, every field."""
+    traj, dm = Cubic(20), Cubic(30)
+    extra = lambda a: {"SmoothingLength": np.full(20, 5.0 * a), "Density": np.full(20, 1e-3 / a**3),  # noqa: E731
+                       "InternalEnergy": np.full(20, 100.0 / a), "Potential": np.full(20, -1.0)}
+    dm_parts = lambda a: {**gas(dm, a, ids=np.arange(101, 131, dtype=np.uint64))}  # noqa: E731
+    A, B = (gadget_file(tmp_path / f"{k}.hdf5", a, {0: gas(traj, a, **extra(a)), 1: dm_parts(a)})
+            for k, a in (("a", 0.25), ("b", 0.35)))
+    for scene, types, gas_fields in (("demo", [0], {"SmoothingLength"}),
+                                     (None, [0, 1], {"SmoothingLength", "Density", "InternalEnergy", "Potential"})):
+        out = tmp_path / f"mid_{scene}.hdf5"
+        args = ["--scene", scene] if scene else []
+        run = subprocess.run([sys.executable, "-m", "pipeline", "interpolate", str(A), str(B), "--fraction", "0.5",
+                              *args, "--out", str(out)], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        with h5py.File(out) as f:
+            assert sorted(int(g[8:]) for g in f if g.startswith("PartType")) == types
+            # equal masses go to the header's mass table, as GADGET writes them
+            assert set(f["PartType0"]) - {"Masses"} == gas_fields | set(interpolate.ALWAYS) - {"Masses"}
+        back = snapshot.open(out)
+        assert (back.read(0, "Masses") == 0.5).all()
+        assert np.allclose(by_id(back, 0, "SmoothingLength"), 5.0 * math.sqrt(0.25 * 0.35), rtol=1e-6)
+
+
 def test_real_swift_evrard_sphere_non_cosmological(shared_data, tmp_path):
     """SWIFT's non-cosmological Evrard collapse (t = 0, 0.4, 0.8): time is the parameter, and
     the interpolated midpoint is closer to the real t = 0.4 snapshot than straight lines are."""
