@@ -289,99 +289,97 @@ class View:
         return m
 
     # -- deposits ----------------------------------------------------------------------------
+    def _core_view(self, kernel: str, uncut: bool = False):
+        """The ``gaepsi_view_t`` (core/view.h) of this view and ``kernel``'s cumulative table."""
+        from . import _core
+        _, values = _cdf_table(kernel)             # cached: alive as long as the module
+        v = _core.ffi.new("gaepsi_view_t *")
+        v.periodic, v.column, v.uncut = int(self.periodic), int(self.column), int(uncut)
+        if self.periodic:
+            remap = self.remap
+            v.perm = [int(a) for a in remap.perm]
+            v.s = [float(x) for x in np.asarray(self._qr_lattice, np.float64).ravel()]
+            v.lq = [float(x) for x in remap.qr_sides]
+            v.sides = [float(x) for x in remap.sides]
+            v.box = float(remap.box)
+        else:
+            v.perm = [0, 1, 2]
+        v.frame = [float(x) for pair in self.frame for x in pair]
+        v.cdf = _core.ptr(values, "double *")
+        v.nodes = CDF_NODES
+        return v
+
+    def _deposit_rows(self, pos, h, index, total, kernel, uncut=False, shifts=False,
+                      particle_order=False):
+        """The core's deposits (core/view.c): (source, shift or None, position, weight, slot,
+        key, in key order?): in key order where ``index`` increases (unless
+        ``particle_order``), else in particle order."""
+        from . import _core
+        lib, ffi = _core.lib(), _core.ffi
+        pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
+        h = np.ascontiguousarray(np.broadcast_to(np.asarray(h, np.float64), (len(pos),)))
+        n = len(pos)
+        v = self._core_view(kernel, uncut)
+        counts = np.empty(n, np.int64)
+        total_out, bad = ffi.new("int64_t *"), ffi.new("int64_t *")
+        axis, images = ffi.new("int *"), ffi.new("int64_t *")
+        threads = _core.threads(None)
+        code = lib.gaepsi_deposits_count(v, n, _core.ptr(pos, "double *"),
+                                         _core.ptr(h, "double *"), _core.ptr(counts, "int64_t *"),
+                                         total_out, bad, axis, images, threads)
+        if code == lib.GAEPSI_EINPUT:
+            k, a = int(bad[0]), int(axis[0])
+            raise InputError(f"a smoothing length of {h[k]:g} spans {int(images[0])} periodic "
+                             f"images of the cuboid's side {self.remap.qr_sides[a]:g}: wrong "
+                             "units?", where=f"SmoothingLength[{k}]")
+        _core.check(code, "gaepsi_deposits_count")
+        K = int(total_out[0])
+        ordered = not particle_order and bool(n < 2 or np.all(index[1:] > index[:-1]))
+        src, slot, key = (np.empty(K, np.int64) for _ in range(3))
+        position, weight = np.empty((K, 3)), np.empty(K)
+        shift = np.empty((K, 3), np.int32) if shifts else None
+        code = lib.gaepsi_deposits_fill(
+            v, n, _core.ptr(pos, "double *"), _core.ptr(h, "double *"),
+            _core.ptr(counts, "int64_t *"), _core.ptr(index, "int64_t *"), int(total),
+            int(ordered), _core.ptr(src, "int64_t *"),
+            _core.ptr(shift, "int32_t *") if shifts else ffi.NULL,
+            _core.ptr(position, "double *"), _core.ptr(weight, "double *"),
+            _core.ptr(slot, "int64_t *"), _core.ptr(key, "int64_t *"), threads)
+        _core.check(code, "gaepsi_deposits_fill")
+        return src, shift, position, weight, slot, key, ordered
+
     def deposits(self, pos, h, index=None, total=None, kernel: str = "cubic") -> Deposits:
         """What particles at frame positions ``pos`` (N, 3) with support radii ``h`` (N,)
         deposit: themselves (weighted by their depth fraction inside F) and their periodic
-        images (docs/remap.md). ``index`` (N,) int64: their places in the snapshot (default
-        0..N−1), ``total``: the snapshot's particle count (default N); they fix the order.
-        ``kernel``: the SPH kernel (``pipeline.kernel.NAMES``) whose depth fractions are taken.
-        Particles with non-finite or non-positive h are kept whole and get no images (the
-        raster refuses them, naming the index)."""
-        pos = np.asarray(pos, dtype=np.float64)
-        h = np.asarray(h, dtype=np.float64)
+        images (docs/remap.md; the rules and arithmetic in core/view.h). ``index`` (N,) int64:
+        their places in the snapshot (default 0..N−1), ``total``: the snapshot's particle count
+        (default N); they fix the order. ``kernel``: the SPH kernel (``pipeline.kernel.NAMES``)
+        whose depth fractions are taken. Particles with non-finite or non-positive h are kept
+        whole and get no images (the raster refuses them, naming the index)."""
         n = len(pos)
-        index = np.arange(n, dtype=np.int64) if index is None else np.asarray(index, np.int64)
+        index = np.arange(n, dtype=np.int64) if index is None else \
+            np.ascontiguousarray(index, dtype=np.int64)
         total = n if total is None else int(total)
-        good = np.isfinite(h) & (h > 0)
-        if self.periodic:
-            src, shift_n, position = self._images(pos, h, good)
-        else:
-            src, shift_n, position = np.arange(n), np.zeros((n, 3), np.int64), pos
-        hs = h[src]
-        slot = _slots(src, np.any(shift_n != 0, axis=1))
-        (x0, x1), (y0, y1), (z0, z1) = self.frame
-        gs = good[src]
-        if self.column:
-            z_shift = shift_n @ self._qr_lattice[self.remap.perm[2], :]
-            keep = ~gs | (np.abs(z_shift) <= 1e-12 * self.remap.box)
-            weight = np.ones(len(src))
-        else:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                weight = np.where(gs, depth_fraction(position[:, 2], np.where(gs, hs, 1.0), z0, z1,
-                                                     kernel), 1.0)
-            keep = weight > 0
-        # In-plane: drop what cannot reach the extent (the raster would clip it anyway).
-        reach = np.where(gs, hs, 0.0)
-        keep &= ((position[:, 0] + reach > x0) & (position[:, 0] - reach < x1)
-                 & (position[:, 1] + reach > y0) & (position[:, 1] - reach < y1)) | ~gs
-        src, position, weight, slot = src[keep], position[keep], weight[keep], slot[keep]
-        key = slot.astype(np.int64) * total + index[src]
-        order = np.argsort(key, kind="stable")
-        return Deposits(source=src[order], position=position[order], weight=weight[order],
-                        slot=slot[order], key=key[order], count=n)
+        src, _, position, weight, slot, key, ordered = self._deposit_rows(pos, h, index, total,
+                                                                          kernel)
+        if not ordered:
+            order = np.argsort(key, kind="stable")
+            src, position, weight, slot, key = (src[order], position[order], weight[order],
+                                                slot[order], key[order])
+        return Deposits(source=src, position=position, weight=weight, slot=slot, key=key,
+                        count=n)
 
     def _images(self, pos, h, good):
         """(source, lattice shift n (K, 3) in QR order, position (K, 3)) of every particle and
-        every periodic image p + lattice·n whose kernel's bounding box meets C."""
-        remap = self.remap
-        L = np.asarray(remap.sides, dtype=np.float64)
-        n = len(pos)
-        hh = np.where(good, h, 0.0)
-        near = good & (np.any(pos - hh[:, None] < 0.0, axis=1)
-                       | np.any(pos + hh[:, None] > L, axis=1))
-        far = np.flatnonzero(~near)
-        cand = np.flatnonzero(near)
-        perm = list(remap.perm)
-        S = self._qr_lattice
-        Lq = np.asarray(remap.qr_sides, dtype=np.float64)
-        c = np.empty((len(cand), 3))
-        c[:, perm] = pos[cand]                               # QR-order coordinates
-        src = cand
-        hc = hh[cand]
-        ns = np.zeros((len(cand), 3), dtype=np.int64)
-        for axis in (2, 1, 0):        # R is upper triangular: a shift along column `axis` moves
-            s = S[axis, axis]         # only axes <= axis, so each axis is final once handled
-            lo = np.floor((-hc - c[:, axis]) / s).astype(np.int64)
-            hi = np.ceil((Lq[axis] + hc - c[:, axis]) / s).astype(np.int64)
-            count = hi - lo + 1
-            if count.size and count.max() > 1 << 16:
-                k = int(np.argmax(count))
-                raise InputError(f"a smoothing length of {hc[k]:g} spans {int(count[k])} periodic "
-                                 f"images of the cuboid's side {Lq[axis]:g}: wrong units?",
-                                 where=f"SmoothingLength[{int(src[k])}]")
-            rep = np.repeat(np.arange(len(src)), count)
-            starts = np.cumsum(count) - count
-            step = lo[rep] + (np.arange(len(rep)) - starts[rep])
-            c = c[rep]
-            c += step[:, None] * S[:, axis]
-            ns = ns[rep]
-            ns[:, axis] = step
-            src, hc = src[rep], hc[rep]
-            ok = (c[:, axis] > -hc) & (c[:, axis] < Lq[axis] + hc)
-            c, ns, src, hc = c[ok], ns[ok], src[ok], hc[ok]
-        # The particles themselves keep their exact positions (a zero shift adds nothing, but
-        # take them from the input all the same).
-        position = np.empty_like(c)
-        position[:] = c[:, perm]
-        own = ~np.any(ns != 0, axis=1)
-        position[own] = pos[src[own]]
-        src = np.concatenate([far, src])
-        ns = np.concatenate([np.zeros((len(far), 3), np.int64), ns])
-        position = np.concatenate([pos[far], position])
-        # Each particle's rows are already in (n3, n2, n1) order (every expansion above keeps
-        # the rows' order and adds its shifts ascending): a stable sort by particle suffices.
-        order = np.argsort(src, kind="stable")
-        return src[order], ns[order], position[order]
+        every periodic image p + lattice·n whose kernel's bounding box meets C, in particle
+        order (core/view.c, nothing cut by depth or extent; ``good``: the particles with a
+        usable h, the others get no images)."""
+        h = np.where(good, np.asarray(h, np.float64), np.nan)
+        index = np.arange(len(pos), dtype=np.int64)
+        src, shift, position, _, _, _, _ = self._deposit_rows(pos, h, index, len(pos), "cubic",
+                                                              uncut=True, shifts=True,
+                                                              particle_order=True)
+        return src, shift.astype(np.int64), position
 
     def meta(self) -> dict:
         return {"periodic": self.periodic, "frame": [list(f) for f in self.frame],
@@ -403,19 +401,6 @@ class View:
         except (KeyError, TypeError) as err:
             raise InputError(f"not a view description ({err})", where=f"{where}: view") from None
 
-
-def _slots(src: np.ndarray, is_image: np.ndarray) -> np.ndarray:
-    """0 for a particle itself, 1, 2, ... for its images in their (sorted) order. ``src`` is
-    sorted, so each particle's rows are contiguous."""
-    slot = np.zeros(len(src), dtype=np.int64)
-    if not len(src):
-        return slot
-    img = is_image.astype(np.int64)
-    run = np.cumsum(img)
-    first = np.r_[True, src[1:] != src[:-1]]
-    base = np.maximum.accumulate(np.where(first, run - img, 0))
-    slot = np.where(is_image, run - base, 0)
-    return slot
 
 
 # ----------------------------------------------------------------------------------------------
