@@ -88,6 +88,38 @@ def exchange_worker(n_per_rank: int, repeats: int, out: str) -> None:
     del got
 
 
+def gas_supports(snap, scene_path, shape) -> list:
+    """Percentiles 0..100 of the gas supports in pixels of the still (h / pixel size; the
+    raster's part of bench/huge_scaling.py's check of this run)."""
+    import numpy as np
+    from pipeline import scene as scene_mod
+    from pipeline.frame import open_frame
+    fr = open_frame(snap, scene_mod.load(scene_path), shape, MATRIX, quiet=True)
+    x0, x1, y0, y1 = fr.view.extent
+    px = min((x1 - x0) / shape[1], (y1 - y0) / shape[0])
+    h = np.concatenate([np.asarray(fr.snap.read_file(i, 0, "SmoothingLength"), np.float64)
+                        for i in range(len(fr.snap.files))
+                        if fr.snap.file_headers[i]["NumPart_ThisFile"][0]])
+    return [float(v) for v in np.percentile(h / px, np.arange(101))]
+
+
+def rows_rendered(report: dict, ny: int) -> list:
+    """Rows each rank rendered: its stripe and the halo (pipeline.huge.stripe.halo)."""
+    from pipeline.huge.stripe import halo
+    e = halo(report.get("overlap", 1), report["local_levels"])
+    return [min(ny, b + e) - max(0, a - e) for a, b in report["stripes"]]
+
+
+def chunk_rows(scene_path, nx: int, chunk_mb: float) -> int:
+    """Rows per chunk of the still (pipeline.huge.stripe.Stripe.chunks)."""
+    from types import SimpleNamespace
+    from pipeline import scene as scene_mod
+    from pipeline.huge.stripe import Stripe
+    stripe = Stripe(scene_mod.load(scene_path), SimpleNamespace(shape=(1, nx)), (0, 1), {}, {},
+                    chunk_mb=chunk_mb)
+    return stripe.chunks(0, 1 << 20)[0][1]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shape", default="60000x100000", help="NYxNX of the still")
@@ -99,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-mb", type=float, default=3072.0,
                     help="rows rendered at once per rank (tall chunks amortise each particle's "
                     "per-window raster set-up)")
+    ap.add_argument("--read-n", type=int, default=128,
+                    help="particles per type = n^3 of the read + remap benchmark")
     ap.add_argument("--work", default="/tmp/gaepsi_huge_bench", help="work folder (tiles, data)")
     ap.add_argument("--keep", action="store_true", help="keep the tiles")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "huge.json"))
@@ -137,6 +171,7 @@ def main(argv=None) -> int:
                       "--chunk-mb", args.chunk_mb,
                       "--limits", work / "limits.json", "--out", still,
                       "--report", work / "still.huge.json", log=work / "still.log")
+    load_during = os.getloadavg()
     report = json.loads((work / "still.huge.json").read_text())
     files = list((work / "still_files").rglob(f"*.{args.format}"))
     disk = sum(p.stat().st_size for p in files)
@@ -145,6 +180,15 @@ def main(argv=None) -> int:
     ex_out = work / "exchange.json"
     mpiexec(args.ranks, __file__, "--exchange-worker", 1_000_000, 3, ex_out)
     ex = json.loads(ex_out.read_text())
+    # read + remap per particle: the still's particles are too few to time them (its stages
+    # last milliseconds), so the same stages run on a 128^3-per-type universe, one thread
+    rr_out = work / "read_remap.json"
+    subprocess.run([str(VENV / "python"), str(ROOT / "bench" / "huge_read_bench.py"), "--n",
+                    str(args.read_n), "--files", str(args.files), "--shape", args.shape,
+                    "--work", str(work / "read_bench"), "--out", str(rr_out)], check=True,
+                   cwd=ROOT)
+    read_remap = json.loads(rr_out.read_text())
+    supports = gas_supports(snap, work / "bench.yaml", (ny, nx))
 
     pixels = ny * nx
     per_rank_busy = [sum(report["seconds_per_rank"][s][r] for s in
@@ -173,6 +217,13 @@ def main(argv=None) -> int:
             report["seconds_per_rank"]["tiles"])) / args.ranks, 1),
         "megapixels_per_second_per_rank": round(pixels / args.ranks / max(per_rank_busy) / 1e6, 3),
         "exchange_microbenchmark": ex,
+        "read_remap_benchmark": read_remap,
+        "cpu_seconds_per_stage_per_rank": report["cpu_seconds_per_rank"],
+        "rows_rendered_per_rank": rows_rendered(report, ny),
+        "chunk_rows": chunk_rows(work / "bench.yaml", nx, args.chunk_mb),
+        "particles_by_type_per_rank": report.get("particles_by_type_per_rank"),
+        "gas_support_px_quantiles": supports,
+        "load_average_during": load_during,
         "synthetic_seconds": round(t_synth, 1),
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -70,12 +70,15 @@ SUPPORTS = [0.3, 1.0, 3.0, 10.0, 20.0, 30.0, 60.0, 100.0, 200.0, 400.0, 1000.0]
 
 
 # ------------------------------------------------------------------------ the job's row windows
-def huge_chunk_rows(nx: int, sph_layers: int, chunk_mb: float) -> int:
-    """Rows per chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunks) at nx columns."""
+GAS_DENSITY = SimpleNamespace(raster_quantities=lambda: {0: []})   # a scene of one density layer
+
+
+def huge_chunk_rows(nx: int, chunk_mb: float, scene=GAS_DENSITY) -> int:
+    """Rows per chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunks) at nx columns
+    for ``scene`` (default: gas density alone, the paper's still)."""
     from pipeline.huge.stripe import Stripe
-    stripe = Stripe(SimpleNamespace(sph_layers=[None] * sph_layers),
-                    SimpleNamespace(shape=(1, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb)
-    return stripe.chunks(0, 1 << 16)[0][1]
+    stripe = Stripe(scene, SimpleNamespace(shape=(1, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb)
+    return stripe.chunks(0, 1 << 20)[0][1]
 
 
 def raster_band_rows(nx: int, channels: int = 1) -> int:
@@ -158,18 +161,24 @@ def raster_core_seconds(rates: dict, n: float, pixels: float, c: float) -> dict:
 E5_PIXEL_STAGES = ("colormap", "composite", "pyramid")   # limits: once, on the last snapshot
 
 
-def rates(huge: dict, frame: dict | None) -> dict:
-    """The other per-core rates: bench/huge_bench.py's report (slowest rank) for huge mode, and
-    bench/e5_frame_bench.py's (CPU seconds of each stage command on one E5 frame) for E5's
-    per-pixel stages, where it has them (else huge mode's)."""
+PIXEL_STAGES = ("colour", "points", "8-bit", "tiles")   # huge mode's per-pixel path
+
+
+def rates(huge: dict, frame: dict | None, video: dict | None = None) -> dict:
+    """The other per-core rates, all CPU seconds: bench/huge_bench.py's run (huge.json: the
+    per-pixel path's stages per pixel rendered, slower rank; the coarse levels; its read + remap
+    benchmark; the exchange), bench/e5_frame_bench.py's (each stage command on one E5 frame) for
+    E5's per-pixel stages where it has them (else huge mode's), and bench/video_row_bench.py's
+    video job on an E5-width row (``video``) for the Time Machine's videos."""
     ranks = huge["ranks"]
-    px_rank = huge["pixels"] / ranks
-    sec = huge["seconds_per_stage_per_rank"]
-    worst = max(range(ranks), key=lambda r: sum(sec[s][r] for s in sec))
-    pixel_s = sum(sec[s][worst] for s in ("colour", "points", "tiles")) / px_rank \
-        + max(sec["coarse"]) / huge["pixels"]
-    particles = huge["particles"]["per_type"]                    # gas particles remapped
-    e5_pixel_s, e5_source = pixel_s, "bench/results/huge.json (colour + points + tiles)"
+    cpu = huge["cpu_seconds_per_stage_per_rank"]
+    nx = huge["shape"][1]
+    rendered = huge["rows_rendered_per_rank"]
+    # per pixel rendered (stripe + halo), CPU seconds of each rank, the slower rank's rate
+    pixel_s = max(sum(cpu[s][r] for s in PIXEL_STAGES) / (rendered[r] * nx)
+                  for r in range(ranks)) + sum(cpu["coarse"]) / huge["pixels"]
+    rr = huge["read_remap_benchmark"]
+    e5_pixel_s, e5_source = pixel_s, "bench/results/huge.json (colour, points, 8-bit, tiles)"
     if frame and all(k in frame.get("stages", {}) for k in E5_PIXEL_STAGES):
         e5_pixel_s = sum(frame["stages"][k]["cpu_s"] for k in E5_PIXEL_STAGES) / frame["pixels"]
         e5_source = "bench/results/e5_frame.json (CPU s of " + ", ".join(E5_PIXEL_STAGES) + ")"
@@ -177,12 +186,22 @@ def rates(huge: dict, frame: dict | None) -> dict:
         "pixel_seconds_per_core": pixel_s,
         "e5_pixel_seconds_per_core": e5_pixel_s,
         "e5_pixel_source": e5_source,
-        "remap_seconds_per_particle_per_core": max(sec["remap"]) * ranks / particles,
+        "pixel_stages": PIXEL_STAGES,
+        "pixel_stages_px_per_cpu_s": 1.0 / pixel_s,
+        # read + remap of every type, charged per gas particle (the model's N)
+        "remap_seconds_per_particle_per_core":
+            (rr["read_cpu_s"] + rr["remap_cpu_s"]) / rr["gas_particles"],
+        "remap_deposits_per_particle": sum(rr["records_by_type"].values())
+            / sum(rr["particles_by_type"].values()),
         "exchange_seconds_per_record_per_core":
             huge["exchange_microbenchmark"]["seconds_per_record_per_rank"],
         "tiles_per_second_per_core": huge["tiles_per_second_per_rank"],
         "peak_rss_mib_per_rank": huge["peak_rss_mib_max"],
-        "load_average_of_that_run": huge.get("machine", {}).get("load_average"),
+        "load_average_of_that_run": huge.get("machine", {}).get("load_average_before"),
+        "video_seconds_per_video_pixel": video["seconds_per_video_pixel"] if video else None,
+        "video_source": (f"bench/results/video_row.json ({video['preset']}, CRF {video['crf']}, "
+                         f"{video['videos']} videos x {video['frames']} frames of a "
+                         f"{video['level_width']}-wide level)") if video else None,
     }
 
 
@@ -216,12 +235,72 @@ def e5(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
     per_frame = ras["core_s"] + pixels + remap
     read = e["frames"] * e["particles_per_frame"] * e["bytes_read_per_particle"] \
         / (a["filesystem_GB_s"] * 1e9)
-    core_s = e["frames"] * per_frame
-    wall = max(core_s / cores, np.ceil(e["frames"] / cores) * per_frame) + read
-    return {"nodes": nodes, "cores": cores, "c": c, "core_seconds_per_frame": per_frame,
+    videos = e5_video_pixels_per_frame() * (r["video_seconds_per_video_pixel"] or 0.0)
+    core_s = e["frames"] * (per_frame + videos)
+    # frames first (a frame per core at a time), then the video jobs (one per level row)
+    wall = max(e["frames"] * per_frame / cores, np.ceil(e["frames"] / cores) * per_frame) \
+        + e["frames"] * videos / cores + read
+    return {"nodes": nodes, "cores": cores, "c": c, "core_seconds_per_frame": per_frame + videos,
             "raster": ras, "split_core_seconds_per_frame": {"raster": ras["core_s"],
-                                                            "pixels": pixels, "remap": remap},
+                                                            "pixels": pixels, "remap": remap,
+                                                            "videos": videos},
+            "frames_core_hours": e["frames"] * per_frame / 3600,
+            "videos_core_hours": e["frames"] * videos / 3600,
             "wall_hours": wall / 3600, "core_hours": core_s / 3600 + read * cores / 3600}
+
+
+def e5_video_pixels_per_frame() -> float:
+    """Video pixels per frame of the E5 Time Machine (pipeline.video.Layout at the defaults:
+    every level's rows × columns of 1424 × 800 videos, tile stride 4)."""
+    from pipeline.video import Layout
+    width = ASSUMPTIONS["e5"]["shape"][1]
+    height = ASSUMPTIONS["e5"]["shape"][0]
+    lay = Layout(width, height)
+    return float(sum(i["rows"] * i["cols"] for i in lay.level_info)
+                 * lay.video_width * lay.video_height)
+
+
+def huge_bench_check(huge: dict, r: dict, raster: dict) -> dict:
+    """The model against bench/huge_bench.py's still (the run the rates come from): per rank,
+    its deposits at the still's supports (gas_support_px_quantiles) through the raster curve of
+    its own chunk height, its rendered pixels at the fixed cost and the per-pixel path's rate,
+    its share of read + remap and the exchange; the slower rank against the measured wall and
+    that rank's CPU seconds."""
+    hs = np.array([p["support_px"] for p in raster["per_particle"]])
+    ts = np.array([max(p["us_per_particle"], 1e-4) for p in raster["per_particle"]]) * 1e-6
+    q = huge["gas_support_px_quantiles"]
+    mid = np.sqrt(np.maximum(np.array(q[:-1]), 1e-3) * np.maximum(np.array(q[1:]), 1e-3))
+    t_particle = float(np.mean(np.exp(np.interp(np.log(mid), np.log(hs), np.log(ts)))))
+    S = PRESETS[ASSUMPTIONS["accuracy"]].coarse_support
+    by_top = raster["per_pixel"]["by_top"]
+    top = min(level_of(q[-1], S), by_top[-1]["top"])
+    nx = huge["shape"][1]
+    ranks = huge["ranks"]
+    n_all = huge["particles"]["per_type"]
+    out = []
+    for rank in range(ranks):
+        deposits = int(huge["particles_by_type_per_rank"][rank].get("0", 0))
+        px = huge["rows_rendered_per_rank"][rank] * nx
+        parts = {"raster_particles": deposits * t_particle,
+                 "raster_pixels": px * by_top[top]["ns_per_plane_pixel"] * 1e-9,
+                 "pixel_path": px * (r["pixel_seconds_per_core"]),
+                 "read_remap": n_all / ranks * r["remap_seconds_per_particle_per_core"],
+                 "exchange": huge["particles_per_stripe"][rank]
+                 * r["exchange_seconds_per_record_per_core"]}
+        cpu = huge["cpu_seconds_per_stage_per_rank"]
+        measured = sum(v[rank] for v in cpu.values())
+        out.append({"rank": rank, "deposits": deposits, "pixels": px, "model_s": parts,
+                    "model_total_s": sum(parts.values()), "measured_cpu_s": measured,
+                    "measured_raster_cpu_s": cpu["raster"][rank]})
+    worst = max(out, key=lambda o: o["model_total_s"])
+    return {"t_particle_us": t_particle * 1e6, "top_level": top, "ranks": out,
+            "model_s": worst["model_total_s"], "measured_wall_s": huge["wall_seconds"],
+            "measured_cpu_s_slower_rank": max(o["measured_cpu_s"] for o in out),
+            "model_over_wall": worst["model_total_s"] / huge["wall_seconds"],
+            "model_over_cpu": worst["model_total_s"] / max(o["measured_cpu_s"] for o in out),
+            "model_raster_over_measured": (worst["model_s"]["raster_particles"]
+                                           + worst["model_s"]["raster_pixels"])
+            / max(1e-9, worst["measured_raster_cpu_s"])}
 
 
 def e5_real_frame_check(raster_e5: dict) -> dict | None:
@@ -288,8 +367,9 @@ def main(argv=None) -> int:
     a = ASSUMPTIONS
     mb = a["massiveblack"]
     mb_nx = int(round(math.sqrt(mb["pixels"] * mb["aspect"])))
-    windows = {"massiveblack": huge_chunk_rows(mb_nx, mb["sph_layers"], mb["chunk_mb"]),
-               "e5": raster_band_rows(a["e5"]["shape"][1])}
+    windows = {"massiveblack": huge_chunk_rows(mb_nx, mb["chunk_mb"]),
+               "e5": raster_band_rows(a["e5"]["shape"][1]),
+               "huge_bench": huge["chunk_rows"]}
     t0 = time.process_time()
     if args.reuse:
         old = json.loads((RESULTS / "huge_scaling.json").read_text())
@@ -299,10 +379,16 @@ def main(argv=None) -> int:
         raster, measured = raster_rates(windows, args.quick), None
         info = machine()
     frame_path = RESULTS / "e5_frame.json"
-    r = rates(huge, json.loads(frame_path.read_text()) if frame_path.exists() else None)
+    video_path = RESULTS / "video_row.json"
+    r = rates(huge, json.loads(frame_path.read_text()) if frame_path.exists() else None,
+              json.loads(video_path.read_text()) if video_path.exists() else None)
     mbs = [massiveblack(r, raster["massiveblack"], a, c, n) for c in C_VALUES
            for n in (21, 128)]
+    # what windows as tall as an E5 band would give MassiveBlack (chunks of rows x columns,
+    # issue 24 item 2, not built): modelled only
+    mbs_e5_windows = [massiveblack(r, raster["e5"], a, c, 21) for c in C_VALUES]
     e5s = [e5(r, raster["e5"], a, c, n) for c in C_VALUES for n in (16, 128)]
+    bench_check = huge_bench_check(huge, r, raster["huge_bench"])
     check = e5_real_frame_check(raster["e5"])
     calibrated = calibrate(mbs, e5s, check, a)
     paper = a["paper_table2"]
@@ -310,7 +396,10 @@ def main(argv=None) -> int:
            "method": "raster: rates of this checkout's core measured in this run (one thread, "
                      "CPU seconds); other rates: bench/results/huge.json and e5_frame.json",
            "windows_rows": windows, "massiveblack_width_px": mb_nx, "raster_rates": raster,
-           "rates": r, "assumptions": a, "massiveblack": mbs, "e5": e5s,
+           "rates": r, "assumptions": a, "massiveblack": mbs,
+           "massiveblack_with_e5_windows": mbs_e5_windows, "e5": e5s,
+           "e5_video_pixels_per_frame": e5_video_pixels_per_frame(),
+           "huge_bench_check": bench_check, "huge_shape": huge["shape"],
            "e5_real_frame_check": check, "calibrated_at_c386": calibrated,
            "paper_core_hours": paper["hours"] * paper["cores"]}
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -336,8 +425,11 @@ def report(out: dict) -> str:
              f"Raster rates: this run, one thread, CPU seconds, accuracy {a['accuracy']}; "
              f"windows of {windows['massiveblack']} rows (MassiveBlack, `pipeline huge` chunks "
              f"at {mb_nx} px wide) and {windows['e5']} rows (E5, `pipeline raster` bands). "
-             "Other rates: bench/results/huge.json (huge mode: colour, points, tiles, remap, "
-             f"exchange); E5's per-pixel stages: {r['e5_pixel_source']}.\n",
+             "Other rates: bench/results/huge.json (huge mode's per-pixel path — colour, "
+             f"points, 8-bit, tiles — {r['pixel_stages_px_per_cpu_s']:.3g} px per CPU second; "
+             f"read + remap {1 / r['remap_seconds_per_particle_per_core']:.3g} gas particles "
+             "per CPU second; the exchange); E5's per-pixel stages: "
+             f"{r['e5_pixel_source']}.\n",
              "**Raster cost per particle** (µs, CPU, one thread, whole inside the plane):\n",
              "| support (px) | " + " | ".join(f"{j} ({w} rows)" for j, w in windows.items()) + " |",
              "|---|" + "---|" * len(windows)]
@@ -354,7 +446,7 @@ def report(out: dict) -> str:
             + " |")
     lines += ["\n**MassiveBlack** (3.25e10 gas particles, 1.16 Tpx; core-hours by part):\n",
               "| c | median hp (px) | nodes (cores) | wall [h] | core-hours | raster | of which "
-              "particles | of which pixels | colour+tiles | remap+exchange | read |",
+              "particles | of which pixels | colour+points+8-bit+tiles | remap+exchange | read |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in mbs:
         s, ras = m["split_core_hours"], m["raster"]
@@ -365,26 +457,57 @@ def report(out: dict) -> str:
                      f"{s['remap+exchange']:.1f} | {s['read']:.1f} |")
     lines.append(f"| paper, Table 2 | | {paper['cores']} cores | {paper['hours']} | "
                  f"{paper['hours'] * paper['cores']:.0f} | | | | | | |")
-    lines += ["\n**E5** (1367 frames of 36570 × 20480, 1e8 particles each; core-s per frame by part):\n",
+    video_px = out.get("e5_video_pixels_per_frame")
+    lines += ["\n**E5** (1367 frames of 36570 × 20480, 1e8 particles each, and the Time "
+              f"Machine's videos: {video_px:.3g} video pixels per frame, every level's 1424 × 800 "
+              f"videos at tile stride 4, at {r.get('video_source') or 'no measured rate'}; "
+              "core-s per frame by part):\n",
               "| c | median hp (px) | nodes (cores) | core-s per frame | raster | per-pixel stages "
-              "| remap | wall [h] | core-hours |", "|---|---|---|---|---|---|---|---|---|"]
+              "| remap | videos | wall [h] | core-hours (frames + videos) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for m in e5s:
         s = m["split_core_seconds_per_frame"]
         lines.append(f"| {m['c']:.3g} | {m['raster']['median_support_px']:.0f} | {m['nodes']} "
                      f"({m['cores']}) | {m['core_seconds_per_frame']:.0f} | {s['raster']:.0f} | "
-                     f"{s['pixels']:.0f} | {s['remap']:.0f} | {m['wall_hours']:.2f} | "
-                     f"**{m['core_hours']:.0f}** |")
+                     f"{s['pixels']:.0f} | {s['remap']:.0f} | {s.get('videos', 0):.0f} | "
+                     f"{m['wall_hours']:.2f} | **{m['core_hours']:.0f}** "
+                     f"({m.get('frames_core_hours', 0):.0f} + {m.get('videos_core_hours', 0):.0f}) |")
     goal = [m for m in mbs if m["c"] == 386.0 and m["cores"] == paper["cores"]]
-    e5_goal = [m for m in e5s if m["c"] == 386.0]
+    e5_goal = [m for m in e5s if m["c"] == 386.0 and m["nodes"] == 16]
     if goal and e5_goal:
         g, e = goal[0], e5_goal[0]
+        floor_mb = g["core_hours"] - g["raster"]["particles_core_s"] * a["eta"] / 3600
+        floor_e5 = e["core_hours"] - e["raster"]["particles_core_s"] * a["e5"]["frames"] / 3600
         lines.append(f"\n**At c = 386:** MassiveBlack {g['core_hours']:.0f} core-hours on "
-                     f"{g['cores']} cores (goal ≤ 300; the paper's Table 2: "
+                     f"{g['cores']} cores (goal ≤ 100; the paper's Table 2: "
                      f"{paper['hours'] * paper['cores']:,.0f}, "
                      f"{paper['hours'] * paper['cores'] / g['core_hours']:.0f}× more), of which "
-                     f"the raster {g['split_core_hours']['raster']:.0f}; E5 "
-                     f"{e['core_hours']:.0f} core-hours on {e['cores']} cores, of which the "
-                     f"raster {e['split_core_seconds_per_frame']['raster'] * a['e5']['frames'] / 3600:.0f}.")
+                     f"the raster {g['split_core_hours']['raster']:.0f} and the per-pixel path "
+                     f"{g['split_core_hours']['pixels']:.0f}; E5 "
+                     f"{e['core_hours']:.0f} core-hours on {e['cores']} cores (goal ≤ 200), "
+                     f"frames {e['frames_core_hours']:.0f} (of which the raster "
+                     f"{e['split_core_seconds_per_frame']['raster'] * a['e5']['frames'] / 3600:.0f}) "
+                     f"and videos {e['videos_core_hours']:.0f}.")
+        lines.append(f"\n**The floor** (what no particle changes: the per-pixel stages, the "
+                     "raster's fixed cost per pixel, read, remap and exchange, the videos; the "
+                     f"core-hours as c → 0): MassiveBlack {floor_mb:.0f} core-hours, E5 "
+                     f"{floor_e5:.0f}.")
+    e5w = [m for m in out.get("massiveblack_with_e5_windows", []) if m["c"] == 386.0]
+    if e5w:
+        m = e5w[0]
+        lines.append(f"\n**MassiveBlack with E5-band windows** (modelled, not built: chunks of rows "
+                     f"× columns, {windows['e5']} rows tall, would make a particle cost what it "
+                     f"costs in an E5 band): {m['core_hours']:.0f} core-hours at c = 386, the "
+                     f"raster {m['split_core_hours']['raster']:.0f}.")
+    hb = out.get("huge_bench_check")
+    if hb:
+        lines.append(f"\n**Check against the run the rates come from** (bench/huge_bench.py, "
+                     f"{out['huge_shape'][1]} × {out['huge_shape'][0]} on {len(hb['ranks'])} ranks, "
+                     f"chunks of {windows['huge_bench']} rows): the model gives the slower rank "
+                     f"{hb['model_s']:.0f} CPU s (raster {hb['model_raster_over_measured']:.2f}× "
+                     f"its measured raster); measured {hb['measured_cpu_s_slower_rank']:.0f} CPU s "
+                     f"on that rank and {hb['measured_wall_s']:.0f} s wall: model / measured CPU "
+                     f"= {hb['model_over_cpu']:.2f}, model / wall = {hb['model_over_wall']:.2f}.")
     if check:
         lines.append(f"\nModel check on the measured E5 frame ({check['frame']}, "
                      f"{check['deposits']} deposits, bench/results/e5_raster.json): model "
