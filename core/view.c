@@ -46,8 +46,11 @@ static inline void emit(const gaepsi_view_t *v, sink_t *out, int64_t k, int good
         const double z = (double)n[0] * row[0] + (double)n[1] * row[1] + (double)n[2] * row[2];
         keep = !good || fabs(z) <= 1e-12 * v->box;
     } else {
-        if (good)
-            w = cdf(v, (v->frame[5] - q[2]) / h) - cdf(v, (v->frame[4] - q[2]) / h);
+        if (good) {
+            /* d1 >= h and d0 <= -h: both arguments are clamped to +-1 (fl(d / h) is monotonic) */
+            const double d1 = v->frame[5] - q[2], d0 = v->frame[4] - q[2];
+            w = d1 >= h && d0 <= -h ? v->whole : cdf(v, d1 / h) - cdf(v, d0 / h);
+        }
         keep = w > 0.0;
     }
     if (!keep && !v->uncut) return;
@@ -66,11 +69,19 @@ static inline void emit(const gaepsi_view_t *v, sink_t *out, int64_t k, int good
     out->at++;
 }
 
-/* Steps n_j of one axis j for a row at QR position c: [lo, hi], or a failure (0). */
+/* Steps n_j of one axis j for a row at QR position c: [lo, hi], or a failure (0). Where the
+ * steps -1 and +1 both fail the row's test (computed as the loop computes them: c_j + n s_jj,
+ * kept while -h < . < Lq_j + h), every other step but 0 fails too (c_j + n s_jj is monotonic in
+ * n), so [0, 0] gives the same rows without the divisions. */
 static inline int steps(const gaepsi_view_t *v, int j, const double *c, double h, int64_t *lo,
                         int64_t *hi, fail_t *fail, int64_t k)
 {
     const double s = v->s[4 * j];
+    const double below = c[j] + -1.0 * s, above = c[j] + 1.0 * s;
+    if (!(below > -h) && !(above < v->lq[j] + h) && below < above) {
+        *lo = *hi = 0;
+        return 1;
+    }
     *lo = (int64_t)floor((-h - c[j]) / s);
     *hi = (int64_t)ceil((v->lq[j] + h - c[j]) / s);
     const int64_t count = *hi - *lo + 1;
@@ -140,12 +151,21 @@ static int check(const gaepsi_view_t *v, int64_t n, const double *pos, const dou
     return GAEPSI_OK;
 }
 
-int gaepsi_deposits_count(const gaepsi_view_t *view, int64_t n, const double *pos,
+/* The view with its whole-kernel weight (what cdf gives at +-1, so the same bits). */
+static gaepsi_view_t prepared(const gaepsi_view_t *view)
+{
+    gaepsi_view_t v = *view;
+    v.whole = cdf(&v, 1.0) - cdf(&v, -1.0);
+    return v;
+}
+
+int gaepsi_deposits_count(const gaepsi_view_t *view_in, int64_t n, const double *pos,
                           const double *h, int64_t *counts, int64_t *total, int64_t *bad,
                           int *bad_axis, int64_t *bad_images, int threads)
 {
-    int code = check(view, n, pos, h);
+    int code = check(view_in, n, pos, h);
     if (code) return code;
+    const gaepsi_view_t vv = prepared(view_in), *view = &vv;
     if (!counts || !total || !bad || !bad_axis || !bad_images) return GAEPSI_EINVAL;
     const int nt = threads > 0 ? threads : omp_get_max_threads();
     fail_t fail = {-1, 0, -1};
@@ -173,14 +193,15 @@ int gaepsi_deposits_count(const gaepsi_view_t *view, int64_t n, const double *po
     return fail.axis >= 0 ? GAEPSI_EINPUT : GAEPSI_OK;
 }
 
-int gaepsi_deposits_fill(const gaepsi_view_t *view, int64_t n, const double *pos,
+int gaepsi_deposits_fill(const gaepsi_view_t *view_in, int64_t n, const double *pos,
                          const double *h, const int64_t *counts, const int64_t *index,
                          int64_t total, int slot_major,
                          int64_t *source, int32_t *shift, double *position, double *weight,
                          int64_t *slot, int64_t *key, int threads)
 {
-    int code = check(view, n, pos, h);
+    int code = check(view_in, n, pos, h);
     if (code) return code;
+    const gaepsi_view_t vv = prepared(view_in), *view = &vv;
     if (!counts || !index || total < 0 || !source || !position || !weight || !slot || !key)
         return GAEPSI_EINVAL;
     int64_t *start = malloc(((size_t)n + 1) * sizeof *start);

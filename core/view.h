@@ -48,6 +48,7 @@ typedef struct {
     double frame[6];       /* x0, x1, y0, y1, z0, z1: the frame box                             */
     const double *cdf;     /* 2 * nodes + 1 values of F on the uniform nodes of [-1, 1]         */
     int nodes;
+    double whole;          /* set by the core: F(1) - F(-1), a kernel whole between the planes  */
 } gaepsi_view_t;
 
 int gaepsi_deposits_count(const gaepsi_view_t *view, int64_t n, const double *pos,

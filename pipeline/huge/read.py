@@ -62,6 +62,18 @@ def _checked(where: str, call, *args, **kwargs):
         raise InputError(err.message, where=f"{where}/{err.where}", value=err.value) from None
 
 
+def _particles_good(pos, h, m) -> bool:
+    """What ``raster.check_particles`` accepts, from minima and maxima (a NaN makes both NaN):
+    x, y finite, h finite and > 0, m finite and >= 0. False: let it name the bad one."""
+    if not len(pos):
+        return True
+    xy = pos[:, :2]
+    h, m = np.asarray(h), np.asarray(m)
+    lo = (float(xy.min()), float(h.min()), float(m.min()))
+    hi = (float(xy.max()), float(h.max()), float(m.max()))
+    return all(np.isfinite(lo)) and all(np.isfinite(hi)) and lo[1] > 0 and lo[2] >= 0
+
+
 def remap(data: dict, snap, needs: dict, view, threads=None, sph=(), kernel="cubic") -> dict:
     """ptype -> list of record arrays, one per file read. Refuses, naming the file, field and
     index, what the remap or the raster would refuse (``raster``'s particle checks).
@@ -87,7 +99,8 @@ def remap(data: dict, snap, needs: dict, view, threads=None, sph=(), kernel="cub
                 if len(fields[name]) != n:
                     raise InputError(f"{len(fields[name])} values for {n} particles",
                                      where=f"{where}/{name}")
-            if "SmoothingLength" in fields and "Masses" in fields:
+            if "SmoothingLength" in fields and "Masses" in fields and not _particles_good(
+                    pos, fields["SmoothingLength"], fields["Masses"]):
                 _checked(where, check_particles, pos[:, 0], pos[:, 1],
                          np.asarray(fields["SmoothingLength"]), np.asarray(fields["Masses"]))
             index = offsets[i] + np.arange(n, dtype=np.int64)

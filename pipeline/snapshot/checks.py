@@ -77,6 +77,17 @@ def place(reader, ptype, name) -> str:
     return f"/PartType{ptype}/{reader.stored_name(ptype, name) if hasattr(reader, 'stored_name') else name}"
 
 
+def _within(flat, low, equal: bool, box: float) -> bool:
+    """Whether every value is finite, above ``low`` (``>=`` if ``equal``) and, with a ``box``,
+    within [-box, 2 box]: from the minimum and maximum alone (a NaN makes both NaN)."""
+    lo, hi = float(flat.min()), float(flat.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return False
+    if low is not None and not (lo >= low if equal else lo > low):
+        return False
+    return not box or (lo >= -box and hi <= 2 * box)
+
+
 def check_field(reader, ptype, name, arr, start=0, box=0.0):
     """A checked field (CHECKED) read from ``reader``: finite and in range, or an InputError
     naming the file, the block (GADGET) or dataset (HDF5) and the particle's index there.
@@ -86,6 +97,8 @@ def check_field(reader, ptype, name, arr, start=0, box=0.0):
         return arr
     low, equal = CHECKED[name]
     flat = arr.reshape(len(arr), -1)
+    if _within(flat, low, equal, box if name == "Coordinates" else 0.0):
+        return arr                       # the common case in two reductions (no temporaries)
     with np.errstate(invalid="ignore"):
         good = np.isfinite(flat).all(axis=1)
         if low is not None:
