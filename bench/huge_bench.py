@@ -120,6 +120,59 @@ def chunk_rows(scene_path, nx: int, chunk_mb: float) -> int:
     return stripe.chunks(0, 1 << 20)[0][1]
 
 
+SHOWN = ("read", "remap", "exchange", "select", "raster", "colour", "points", "8-bit", "tiles",
+         "coarse", "setup", "publish")
+
+
+def table(res: dict) -> str:
+    """The run as docs/scaling.md shows it: CPU and wall seconds per stage per rank."""
+    ranks = res["ranks"]
+    cpu, wall = res["cpu_seconds_per_stage_per_rank"], res["seconds_per_stage_per_rank"]
+    ny, nx = res["shape"]
+    m = res["machine"]
+    rr = res["read_remap_benchmark"]
+    lines = [f"{nx} × {ny} px ({res['pixels'] / 1e9:.1f} Gpx) on {ranks} ranks, {res['format']} "
+             f"tiles, chunks of {res['chunk_rows']} rows (`--chunk-mb {res['chunk_mb']:g}`), "
+             f"{res['particles']['per_type']} particles per type in {res['particles']['files']} "
+             f"files; load average {m['load_average_before'][0]:.1f} before, "
+             f"{res['load_average_during'][0]:.1f} at the end of the still "
+             f"({m['cpus']} cores, shared). **Wall {res['wall_seconds']:.0f} s** "
+             f"({res['wall_seconds'] / 60:.1f} min).", "",
+             "| stage | " + " | ".join(f"rank {r} CPU s (wall s)" for r in range(ranks)) + " |",
+             "|---|" + "---|" * ranks]
+    for stage in SHOWN:
+        if stage in cpu and max(wall[stage]) > 0:
+            lines.append(f"| {stage} | " + " | ".join(
+                f"{cpu[stage][r]:.1f} ({wall[stage][r]:.1f})" for r in range(ranks)) + " |")
+    lines.append("| **all** | " + " | ".join(
+        f"**{sum(v[r] for v in cpu.values()):.0f}** ({sum(v[r] for v in wall.values()):.0f})"
+        for r in range(ranks)) + " |")
+    px = [rows * nx for rows in res["rows_rendered_per_rank"]]
+    path = [sum(cpu[s][r] for s in ("colour", "points", "8-bit", "tiles")) for r in range(ranks)]
+    lines += ["", "| per rank | " + " | ".join(f"rank {r}" for r in range(ranks)) + " |",
+              "|---|" + "---|" * ranks,
+              "| rows rendered (stripe + halo) | " + " | ".join(
+                  str(v) for v in res["rows_rendered_per_rank"]) + " |",
+              "| records received | " + " | ".join(
+                  str(v) for v in res["particles_per_stripe"]) + " |",
+              "| per-pixel path (colour + points + 8-bit + tiles), px per CPU s | " + " | ".join(
+                  f"{p / max(c, 1e-9):.3g}" for p, c in zip(px, path)) + " |",
+              "| raster, px per CPU s | " + " | ".join(
+                  f"{p / max(c, 1e-9):.3g}" for p, c in zip(px, cpu["raster"])) + " |",
+              "| peak RSS (MiB) | " + " | ".join(
+                  f"{v:.0f}" for v in res["peak_rss_mib_per_rank"]) + " |", "",
+              f"{res['tiles']} tiles ({res['tile_bytes'] / 1e6:.0f} MB), η = {res['eta']:.3f}. "
+              "Read + remap (" + ", ".join(f"{v} of type {k}" for k, v in
+                                           rr["particles_by_type"].items()) + " particles, "
+              f"{sum(rr['records_by_type'].values())} records, one thread): "
+              f"{rr['particles_per_cpu_s']:.3g} particles per CPU second "
+              f"({rr['read_particles_per_cpu_s']:.3g} reading, "
+              f"{rr['remap_particles_per_cpu_s']:.3g} remapping). Exchange: "
+              f"{res['exchange_microbenchmark']['seconds_per_record_per_rank'] * 1e9:.0f} ns per "
+              "record per rank."]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shape", default="60000x100000", help="NYxNX of the still")
@@ -135,6 +188,8 @@ def main(argv=None) -> int:
                     help="particles per type = n^3 of the read + remap benchmark")
     ap.add_argument("--work", default="/tmp/gaepsi_huge_bench", help="work folder (tiles, data)")
     ap.add_argument("--keep", action="store_true", help="keep the tiles")
+    ap.add_argument("--docs", action="store_true",
+                    help="write the table into docs/scaling.md (the full run's figures)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "huge.json"))
     ap.add_argument("--exchange-worker", nargs=3, metavar=("N", "REPEATS", "OUT"),
                     help=argparse.SUPPRESS)
@@ -234,6 +289,13 @@ def main(argv=None) -> int:
     print(f"exchange: {ex['seconds_per_record_per_rank'] * 1e9:.0f} ns per record per rank "
           f"({ex['bytes_per_second_per_rank'] / 1e6:.0f} MB/s per rank)")
     print(f"wrote {args.out}")
+    text = table(result)
+    Path(args.out).with_suffix(".md").write_text(text + "\n")
+    print(text)
+    if args.docs:
+        sys.path.insert(0, str(ROOT / "bench"))
+        from raster_common import write_doc_section
+        write_doc_section(ROOT / "docs" / "scaling.md", "huge_bench", text)
     if not args.keep:
         shutil.rmtree(work / "still_files", ignore_errors=True)
     return 0
