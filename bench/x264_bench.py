@@ -96,6 +96,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", default=None, help="glob of existing frame pyramids (*.dzi)")
+    ap.add_argument("--max-frames", type=int, default=40, help="the first frames of --frames")
     ap.add_argument("--snapshots", type=int, default=40)
     ap.add_argument("--n", type=int, default=48)
     ap.add_argument("--width", type=int, default=2848)
@@ -106,12 +107,13 @@ def main(argv=None) -> int:
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--gop", type=int, default=10)
     ap.add_argument("--work", default="/tmp/gaepsi_x264_bench")
+    ap.add_argument("--docs", action="store_true", help="write the table into docs/timemachine.md")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "x264.json"))
     args = ap.parse_args(argv)
     from pipeline.video import DEFAULTS, Layout, open_frames
     work = Path(args.work)
     load0 = os.getloadavg()
-    paths = sorted(glob.glob(args.frames)) if args.frames else \
+    paths = sorted(glob.glob(args.frames))[:args.max_frames] if args.frames else \
         build_frames(work / "frames", args.snapshots, args.n, args.width)
     frames = open_frames(paths)
     vw, vh = DEFAULTS["video_width"], DEFAULTS["video_height"]
@@ -160,7 +162,12 @@ def main(argv=None) -> int:
               "cpus": os.cpu_count(), "rows": rows}
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     Path(args.out).with_suffix(".md").write_text(table(result) + "\n")
+    print(table(result))
     print(f"wrote {args.out}")
+    if args.docs:
+        sys.path.insert(0, str(ROOT / "bench"))
+        from raster_common import write_doc_section
+        write_doc_section(ROOT / "docs" / "timemachine.md", "x264", table(result))
     return 0
 
 
