@@ -17,7 +17,15 @@ it); the server runs no stage code itself, so no OpenMP team or open file is inh
 command whose client is killed (Snakemake cancelling a job) is sent SIGTERM; the children die
 with the server, and the server with its parent (PR_SET_PDEATHSIG). Without a reachable server
 (Slurm jobs, a plain ``pipeline`` call, a server gone) the command runs in its own process as
-always. docs/workflow.md, "Job start".
+always; but once the server has taken a command (its "started" answer), a server lost meanwhile
+fails the job with one line: the command is never run a second time outside the server
+(docs/reliability.md, "No orphans"). docs/workflow.md, "Job start".
+
+No orphans: a local run's Snakemake process puts its pid in ``GAEPSI_RUN`` (pipeline/runtime.py);
+every ``pipeline`` command started with it (``watch_run``) stops if that process is not among its
+ancestors (its job's wrapper already killed) and, while it runs, as soon as that process ends
+(a pidfd, else a 0.5 s poll). So no command outlives the run that started it, whichever process
+of the chain (Snakemake, the job's shell, the job server) is killed, and however.
 """
 from __future__ import annotations
 
@@ -28,8 +36,10 @@ import signal
 import socket
 import struct
 import sys
+import time
 
 ENV = "GAEPSI_JOBSERVER"
+RUN_ENV = "GAEPSI_RUN"          # the pid of the local run's Snakemake process (pipeline/runtime.py)
 # The stage modules a workflow job imports (pipeline/stages/: COMMANDS), imported once here.
 # and what their first call imports (the scene's schema check and colours, the image codecs).
 PRELOAD = ("numpy", "pipeline.snapshot", "pipeline.scene", "pipeline.stages.remap",
@@ -67,24 +77,40 @@ def _mpi_rank() -> bool:
                for k in os.environ)
 
 
+class ServerLost(Exception):
+    """The job server went away after it had taken the command (see ``forward``)."""
+
+
 def forward(argv: list[str]) -> int | None:
     """Run ``pipeline ARGV`` in the job server named by GAEPSI_JOBSERVER, on this process's
-    stdin/stdout/stderr and working directory; its exit status. None where no server answers
-    (then the caller runs the command itself), and for MPI: ``pipeline huge`` and any MPI rank."""
+    stdin/stdout/stderr and working directory; its exit status. None where no server takes the
+    command (then the caller runs it itself), and for MPI: ``pipeline huge`` and any MPI rank.
+    Raises ``ServerLost`` where the server took the command (it answered "started") and went
+    away before its exit status came: the command may have run in part, in a process that is
+    gone with the server; it must not run again here."""
     path = os.environ.get(ENV)
     if not path or (argv and argv[0] == "huge") or _mpi_rank():
         return None
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        conn.connect(path)
-        request = json.dumps({"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ)}).encode()
-        socket.send_fds(conn, [_HEADER.pack(len(request))], [0, 1, 2])
-        conn.sendall(request)
-        reply = _recv(conn)
-    except (OSError, ConnectionError, ValueError):
+        try:
+            conn.connect(path)
+            request = json.dumps({"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ)}).encode()
+            socket.send_fds(conn, [_HEADER.pack(len(request))], [0, 1, 2])
+            conn.sendall(request)
+            started = _recv(conn)
+        except (OSError, ConnectionError, ValueError):
+            return None          # no server, or it went away before it started the command
+        if not isinstance(started, dict) or "started" not in started:
+            return None
+        try:
+            reply = _recv(conn)
+        except (OSError, ConnectionError, ValueError) as err:
+            raise ServerLost(f"the job server (pid {started.get('server')}) went away while it ran "
+                             f"this command (pid {started['started']}): the job fails, the command "
+                             f"is not run again outside its run") from err
+    finally:
         conn.close()
-        return None          # no server, or it went away before taking the command
-    conn.close()
     # The job's benchmark file measures this small process; the command's own figures go to
     # its log (the job's stderr) instead.
     print(f"job server: {reply['command']} took {reply['cpu_seconds']:.2f} CPU s, max RSS "
@@ -97,39 +123,103 @@ def forward(argv: list[str]) -> int | None:
 PR_SET_PDEATHSIG = 1
 
 
-def die_with_parent() -> None:
+def die_with_parent(parent: int | None = None) -> None:
     """Ask the kernel to SIGTERM this process when its parent dies (Linux PR_SET_PDEATHSIG).
 
     A workflow job is ``bash -c '... pipeline STAGE ...'`` under Snakemake (or under a Slurm job
     step); if that wrapper is killed, Snakemake records the job as failed, and the stage must not
-    go on to write its output afterwards (docs/reliability.md, "Workflow"). Outputs are written
+    go on to write its output afterwards (docs/reliability.md, "No orphans"). Outputs are written
     atomically (pipeline/atomic.py), so a stage killed here leaves no output that looks done.
-    A no-op where prctl does not exist."""
+    ``parent``: the pid the parent must still have (a forked child passes its parent's pid from
+    before the fork); by default this process's parent now. A parent gone before the request
+    took effect: SIGTERM now. A no-op where prctl does not exist."""
     import ctypes
-    import signal
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         prctl = libc.prctl
     except (OSError, AttributeError):
         return
-    parent = os.getppid()
+    if parent is None:
+        parent = os.getppid()
     if prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
         return
     if os.getppid() != parent:             # the parent died before the request took effect
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def _parent_of(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def is_ancestor(pid: int, of: int | None = None) -> bool:
+    """Whether ``pid`` is an ancestor of process ``of`` (this one by default), from /proc."""
+    current = os.getpid() if of is None else of
+    for _ in range(64):
+        current = _parent_of(current)
+        if current is None or current <= 1:
+            return pid == current
+        if current == pid:
+            return True
+    return False
+
+
+def _orphaned(run: int, argv) -> None:
+    what = " ".join(["pipeline", *argv[:1]])
+    print(f"error: {what}: its workflow run (Snakemake pid {run}) is gone; stopping (no job "
+          f"outlives its run)", file=sys.stderr, flush=True)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def watch_run(argv=(), environ=os.environ) -> int | None:
+    """Stop this command (SIGTERM) when the workflow run named by GAEPSI_RUN ends: at once if
+    that process is not an ancestor of this one (the job's shell was killed before this process
+    could ask to die with it), else from a daemon thread as soon as it exits. Returns the run's
+    pid, or None where no run is named (a plain ``pipeline`` call, a Slurm job)."""
+    try:
+        run = int(environ.get(RUN_ENV, ""))
+    except ValueError:
+        return None
+    if not is_ancestor(run):
+        _orphaned(run, list(argv))
+        return run
+    import threading
+
+    try:
+        fd = os.pidfd_open(run)
+    except (AttributeError, OSError):
+        fd = None
+    if fd is not None and not is_ancestor(run):     # the pidfd may name a reused pid: look again
+        os.close(fd)
+        _orphaned(run, list(argv))
+        return run
+
+    def wait():
+        if fd is not None:
+            select.select([fd], [], [])
+        else:
+            while is_ancestor(run):
+                time.sleep(0.5)
+        _orphaned(run, list(argv))
+
+    threading.Thread(target=wait, name="gaepsi-run-watch", daemon=True).start()
+    return run
+
+
 # --- the server side ------------------------------------------------------------------------
 
-def _child(request: dict, fds: list[int]) -> None:
+def _child(request: dict, fds: list[int], server: int) -> None:
     """In the forked child: run the command on the client's descriptors; never returns."""
     status = 1
     try:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.SIG_DFL)
+        die_with_parent(server)              # the server gone (even before the fork): the command goes too
         from .stages import run_command as main
-        die_with_parent()                    # the server gone: the command goes too
         for target, fd in enumerate(fds):
             os.dup2(fd, target)
             os.close(fd)
@@ -165,7 +255,10 @@ def serve(path: str, ready=None, stats_path: str | None = None) -> None:
     write the commands' count and CPU seconds per stage to ``stats_path`` (JSON)."""
     import importlib
 
-    die_with_parent()
+    try:
+        die_with_parent(int(os.environ[RUN_ENV]))     # the run's Snakemake process
+    except (KeyError, ValueError):
+        die_with_parent()
     for name in PRELOAD:
         importlib.import_module(name)
     from . import _core, scene
@@ -229,15 +322,20 @@ def _accept(listener: socket.socket, running: dict) -> None:
         return
     sys.stdout.flush()
     sys.stderr.flush()
+    server = os.getpid()
     pid = os.fork()
     if pid == 0:
         for other in (listener, conn, *(c for c, _ in running.values())):
             other.close()                    # only the server answers clients
-        _child(request, fds)
+        _child(request, fds, server)
     for fd in fds:
         os.close(fd)
     argv = request["argv"]
     running[pid] = (conn, argv[0] if argv else "")
+    try:
+        _send(conn, {"started": pid, "server": server})    # from now on the command is the server's
+    except OSError:
+        pass                                 # its client is gone: the select loop sends SIGTERM
 
 
 def _reap(running: dict, stats: dict) -> None:

@@ -5,7 +5,8 @@ only the plan and the rules' input functions). Nothing here runs in a job.
 * ``DiskWatch``: the intermediates' peak size under ``OUT/work``, sampled every 2 s, printed at
   the end per frame pixel (docs/workflow.md, "Disk and memory").
 * ``JobServer``: the warm fork server of local runs (pipeline/jobserver.py; docs/workflow.md,
-  "Job start"), started in onstart and stopped at the end with its counts.
+  "Job start"), started in onstart and stopped at the end with its counts. Local jobs get this
+  process's pid in GAEPSI_RUN and stop when it ends (``jobserver.watch_run``: no orphans).
 * ``one_pending_reevaluation``: Snakemake 9's scheduler keeps one pending re-evaluation timer
   instead of one more chain per finished job (snakemake/snakemake#3804).
 * ``Run``: the three bound to one workflow and its ``pipeline.plan.Plan``.
@@ -190,11 +191,16 @@ class Run:
             one_pending_reevaluation()
 
     def start(self) -> None:
+        from .jobserver import RUN_ENV
         from .lock import hold_for_workflow
 
         hold_for_workflow(self.workflow, self.plan.out)
+        local = getattr(self.workflow, "local_exec", False)
+        if local and self.main_process:
+            # no orphans: every local job (and the job server) stops when this process ends
+            os.environ[RUN_ENV] = str(os.getpid())
         self.disk.start()
-        self.jobs.start(getattr(self.workflow, "local_exec", False))
+        self.jobs.start(local)
 
     def finish(self) -> None:
         line = self.jobs.stop(self.plan.bench("jobserver", "jobserver").replace(".tsv", ".json"))

@@ -16,6 +16,7 @@ import yaml
 
 from pipeline.errors import InputError
 from pipeline.lock import LOCK_NAME, acquire, check_free, release
+from faults_util import wait_gone
 from test_workflow_util import (cmdline, descendants, failed_jobs, small_config, snakemake, snakemake_command,
                                 started_jobs)
 
@@ -138,8 +139,10 @@ def test_two_snakemake_runs_on_one_output(tmp_path):
 
 @pytest.mark.slow
 def test_stage_dies_with_its_killed_wrapper(tmp_path):
-    """Kill the shell wrapper of a running colormap job: the stage process goes at once (SIGTERM
-    from PR_SET_PDEATHSIG), Snakemake records the failure, and no output appears afterwards."""
+    """Kill the shell wrapper of a running colormap job: the stage's client goes at once (SIGTERM
+    from PR_SET_PDEATHSIG, or at its start if the wrapper was gone before it could ask for that),
+    its command in the job server with it, Snakemake records the failure, and no output appears
+    afterwards. (tests/test_faults_orphans.py kills each process of the chain at random moments.)"""
     # 12288 px wide (~80 Mpx): the colormap stage (one thread) runs for seconds, not a fraction of one
     configfile = small_config(tmp_path, snapshots=1, width=12288, video=(512, 288))
     config = yaml.safe_load(configfile.read_text())
@@ -162,24 +165,21 @@ def test_stage_dies_with_its_killed_wrapper(tmp_path):
         with open(f"/proc/{stage}/stat") as fh:
             wrapper = int(fh.read().rsplit(")", 1)[1].split()[1])
         assert "bash" in cmdline(wrapper) or "sh" in os.path.basename(cmdline(wrapper).split()[0])
-        time.sleep(0.2)                                   # past the stage's start: it is working now
+        # its command: the job server's child (the server: the descendant running pipeline.jobserver)
+        server = [p for p in descendants(proc.pid) if "pipeline.jobserver" in cmdline(p)]
+        commands: list[int] = []
+        while server and not commands and Path(f"/proc/{stage}").exists() and time.monotonic() < deadline:
+            commands = descendants(server[0])
+            time.sleep(0.01)
         assert Path(f"/proc/{stage}").exists(), "the stage finished before it could be killed: make it bigger"
         os.kill(wrapper, signal.SIGKILL)
-        t0 = time.monotonic()
-        while Path(f"/proc/{stage}").exists() and time.monotonic() - t0 < 5:
-            try:
-                with open(f"/proc/{stage}/stat") as fh:
-                    if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
-                        break
-            except OSError:
-                break
-            time.sleep(0.01)
-        gone_after = time.monotonic() - t0
+        gone_after = wait_gone([stage, *commands], 30)
         text, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert gone_after < 2, f"the stage outlived its wrapper by {gone_after:.1f} s"
+    # a bound for a loaded machine: the signals go at once, the server looks every 0.2 s
+    assert gone_after is not None and gone_after < 5, f"the stage outlived its wrapper by {gone_after} s"
     assert ("colormap", "out/work/snap_000.layers") in failed_jobs(text), text[-3000:]
     time.sleep(2)
     assert not list((out / "work").glob("snap_000.layers*")), "the stage wrote its output after its job failed"
