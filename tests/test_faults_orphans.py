@@ -26,6 +26,8 @@ import pytest
 from faults_util import TRIES, SEED, alive, moments, record, wait_gone
 from test_workflow_util import SCENE, descendants
 
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
 PIPELINE = str(Path(sys.executable).with_name("pipeline"))
 SHAPE = "4096x8192"        # a raster of a few seconds on one thread
 
