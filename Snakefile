@@ -39,12 +39,10 @@ runtime.python_first_on_path()
 include: "workflow/rules/common.smk"
 
 RUN = runtime.Run(workflow, PLAN)
-RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
-
-# A second run on this output stops here, before its DAG reads the first one's files.
-from pipeline.lock import check_free_for_workflow
-
-check_free_for_workflow(workflow, PLAN.out)
+# The main process: the output lock (a second run on this output stops here, before its DAG
+# reads the first one's files; a killed run's stale Snakemake lock is removed once none of its
+# processes is alive), the disk and memory estimate, the scheduler's one pending timer.
+RUN.parsed()
 
 
 onstart:

@@ -39,6 +39,7 @@ import sys
 import time
 
 ENV = "GAEPSI_JOBSERVER"
+DIR_PREFIX = "gaepsi-jobs-"     # the server's folder in the temporary directory: DIR_PREFIX<run pid>-...
 RUN_ENV = "GAEPSI_RUN"          # the pid of the local run's Snakemake process (pipeline/runtime.py)
 # The stage modules a workflow job imports (pipeline/stages/: COMMANDS), imported once here.
 # and what their first call imports (the scene's schema check and colours, the image codecs).
@@ -369,7 +370,7 @@ class Server:
         import subprocess
         import tempfile
 
-        self.dir = tempfile.mkdtemp(prefix="gaepsi-jobs-")
+        self.dir = tempfile.mkdtemp(prefix=f"{DIR_PREFIX}{os.getpid()}-")   # sweep() knows it
         self.path = os.path.join(self.dir, "socket")
         self.stats_path = os.path.join(self.dir, "stats.json")
         self.proc = subprocess.Popen([sys.executable, "-m", "pipeline.jobserver", self.path,
@@ -402,6 +403,37 @@ class Server:
             os.unlink(os.path.join(self.dir, name))
         os.rmdir(self.dir)
         return stats
+
+
+def sweep(tmp: str | None = None) -> list[str]:
+    """Remove the job server folders (socket, counts) whose run's process is gone from this
+    host: a run killed outright leaves its server's folder in the temporary directory."""
+    import shutil
+    import tempfile
+
+    tmp = tmp or tempfile.gettempdir()
+    removed = []
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return removed
+    for name in names:
+        if not name.startswith(DIR_PREFIX):
+            continue
+        try:
+            pid = int(name[len(DIR_PREFIX):].split("-", 1)[0])
+        except ValueError:
+            continue
+        try:
+            os.kill(pid, 0)
+            continue                                   # its run is alive
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
+        removed.append(os.path.join(tmp, name))
+    return removed
 
 
 def start() -> Server:

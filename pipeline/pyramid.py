@@ -26,13 +26,12 @@ import concurrent.futures
 import math
 import os
 import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text
+from .atomic import temp_dir, write_text
 from .errors import InputError
 from .images import PNG_GROUP_BYTES, encode, image_size, iter_stripes, png_bytes, read_image
 from .progress import Progress
@@ -305,8 +304,7 @@ class DeepZoomWriter:
         self.rows_written = 0
         self.max_level = max_level(self.width, self.height)
         self.dzi_path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{files_dir(self.dzi_path).name}.tmp-{os.getpid()}-",
-                                          dir=self.dzi_path.parent))
+        self._tmp = temp_dir(files_dir(self.dzi_path))     # 0755 (umask), not mkdtemp's 0700
         self._tiles = TileQueue(self._tmp, format, quality, threads or min(8, os.cpu_count() or 1))
         self._levels: list[LevelStream] = []
         for k in range(self.max_level + 1):

@@ -164,9 +164,10 @@ def one_pending_reevaluation(scheduler_class=None) -> bool:
 class Run:
     """One workflow run's hooks, bound to Snakemake's ``workflow`` object and the ``Plan``.
 
-    ``parsed()`` when the Snakefile is read (the main process prints the disk and memory
-    estimate and patches the scheduler), ``start()`` in onstart (the output lock, the disk
-    watch, the job server), ``finish()`` in onsuccess and onerror."""
+    ``parsed()`` when the Snakefile is read (the main process of a real run takes the output
+    lock and removes a killed run's stale Snakemake lock: pipeline/lock.py; it prints the disk
+    and memory estimate and patches the scheduler), ``start()`` in onstart (the output lock
+    again, the disk watch, the job server), ``finish()`` in onsuccess and onerror."""
 
     def __init__(self, workflow, plan, err=sys.stderr):
         self.workflow = workflow
@@ -180,6 +181,9 @@ class Run:
         return getattr(self.workflow, "is_main_process", True)
 
     def parsed(self) -> None:
+        from .lock import hold_for_workflow
+
+        hold_for_workflow(self.workflow, self.plan.out, err=self.err)
         if self.main_process:
             # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
             wf = self.workflow
@@ -203,6 +207,10 @@ class Run:
         self.jobs.start(local)
 
     def finish(self) -> None:
+        from .jobserver import RUN_ENV
+
+        if os.environ.get(RUN_ENV) == str(os.getpid()):
+            del os.environ[RUN_ENV]
         line = self.jobs.stop(self.plan.bench("jobserver", "jobserver").replace(".tsv", ".json"))
         if line:
             print(line, file=self.err)

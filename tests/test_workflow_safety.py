@@ -183,3 +183,107 @@ def test_stage_dies_with_its_killed_wrapper(tmp_path):
     assert ("colormap", "out/work/snap_000.layers") in failed_jobs(text), text[-3000:]
     time.sleep(2)
     assert not list((out / "work").glob("snap_000.layers*")), "the stage wrote its output after its job failed"
+
+
+def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
+    """lock.check_free and acquire: a file where the folder should be (or above it) is said."""
+    path = tmp_path / "out"
+    path.write_text("not a folder")
+    for call in (check_free, acquire):
+        for target in (path, path / "sub"):
+            with pytest.raises(InputError, match="the output path is a file, not a folder"):
+                call(target)
+
+
+def _stale_run(tmp_path, out: Path):
+    """A killed run's traces: its Snakemake lock files naming files under ``out`` and the output
+    lock file naming its (dead) holder; a live process of it (GAEPSI_RUN = its pid) if asked."""
+    locks = tmp_path / ".snakemake" / "locks"
+    locks.mkdir(parents=True)
+    # (Snakemake writes the paths as the rules give them: relative to the working directory)
+    (locks / "0.output.lock").write_text(f"{out.name}/frames/a.png\n{out}/pyramids/a.dzi\n")
+    (locks / "0.input.lock").write_text(f"{out}/snapshots/a\n")
+    (locks / "1.output.lock").write_text(f"{tmp_path}/other/frames/a.png\n")   # another output's run
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    out.mkdir()
+    (out / LOCK_NAME).write_text(json.dumps({"pid": int(dead), "host": os.uname().nodename,
+                                             "cwd": str(tmp_path), "started": time.time()}))
+    return locks, int(dead)
+
+
+def test_stale_snakemake_lock_removed_once_no_process_of_its_run_is_alive(tmp_path, monkeypatch):
+    import io
+
+    from pipeline import lock
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    locks, dead = _stale_run(tmp_path, out)
+    # a job of that run still alive (its GAEPSI_RUN names the dead Snakemake): not unlocked
+    job = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"],
+                           env={**os.environ, lock.RUN_ENV: str(dead)})
+    try:
+        acquire(out)
+        assert lock.previous_holder[os.path.realpath(out)]["pid"] == dead
+        with pytest.raises(InputError, match=f"processes of that run \\(pid {dead}\\) are still alive: {job.pid}"):
+            lock.unlock_stale(out, err=io.StringIO(), wait=0.3)
+        assert (locks / "0.output.lock").exists()
+    finally:
+        job.kill()
+        job.wait()
+    err = io.StringIO()
+    assert [p.name for p in lock.unlock_stale(out, err=err)] == ["0.output.lock", "0.input.lock"]
+    assert err.getvalue() == (f"removed Snakemake's stale lock (0.output.lock, 0.input.lock) of a killed "
+                              f"run on {out} (pid {dead} on {os.uname().nodename}): none of its "
+                              f"processes is alive\n")
+    assert sorted(p.name for p in locks.iterdir()) == ["1.output.lock"]   # another output's: kept
+    release(out)
+
+
+def test_leftovers_of_killed_processes_are_swept(tmp_path):
+    from pipeline import atomic, jobserver
+
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    out = tmp_path / "out"
+    (out / "work").mkdir(parents=True)
+    gone = out / "work" / f".snap.maps.exr.tmp-{atomic.HOST}-{dead}-abcd1234.exr"
+    gone_dir = out / "pyramids" / f".snap_files.tmp-{atomic.HOST}-{dead}-abcd_234"
+    live = out / "work" / f".snap.layers.tmp-{atomic.HOST}-{os.getpid()}-abcd1234"
+    other_host = out / "work" / f".snap.png.tmp-node-17-{dead}-abcd1234.png"
+    gone.write_bytes(b"x")
+    (gone_dir / "0").mkdir(parents=True)
+    live.mkdir()
+    other_host.write_bytes(b"x")
+    servers = tmp_path / "tmp"
+    (servers / f"{jobserver.DIR_PREFIX}{dead}-x1").mkdir(parents=True)
+    (servers / f"{jobserver.DIR_PREFIX}{os.getpid()}-x2").mkdir()
+    assert sorted(atomic.sweep(out)) == sorted([gone, gone_dir])
+    assert live.exists() and other_host.exists()
+    assert jobserver.sweep(str(servers)) == [str(servers / f"{jobserver.DIR_PREFIX}{dead}-x1")]
+    assert [p.name for p in servers.iterdir()] == [f"{jobserver.DIR_PREFIX}{os.getpid()}-x2"]
+
+
+def test_outputs_are_world_readable(tmp_path):
+    """Files 0644 and folders 0755 under the usual umask, pyramid tile folders included."""
+    import numpy as np
+
+    from pipeline.atomic import atomic_dir, write_text
+    from pipeline.pyramid import DeepZoomWriter
+
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "a.json", "{}")
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "x").write_text("x")
+        with DeepZoomWriter(tmp_path / "p.dzi", 300, 200, tile_size=128) as dz:
+            dz.write_rows(np.zeros((200, 300, 3), np.uint8))
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
+    folders = [tmp_path / "p_files", *[p for p in (tmp_path / "p_files").rglob("*") if p.is_dir()]]
+    assert {p.stat().st_mode & 0o777 for p in folders} == {0o755}
+    tiles = [p for p in (tmp_path / "p_files").rglob("*") if p.is_file()]
+    assert tiles and {p.stat().st_mode & 0o777 for p in tiles} == {0o644}

@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_text
+from ..atomic import temp_dir, write_text
 from ..pyramid import DeepZoomWriter, descriptor, files_dir, level_size, max_level
 
 BLOCK_BYTES = 64 << 20   # level-K rows travel to rank 0 in blocks of about this size
@@ -73,7 +72,7 @@ def make_tiles_dir(out) -> str:
     """The temporary tile folder beside ``NAME_files`` (rank 0 makes it, every rank writes)."""
     target = files_dir(out)
     target.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkdtemp(prefix=f".{target.name}.tmp-huge-", dir=target.parent)
+    return str(temp_dir(target))      # the usual folder mode, a name sweep() knows
 
 
 def _level_k_rows(shape, local_levels: int, a: int, b: int) -> tuple[int, int]:
