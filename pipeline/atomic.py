@@ -103,14 +103,99 @@ def atomic_path(target, keep_suffix: bool = True):
         raise
 
 
+# --- the completion marker of a folder ------------------------------------------------------
+# A folder output is renamed into place whole, but Snakemake deletes a temp() folder file by file
+# once its consumers are done: killed meanwhile, it leaves a folder that looks made (and newer
+# than what was made from it). So each folder carries a marker written last, listing its files
+# and their sizes (and, for final outputs, their sha256): a folder whose marker is missing, or
+# whose files are not those it lists, is incomplete -- refused by its consumers, removed by the
+# next run's start so that Snakemake makes it again (pipeline/repair.py).
+
+MARKER = ".complete.json"
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_marker(folder, checksums: bool = False) -> dict:
+    """List ``folder``'s files (relative path -> size, or [size, sha256]) in its marker, last."""
+    import json
+
+    folder = Path(folder)
+    files = {}
+    for root, _, names in os.walk(folder):
+        for name in sorted(names):
+            path = Path(root) / name
+            rel = str(path.relative_to(folder))
+            if rel == MARKER:
+                continue
+            size = path.stat().st_size
+            files[rel] = [size, _sha256(path)] if checksums else size
+    doc = {"files": files}
+    (folder / MARKER).write_text(json.dumps(doc, indent=0, sort_keys=True) + "\n")
+    return doc
+
+
+def incomplete(folder, sizes: bool = True, checksums: bool = False) -> str | None:
+    """Why ``folder`` is not a complete output (None: it is): no folder, no marker, or a file
+    it lists missing (``sizes``: or of another size; ``checksums``: or of another sha256 where
+    the marker has one)."""
+    import json
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        return "not a folder"
+    try:
+        files = json.loads((folder / MARKER).read_text())["files"]
+    except FileNotFoundError:
+        return f"no completion marker ({MARKER}): it was never finished, or partly deleted"
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        return f"its completion marker is damaged ({err})"
+    for rel, entry in sorted(files.items()):
+        size, digest = (entry if isinstance(entry, list) else (entry, None))
+        path = folder / rel
+        try:
+            found = path.stat().st_size
+        except OSError:
+            return f"{rel} is missing"
+        if sizes and found != size:
+            return f"{rel} has {found} bytes, {size} when it was made"
+        if checksums and digest and _sha256(path) != digest:
+            return f"{rel} differs from when it was made (sha256)"
+    return None
+
+
+def check_complete(folder, what: str = "folder") -> None:
+    """Raise the one-line InputError for an incomplete folder input (``incomplete``). A folder
+    without any marker is taken as made by hand (the workflow's start removes such folders from
+    its own intermediates: pipeline/repair.py); one with a marker must hold what it lists."""
+    if not (Path(folder) / MARKER).exists() and (Path(folder) / "meta.json").exists():
+        return
+    reason = incomplete(folder, sizes=False)     # (its meta.json may be edited by hand)
+    if reason is not None:
+        from .errors import InputError
+
+        raise InputError(f"an incomplete {what}: {reason}; the workflow's next run makes it again",
+                         where=str(folder))
+
+
 @contextlib.contextmanager
-def atomic_dir(target):
-    """Yield a temporary directory beside ``target``; it replaces ``target`` on success."""
+def atomic_dir(target, checksums: bool = False):
+    """Yield a temporary directory beside ``target``; it replaces ``target`` on success, its
+    completion marker written last (``checksums``: with each file's sha256)."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_dir(target)
     try:
         yield tmp
+        write_marker(tmp, checksums)
         if target.exists():
             shutil.rmtree(target)
         os.replace(tmp, target)

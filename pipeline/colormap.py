@@ -476,7 +476,10 @@ class LayerPlane:
 
 def read_layers(path) -> tuple[dict, dict]:
     """A ``{snap}.layers/`` folder -> (layer name -> ``LayerPlane`` (rows read on slicing), meta)."""
+    from .atomic import check_complete
+
     path = Path(path)
+    check_complete(path, "layers folder")
     try:
         meta = json.loads((path / "meta.json").read_text())
     except FileNotFoundError:

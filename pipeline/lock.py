@@ -133,7 +133,7 @@ def check_free(folder) -> None:
         os.close(fd)                    # also drops the probe's own lock
 
 
-def _real_run(workflow) -> bool:
+def real_run(workflow) -> bool:
     """The main Snakemake process of a run that executes jobs (not a dry run, not a process
     running jobs). When the Snakefile is parsed the executor is not chosen yet: the dry-run flag
     is then in the output settings."""
@@ -146,7 +146,7 @@ def check_free_for_workflow(workflow, folder) -> None:
     """When the Snakefile is parsed, before the DAG is built: a second run stops there, naming
     the holder, instead of building its DAG from files the first run is writing and deleting
     (Snakemake then fails on a vanished temp file). The lock itself is taken by onstart."""
-    if _real_run(workflow):
+    if real_run(workflow):
         check_free(folder)
 
 
@@ -154,7 +154,7 @@ def hold_for_workflow(workflow, folder, err=None) -> None:
     """When the Snakefile is parsed and in onstart: lock ``folder`` in the main Snakemake process
     of a real run (not in a dry run, and not in the Snakemake processes that run jobs); the first
     time, remove the stale Snakemake locks of a killed run on it (``unlock_stale``)."""
-    if _real_run(workflow):
+    if real_run(workflow):
         first = os.path.realpath(folder) not in _held
         acquire(folder)
         if first:

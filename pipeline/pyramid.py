@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import temp_dir, write_text
+from .atomic import temp_dir, write_marker, write_text
 from .errors import InputError
 from .images import PNG_GROUP_BYTES, encode, image_size, iter_stripes, png_bytes, read_image
 from .progress import Progress
@@ -361,6 +361,7 @@ class DeepZoomWriter:
             raise
         self._tiles.shutdown()
         self._closed = True
+        write_marker(self._tmp, checksums=True)     # the frame's checksum manifest (pipeline verify)
         target = files_dir(self.dzi_path)
         if target.exists():
             shutil.rmtree(target)

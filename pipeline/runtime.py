@@ -185,6 +185,12 @@ class Run:
 
         hold_for_workflow(self.workflow, self.plan.out, err=self.err)
         if self.main_process:
+            # incomplete intermediates, damaged final outputs, what `pipeline verify` flagged:
+            # removed (said in a dry run), so that Snakemake makes them again (pipeline/repair.py)
+            from . import repair
+            from .lock import real_run
+
+            repair.at_start(self.plan.out, dry_run=not real_run(self.workflow), err=self.err)
             # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
             wf = self.workflow
             local = getattr(wf, "local_exec", True)

@@ -155,7 +155,7 @@ def encode_row(frame_paths, level: int, row: int, out_dir, video_width: int = DE
     cols = layout.level_info[level]["cols"]
     y0 = row * th
     threads = max(1, len(os.sched_getaffinity(0)) // min(encoders, cols))   # the CPUs this job may use
-    with atomic_dir(out_dir) as tmp, tempfile.TemporaryFile() as log:
+    with atomic_dir(out_dir, checksums=True) as tmp, tempfile.TemporaryFile() as log:
         for c0 in range(0, cols, encoders):
             batch = range(c0, min(cols, c0 + encoders))
             procs = [subprocess.Popen(ffmpeg_command(Path(tmp) / f"{c}.mp4", vw, vh, fps, crf, gop, preset,

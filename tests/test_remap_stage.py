@@ -47,7 +47,7 @@ def test_stage_writes_only_what_is_needed(tmp_path, fmt):
     assert meta["header"]["BoxSize"] == BOX
     assert meta["counts"] == {"0": 2000, "4": 30}
     # Only the needed types and fields; nothing half-written beside the output.
-    assert sorted(p.name for p in out.iterdir()) == ["PartType0", "PartType4", "meta.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".complete.json", "PartType0", "PartType4", "meta.json"]  # + its completion marker
     assert sorted(p.name for p in (out / "PartType0").iterdir()) == \
         ["Coordinates.npy", "Masses.npy", "SmoothingLength.npy"]
     assert [p.name for p in (out / "PartType4").iterdir()] == ["Coordinates.npy"]

@@ -73,7 +73,8 @@ def test_one_row_job_encodes_every_column(tmp_path):
     row = 5
     info = encode_row(frames, 2, row, tmp_path / "tm" / "ds" / "2" / str(row), 64, 48, 4, fps=10, crf=18, gop=4)
     out = tmp_path / "tm" / "ds" / "2" / str(row)
-    assert sorted(p.name for p in out.iterdir()) == sorted(f"{c}.mp4" for c in range(13))
+    # each video and the row's checksum manifest (pipeline verify)
+    assert sorted(p.name for p in out.iterdir()) == sorted([f"{c}.mp4" for c in range(13)] + [".complete.json"])
     assert info["videos"] == 13 and info["frames"] == nframes and info["bytes"] > 0
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]      # no temporary left
     for col in (0, 6, 12):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import temp_dir, write_text
+from ..atomic import temp_dir, write_marker, write_text
 from ..pyramid import DeepZoomWriter, descriptor, files_dir, level_size, max_level
 
 BLOCK_BYTES = 64 << 20   # level-K rows travel to rank 0 in blocks of about this size
@@ -62,6 +62,7 @@ def publish(tiles_tmp, dzi_path, width: int, height: int, tile_size: int, overla
             format: str) -> None:
     """Rename the finished tile folder into place, then write the descriptor (last)."""
     target = files_dir(dzi_path)
+    write_marker(tiles_tmp, checksums=True)     # the frame's checksum manifest (pipeline verify)
     if target.exists():
         shutil.rmtree(target)
     os.replace(tiles_tmp, target)

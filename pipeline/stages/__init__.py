@@ -28,6 +28,7 @@ COMMANDS = {
     "pyramid":     ("pipeline.stages.pyramid",     "cut a frame into a Deep Zoom tile pyramid (stage)"),
     "video":       ("pipeline.stages.video",       "encode per-tile Time Machine videos (stage)"),
     "timemachine": ("pipeline.stages.timemachine", "assemble a Time Machine (tm.json, r.json, viewer)"),
+    "verify":      ("pipeline.stages.verify",      "check every tile, frame and video of an output folder (decoded) against its manifests"),
     "serve":       ("pipeline.stages.serve",       "serve an output folder on localhost"),
     "huge":        ("pipeline.stages.huge",        "MPI striped rendering of frames larger than one node"),
 }

@@ -21,7 +21,10 @@ from ..progress import Progress
 def read_particles(directory, scene) -> tuple[dict, dict]:
     """The point layers' particles from a remap stage's ``{snap}.particles`` directory ->
     (ptype -> {field: array (memory-mapped)}, meta)."""
+    from ..atomic import check_complete
+
     directory = Path(directory)
+    check_complete(directory, "particles folder")
     try:
         meta = json.loads((directory / "meta.json").read_text())
     except FileNotFoundError:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import check_complete
 from ..errors import InputError
 from ..geometry import parse_shape
 from ..kernel import kernel_name
@@ -48,6 +49,7 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
     fields) or None (no particles)}}``, each particle's periodic images and depth fractions
     (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
     directory = Path(directory)
+    check_complete(directory, "particles folder")
     meta_path = directory / "meta.json"
     if not meta_path.exists():
         raise InputError("no meta.json: not a particles directory", where=str(directory))
