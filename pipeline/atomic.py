@@ -31,6 +31,30 @@ def _umask() -> int:
     return mask
 
 
+def _name_it(err: BaseException, target: Path) -> None:
+    """An OSError that names no file (write() on a full disk) names the output it was for; one
+    without an errno (numpy's "4096 requested and 3056 written") gets the cause found at the
+    target's folder (errors.io_error)."""
+    if not isinstance(err, OSError) or err.filename is not None:
+        return
+    if not err.errno:
+        from .errors import io_error
+
+        found = io_error(target, str(err))
+        err.errno, err.strerror = found.errno, found.strerror
+    err.filename = str(target)
+
+
+@contextlib.contextmanager
+def naming(target):
+    """Within: an OSError that names no file (a write on a full disk) names ``target``."""
+    try:
+        yield
+    except OSError as err:
+        _name_it(err, Path(target))
+        raise
+
+
 def temp_prefix(target) -> str:
     """The temporary name's prefix for ``target``: ``.<name>.tmp-<host>-<pid>-``."""
     return f".{Path(target).name}.tmp-{HOST}-{os.getpid()}-"
@@ -97,7 +121,8 @@ def atomic_path(target, keep_suffix: bool = True):
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as err:
+        _name_it(err, target)              # (before the space is freed: the cause is seen)
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
@@ -199,7 +224,8 @@ def atomic_dir(target, checksums: bool = False):
         if target.exists():
             shutil.rmtree(target)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as err:
+        _name_it(err, target)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 

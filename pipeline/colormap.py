@@ -28,6 +28,7 @@ import numpy as np
 
 from . import _core
 from .colortable import TABLE_SIZE, table  # noqa: F401  (colormap.table stays public)
+from .atomic import naming
 from .errors import InputError
 from .scene import DENSITY
 
@@ -415,17 +416,20 @@ class LayerWriter:
         if j0 != self.rows[name] or rgba.shape[1:] != (self.shape[1], 4):
             raise InputError(f"stripe at row {j0} of shape {rgba.shape} out of order",
                              where=f"{self.path}: {name}")
-        self.files[name].write(memoryview(rgba).cast("B"))
+        with naming(self.path):            # ENOSPC names the layers folder
+            self.files[name].write(memoryview(rgba).cast("B"))
         self.rows[name] += len(rgba)
 
     def close(self) -> None:
         for name, f in self.files.items():
-            f.close()
+            with naming(self.path):
+                f.close()
             if self.rows[name] != self.shape[0]:
                 self.abort()
                 raise InputError(f"only {self.rows[name]} of {self.shape[0]} rows written",
                                  where=f"{self.path}: {name}")
-        (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
+        with naming(self.path):
+            (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
         self._ctx.__exit__(None, None, None)
 
     def abort(self) -> None:

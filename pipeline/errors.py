@@ -28,3 +28,46 @@ class InputError(ValueError):
 
 class CoreError(RuntimeError):
     """The C core returned an error code that the Python side did not foresee."""
+
+
+# --- I/O errors: one line naming the file and the cause -----------------------------------------
+# A full disk (ENOSPC, EDQUOT), a read-only file system (EROFS), no permission (EACCES, EPERM), a
+# file where a folder should be (ENOTDIR): the command prints ``error: <file>: <cause>``
+# (pipeline/stages run_command), whichever library met it.
+
+def os_error_line(err: OSError) -> str:
+    """``<file>: <cause>`` for an OSError (the cause lower-case, as the C library words it)."""
+    import errno as errno_
+    import os
+
+    cause = err.strerror or (os.strerror(err.errno) if err.errno else None) or str(err) or type(err).__name__
+    cause = cause[:1].lower() + cause[1:]
+    if err.errno in (errno_.ENOSPC, errno_.EDQUOT):
+        cause += " (free some space, or choose another output)"
+    where = err.filename
+    if err.filename2 is not None:
+        where = f"{err.filename} -> {err.filename2}"
+    return f"{where}: {cause}" if where is not None else cause
+
+
+def io_error(path, detail: str = "") -> OSError:
+    """An OSError for ``path`` with the cause found where a library only says that it failed
+    (OpenImageIO's "write failed"): the folder's file system read-only, full (under 1 MiB
+    free, or no inodes), or not writable by this process; else EIO with the library's words."""
+    import errno as errno_
+    import os
+
+    folder = os.path.dirname(os.path.abspath(str(path))) or "."
+    code = errno_.EIO
+    try:
+        st = os.statvfs(folder)
+        if st.f_flag & os.ST_RDONLY:
+            code = errno_.EROFS
+        elif st.f_bavail * st.f_frsize < (1 << 20) or (st.f_favail == 0 and st.f_files):
+            code = errno_.ENOSPC
+        elif not os.access(folder, os.W_OK):
+            code = errno_.EACCES
+    except OSError as err:
+        code = err.errno or code
+    message = os.strerror(code) + (f" ({detail})" if detail and code == errno_.EIO else "")
+    return OSError(code, message, str(path))

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
+from .atomic import atomic_path, naming
+from .errors import InputError, io_error
 
 
 def passive_openmp() -> None:
@@ -50,11 +50,11 @@ def encode(path, spec, pixels, name=None) -> None:
     oiio = _oiio()
     out = oiio.ImageOutput.create(str(path))
     if out is None or not out.open(str(path), spec):
-        raise OSError(f"{name or path}: cannot write: {oiio.geterror()}")
+        raise io_error(name or path, f"cannot write: {oiio.geterror()}")
     ok = out.write_image(np.ascontiguousarray(pixels))
     out.close()
     if not ok:
-        raise OSError(f"{name or path}: write failed: {oiio.geterror()}")
+        raise io_error(name or path, f"write failed: {oiio.geterror()}")
 
 
 # Maps are uncompressed scanline EXR by default: decoding ZIP, or 64² tiles, cost more than
@@ -71,14 +71,22 @@ class _RowsOut:
             self.abort()
             raise InputError(f"only {self.rows} of {self.height} rows were written",
                              where=str(self.path))
-        if not self._out.close():
+        try:
+            with naming(self.path):
+                ok = self._out.close()
+        except OSError:
             self.abort()
-            raise OSError(f"{self.path}: write failed")
+            raise
+        if not ok:
+            self.abort()
+            raise io_error(self.path, "write failed")
         self._ctx.__exit__(None, None, None)
 
     def abort(self) -> None:
         try:
             self._out.close()
+        except OSError:
+            pass                    # (a full disk again, flushing what is discarded anyway)
         finally:
             self._ctx.__exit__(OSError, OSError(), None)
 
@@ -110,7 +118,7 @@ class MapWriter(_RowsOut):
         self._out = oiio.ImageOutput.create(str(self._tmp))
         if self._out is None or not self._out.open(str(self._tmp), spec):
             self._ctx.__exit__(OSError, OSError(), None)
-            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+            raise io_error(path, f"cannot write: {oiio.geterror()}")
 
     def band_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
         """Rows per band near ``budget`` bytes (a multiple of the tile size)."""
@@ -133,7 +141,7 @@ class MapWriter(_RowsOut):
         ok = (self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data) if self.tile else
               self._out.write_scanlines(j0, j0 + n, 0, data))
         if not ok:
-            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+            raise io_error(self.path, f"write failed: {self._out.geterror()}")
         self.rows += n
 
 
@@ -505,7 +513,7 @@ class FrameWriter(_RowsOut):
             self._out = oiio.ImageOutput.create(str(self._tmp))
             if self._out is None or not self._out.open(str(self._tmp), spec):
                 self._ctx.__exit__(OSError, OSError(), None)
-                raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+                raise io_error(path, f"cannot write: {oiio.geterror()}")
         elif self.path.suffix.lower() == ".png":
             try:
                 self._out = _PngOut(self._tmp, height, width, channels, bits, threads)
@@ -524,8 +532,10 @@ class FrameWriter(_RowsOut):
                              where=f"{self.path}: row {self.rows}")
         if pixels.dtype.kind == "f":
             pixels = quantize(pixels, self.bits, row0=self.rows, threads=self.threads)
-        if not self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels)):
-            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        with naming(self.path):            # (the PNG stream's own writes: ENOSPC names the frame)
+            ok = self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels))
+        if not ok:
+            raise io_error(self.path, f"write failed: {self._out.geterror()}")
         self.rows += n
 
 

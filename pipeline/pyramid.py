@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import temp_dir, write_marker, write_text
+from .atomic import naming, temp_dir, write_marker, write_text
 from .errors import InputError
 from .images import PNG_GROUP_BYTES, encode, image_size, iter_stripes, png_bytes, read_image
 from .progress import Progress
@@ -473,7 +473,8 @@ def build(frame, dzi_path, tile_size: int = 254, overlap: int = 1, format: str =
     if stripe < 1:
         raise InputError("--stripe must be >= 1", where="--stripe", value=stripe)
     progress = Progress(f"pyramid {dzi_path}", width * height, "px")
-    with DeepZoomWriter(dzi_path, width, height, tile_size, overlap, format, quality, threads) as dz:
+    with naming(dzi_path), DeepZoomWriter(dzi_path, width, height, tile_size, overlap, format, quality,
+                                          threads) as dz:          # (ENOSPC of a tile names the pyramid)
         for rows in iter_stripes(frame, stripe):
             dz.write_rows(to_uint8(rows))
             progress.update(len(rows) * width)

@@ -7,7 +7,8 @@ and listed in ``COMMANDS`` below (its module imported only when its command runs
 reads its inputs, calls the library modules of ``pipeline/`` (array and file functions, which
 know nothing of the command line) and writes its outputs atomically (pipeline/atomic.py).
 ``run_command(argv)`` runs one; an ``InputError`` is printed as one line
-``error: <where>: <message>`` with exit status 2. ``pipeline`` (pipeline/cli.py) is the process
+``error: <where>: <message>`` with exit status 2, an ``OSError`` (a full disk, a read-only
+folder, ...) as ``error: <file>: <cause>`` (``errors.os_error_line``), also exit status 2. ``pipeline`` (pipeline/cli.py) is the process
 around it.
 """
 from __future__ import annotations
@@ -46,7 +47,7 @@ def run_command(argv: list[str]) -> int:
     """Parse ``argv`` (``[COMMAND, ARG...]``) and run the command; its exit status."""
     import argparse
 
-    from ..errors import InputError
+    from ..errors import InputError, os_error_line
 
     parser = argparse.ArgumentParser(prog="pipeline", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -65,4 +66,7 @@ def run_command(argv: list[str]) -> int:
         return int(module.run(args) or 0)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:            # a full disk, a read-only or foreign folder: one line too
+        print(f"error: {os_error_line(err)}", file=sys.stderr)
         return 2

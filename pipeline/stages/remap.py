@@ -8,7 +8,9 @@ writes the ``{snap}.particles`` folder (docs/stages.md): ``PartType<p>/<Field>.n
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +74,16 @@ def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     per_file = [int(h["NumPart_ThisFile"][ptype]) for h in snap.file_headers]
     total = sum(per_file)
     out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(total, 3))
+    # the map's blocks reserved now: a full disk is an ENOSPC here (one line naming the output),
+    # not a SIGBUS when a page of the sparse file is first written
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):     # (a file system without it)
+            raise
+    finally:
+        os.close(fd)
     start = 0
     for i, n in enumerate(per_file):
         if not n:
