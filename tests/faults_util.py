@@ -6,12 +6,16 @@ bench/faults_bench.py runs the suite so and writes the table of docs/reliability
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import random
 import time
 import zlib
 from pathlib import Path
+
+import pytest
+import yaml
 
 TRIES = max(1, int(os.environ.get("GAEPSI_FAULT_TRIES", "3")))
 SEED = int(os.environ.get("GAEPSI_FAULT_SEED") or random.SystemRandom().randrange(2**31))
@@ -56,3 +60,44 @@ def wait_gone(pids, timeout: float) -> float | None:
 def temp_leftovers(folder: Path) -> list[str]:
     """The atomic writers' temporary names (``.NAME.tmp-...``) under ``folder``."""
     return sorted(str(p.relative_to(folder)) for p in Path(folder).rglob(".*.tmp-*"))
+
+
+# --- a clean run of the small demo: what every repaired run must equal --------------------------
+
+FINAL = ("frames", "pyramids", "timemachine", "limits.json")
+
+
+def final_outputs(out: Path) -> dict[str, str]:
+    """sha256 of every final output file under ``out`` (not logs, benchmarks, work/, the lock)."""
+    sums = {}
+    for top in FINAL:
+        base = Path(out) / top
+        for path in ([base] if base.is_file() else sorted(base.rglob("*"))):
+            if path.is_file():
+                sums[str(path.relative_to(out))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return sums
+
+
+def fault_config(folder: Path) -> Path:
+    """The small demo (2 frames, 128 px wide), its particles and layers kept (the damage cases
+    need them)."""
+    from test_workflow_util import small_config
+
+    folder.mkdir(parents=True, exist_ok=True)
+    configfile = small_config(folder, snapshots=2, width=128, video=(128, 72))
+    config = yaml.safe_load(configfile.read_text()) | {"keep": ["particles", "layers"]}
+    configfile.write_text(yaml.safe_dump(config))
+    return configfile
+
+
+@pytest.fixture(scope="session")
+def clean_run(tmp_path_factory):
+    """(folder, final outputs' sha256, seconds it took) of one undisturbed run."""
+    from test_workflow_util import snakemake
+
+    folder = tmp_path_factory.mktemp("clean")
+    t0 = time.monotonic()
+    run = snakemake(folder, fault_config(folder))
+    took = time.monotonic() - t0
+    assert run.returncode == 0, run.stdout[-3000:]
+    return folder, final_outputs(folder / "out"), took

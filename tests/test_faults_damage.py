@@ -15,26 +15,13 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
-from faults_util import SEED, TRIES, record
-from test_faults_rerun import final_outputs
-from test_workflow_util import small_config, snakemake
+from faults_util import SEED, TRIES, clean_run, final_outputs, record  # noqa: F401
+from test_workflow_util import snakemake
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
 PIPELINE = str(Path(sys.executable).with_name("pipeline"))
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("clean")
-    configfile = small_config(folder, snapshots=2, width=128, video=(128, 72))
-    config = yaml.safe_load(configfile.read_text()) | {"keep": ["particles", "layers"]}
-    configfile.write_text(yaml.safe_dump(config))
-    run = snakemake(folder, configfile)
-    assert run.returncode == 0, run.stdout[-3000:]
-    return folder, final_outputs(folder / "out")
 
 
 def _truncate(path: Path, rng) -> str:
@@ -79,10 +66,10 @@ CASES = {"truncated tile": damage_tile, "truncated video": damage_video,
          "garbled descriptor": damage_descriptor, "half-deleted particles folder": damage_particles}
 
 
-def test_the_same_command_remakes_what_is_damaged(tmp_path, reference):
+def test_the_same_command_remakes_what_is_damaged(tmp_path, clean_run):
     """Each try damages one output of every kind at once (random places), so that each case is
     tried TRIES times at the cost of TRIES reruns."""
-    clean, sums = reference
+    clean, sums, _ = clean_run
     for i in range(TRIES):
         rng = random.Random(f"{SEED}-{i}")
         folder = tmp_path / str(i)

@@ -29,7 +29,7 @@ from test_workflow_util import SCENE, descendants
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
 PIPELINE = str(Path(sys.executable).with_name("pipeline"))
-SHAPE = "4096x8192"        # a raster of a few seconds on one thread
+SHAPE = "3072x6144"        # a raster of a second or two on one thread
 
 RUN = r"""
 import json, os, subprocess, sys
@@ -90,7 +90,7 @@ CASES = [("wrapper", signal.SIGKILL), ("run", signal.SIGKILL), ("run", signal.SI
 @pytest.mark.parametrize("target,sig", CASES, ids=[f"{t}-{s.name}" for t, s in CASES])
 def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig):
     case = f"kill {target} {sig.name}"
-    for i, moment in enumerate(moments(case, 0.0, 2.5)):
+    for i, moment in enumerate(moments(case, 0.0, 2.0)):
         folder = tmp_path / str(i)
         folder.mkdir()
         run, pids, out = _start(folder, particles)

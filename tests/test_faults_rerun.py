@@ -6,7 +6,6 @@ those of a clean run, no process of the killed run left, no temporary name left 
 After a SIGKILL, Snakemake's own lock is left behind and the rerun says it removed it."""
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -15,51 +14,23 @@ from pathlib import Path
 
 import pytest
 
-from faults_util import SEED, alive, moments, record, temp_leftovers, wait_gone
-from test_workflow_util import descendants, small_config, snakemake, snakemake_command
+from faults_util import (SEED, alive, clean_run, fault_config, final_outputs, moments,  # noqa: F401
+                         record, temp_leftovers, wait_gone)
+from test_workflow_util import descendants, snakemake_command
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
-
-FINAL = ("frames", "pyramids", "timemachine", "limits.json")
-
-
-def final_outputs(out: Path) -> dict[str, str]:
-    """sha256 of every final output file under ``out`` (not logs, benchmarks, work/, the lock)."""
-    sums = {}
-    for top in FINAL:
-        base = out / top
-        for path in ([base] if base.is_file() else sorted(base.rglob("*"))):
-            if path.is_file():
-                sums[str(path.relative_to(out))] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return sums
-
-
-def _config(folder: Path) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    return small_config(folder, snapshots=2, width=128, video=(128, 72))
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("reference")
-    t0 = time.monotonic()
-    run = snakemake(folder, _config(folder))
-    took = time.monotonic() - t0
-    assert run.returncode == 0, run.stdout[-3000:]
-    return final_outputs(folder / "out"), took
-
 
 CASES = [("snakemake", signal.SIGKILL), ("snakemake", signal.SIGTERM), ("snakemake", signal.SIGINT),
          ("job server", signal.SIGKILL)]
 
 
 @pytest.mark.parametrize("target,sig", CASES, ids=[f"{t.replace(' ', '')}-{s.name}" for t, s in CASES])
-def test_the_same_command_repairs_a_killed_run(tmp_path, reference, target, sig):
-    sums, took = reference
+def test_the_same_command_repairs_a_killed_run(tmp_path, clean_run, target, sig):
+    _, sums, took = clean_run
     case = f"kill {target} {sig.name}, rerun"
     for i, moment in enumerate(moments(case, 0.5, max(1.0, 0.9 * took))):
         folder = tmp_path / str(i)
-        configfile = _config(folder)
+        configfile = fault_config(folder)
         command = snakemake_command(folder, configfile)
         proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         seen: set[int] = set()
