@@ -12,7 +12,7 @@ PACKAGE = ROOT / "pipeline"
 # The layers of pipeline/, bottom first: a module may import its own layer's modules and those of
 # any layer below, never one above (``name.*``: a package's modules). docs/architecture.md draws it.
 LAYERS = [
-    ("leaves", ["errors", "constants", "atomic", "progress", "lock", "budget", "demo"]),
+    ("leaves", ["errors", "constants", "atomic", "progress", "budget", "demo"]),
     ("core binding", ["_core", "colortable", "configcheck"]),
     ("pixels", ["kernel", "quantize"]),
     ("formats", ["formats", "formats.*"]),
@@ -35,9 +35,11 @@ LAYERS = [
     ("render", ["render"]),
     ("huge", ["huge", "huge.*"]),
     ("plan", ["plan"]),
+    ("repair", ["repair"]),          # the workflow's start and `pipeline verify`: what is damaged
     ("project", ["project"]),
     ("stages", ["stages", "stages.*"]),
     ("jobserver", ["jobserver"]),
+    ("lock", ["lock"]),              # one run per output folder; sweeps the job servers' leftovers
     ("process", ["runtime", "cli", "__main__"]),
     ("face", [""]),                    # pipeline/__init__.py: the Python face
 ]

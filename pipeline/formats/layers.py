@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import check_complete, naming
 from ..errors import InputError
 
 
@@ -46,17 +47,20 @@ class LayerWriter:
         if j0 != self.rows[name] or rgba.shape[1:] != (self.shape[1], 4):
             raise InputError(f"stripe at row {j0} of shape {rgba.shape} out of order",
                              where=f"{self.path}: {name}")
-        self.files[name].write(memoryview(rgba).cast("B"))
+        with naming(self.path):            # ENOSPC names the layers folder
+            self.files[name].write(memoryview(rgba).cast("B"))
         self.rows[name] += len(rgba)
 
     def close(self) -> None:
         for name, f in self.files.items():
-            f.close()
+            with naming(self.path):
+                f.close()
             if self.rows[name] != self.shape[0]:
                 self.abort()
                 raise InputError(f"only {self.rows[name]} of {self.shape[0]} rows written",
                                  where=f"{self.path}: {name}")
-        (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
+        with naming(self.path):
+            (self._tmp / "meta.json").write_text(json.dumps(self.meta, indent=1) + "\n")
         self._ctx.__exit__(None, None, None)
 
     def abort(self) -> None:
@@ -108,6 +112,7 @@ class LayerPlane:
 def read_layers(path) -> tuple[dict, dict]:
     """A ``{snap}.layers/`` folder -> (layer name -> ``LayerPlane`` (rows read on slicing), meta)."""
     path = Path(path)
+    check_complete(path, "layers folder")
     try:
         meta = json.loads((path / "meta.json").read_text())
     except FileNotFoundError:

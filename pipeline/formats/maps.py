@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..errors import InputError
+from ..atomic import atomic_path, naming
+from ..errors import InputError, io_error
 from .oiio import RowsOut, image_size, openimageio, read_region
 
 
@@ -88,7 +88,7 @@ class MapWriter(RowsOut):
         self._out = oiio.ImageOutput.create(str(self._tmp))
         if self._out is None or not self._out.open(str(self._tmp), spec):
             self._ctx.__exit__(OSError, OSError(), None)
-            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+            raise io_error(path, f"cannot write: {oiio.geterror()}")
 
     def band_rows(self, bytes_per_row: float, budget: int = 64 << 20) -> int:
         """Rows per band near ``budget`` bytes (a multiple of the tile size)."""
@@ -111,7 +111,7 @@ class MapWriter(RowsOut):
         ok = (self._out.write_tiles(0, self.width, j0, j0 + n, 0, 1, data) if self.tile else
               self._out.write_scanlines(j0, j0 + n, 0, data))
         if not ok:
-            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+            raise io_error(self.path, f"write failed: {self._out.geterror()}")
         self.rows += n
 
 

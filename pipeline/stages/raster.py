@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..atomic import check_complete
 from ..errors import InputError
 from ..formats import particles
 from ..formats.maps import channels_of
@@ -41,6 +42,7 @@ def load_particles_dir(directory, quantities: dict[int, list[str]], kernel=None)
     pipeline.raster.Deposited or None (no particles)}}``, each particle's periodic images and
     depth fractions (``View.deposits``) already applied. ``kernel``: as ``raster_particles_dir``'s."""
     directory = Path(directory)
+    check_complete(directory, "particles folder")
     meta_path = directory / "meta.json"
     meta = particles.read_meta(directory)
     if "extent" not in meta:
