@@ -71,7 +71,8 @@ class Frame:
 
 
 def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: bool = False,
-               region=None, kernel=None, needs=None, true_box: bool = False) -> Frame:
+               region=None, kernel=None, needs=None, true_box: bool = False,
+               format1_blocks=None) -> Frame:
     """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
@@ -80,7 +81,8 @@ def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: b
     overriding the snapshot's own (pipeline.kernel.of_snapshot). ``scene`` None: the frame of
     ``needs`` (ptype -> fields; those with SmoothingLength are deposited by kernels), each
     field checked against the snapshot. ``true_box``: refuse a periodic snapshot whose BoxSize
-    is a guess from its coordinates (the remap needs the true box)."""
+    is a guess from its coordinates (the remap needs the true box). ``format1_blocks``: the
+    block order of a GADGET format-1 file (``pipeline.snapshot.open``)."""
     from .kernel import of_snapshot
     from . import snapshot as snapshot_mod
     from .geometry import check_true_box, parse_matrix, snapshot_view
@@ -88,7 +90,7 @@ def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: b
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
-    snap = snapshot_mod.open(snapshot_path, box=box)
+    snap = snapshot_mod.open(snapshot_path, box=box, format1_blocks=format1_blocks)
     where = str(snapshot_path)
     if true_box:
         check_true_box(snap, f"{where}: BoxSize", "give --box")

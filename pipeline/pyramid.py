@@ -26,13 +26,12 @@ import concurrent.futures
 import math
 import os
 import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text
+from .atomic import naming, temp_dir, write_marker, write_text
 from .errors import InputError
 from .formats.png import PNG_GROUP_BYTES, png_bytes
 from .formats.oiio import encode, image_size
@@ -307,8 +306,7 @@ class DeepZoomWriter:
         self.rows_written = 0
         self.max_level = max_level(self.width, self.height)
         self.dzi_path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{files_dir(self.dzi_path).name}.tmp-{os.getpid()}-",
-                                          dir=self.dzi_path.parent))
+        self._tmp = temp_dir(files_dir(self.dzi_path))     # 0755 (umask), not mkdtemp's 0700
         self._tiles = TileQueue(self._tmp, format, quality, threads or min(8, os.cpu_count() or 1))
         self._levels: list[LevelStream] = []
         for k in range(self.max_level + 1):
@@ -365,6 +363,7 @@ class DeepZoomWriter:
             raise
         self._tiles.shutdown()
         self._closed = True
+        write_marker(self._tmp, checksums=True)     # the frame's checksum manifest (pipeline verify)
         target = files_dir(self.dzi_path)
         if target.exists():
             shutil.rmtree(target)
@@ -476,7 +475,8 @@ def build(frame, dzi_path, tile_size: int = 254, overlap: int = 1, format: str =
     if stripe < 1:
         raise InputError("--stripe must be >= 1", where="--stripe", value=stripe)
     progress = Progress(f"pyramid {dzi_path}", width * height, "px")
-    with DeepZoomWriter(dzi_path, width, height, tile_size, overlap, format, quality, threads) as dz:
+    with naming(dzi_path), DeepZoomWriter(dzi_path, width, height, tile_size, overlap, format, quality,
+                                          threads) as dz:          # (ENOSPC of a tile names the pyramid)
         for rows in iter_stripes(frame, stripe):
             dz.write_rows(to_uint8(rows))
             progress.update(len(rows) * width)

@@ -14,11 +14,14 @@ composite stage (``read_points``).
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import check_complete
 from ..errors import InputError
 
 
@@ -129,6 +132,16 @@ def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     per_file = [int(h["NumPart_ThisFile"][ptype]) for h in snap.file_headers]
     total = sum(per_file)
     out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(total, 3))
+    # the map's blocks reserved now: a full disk is an ENOSPC here (one line naming the output),
+    # not a SIGBUS when a page of the sparse file is first written
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):     # (a file system without it)
+            raise
+    finally:
+        os.close(fd)
     start = 0
     for i, n in enumerate(per_file):
         if not n:
@@ -151,6 +164,7 @@ def read_points(directory, scene) -> tuple[dict, dict]:
     """The particles of the scene's point layers (points, circles) in a particles folder ->
     (ptype -> {field: array (memory-mapped)}; {} for a type it holds none of, meta)."""
     directory = Path(directory)
+    check_complete(directory, "particles folder")
     meta = read_meta(directory)
     needs = scene.needs()
     out = {}

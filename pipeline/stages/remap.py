@@ -11,6 +11,7 @@ from __future__ import annotations
 from ..errors import InputError
 from ..geometry import parse_matrix
 from ..remap import matrix_for_shape, parse_aspect
+from .options import add_format1_argument, format1_blocks_of
 
 
 def add_arguments(parser) -> None:
@@ -30,6 +31,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R", help="instead of --size: a cube of side 2R")
+    add_format1_argument(parser)
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads (default: all cores)")
     parser.add_argument("--out", required=True, help="output directory {snap}.particles")
 
@@ -63,7 +65,8 @@ def run(args) -> int:
               matrix_for_shape(parse_aspect(args.shape_aspect), thickness=args.thickness))
     region = Region.from_cli(args.center, args.size, args.radius)
     fr = open_frame(args.snapshot, scene, matrix=matrix, box=args.box, region=region,
-                    needs=None if scene else parse_needs(args.needs), true_box=True)
+                    needs=None if scene else parse_needs(args.needs), true_box=True,
+                    format1_blocks=format1_blocks_of(args))
     snap, view, remap, needs, sph = fr.snap, fr.view, fr.remap, fr.needs, fr.sph
     skipped = [l.name for l in scene.layers if l not in fr.scene.layers] if scene else []
 

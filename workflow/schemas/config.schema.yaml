@@ -41,11 +41,19 @@ properties:
     description: >-
       the periodic box side (length unit) where the snapshot headers lack it (GADGET ICs with
       BoxSize 0); otherwise every header's BoxSize is used and must agree
+  format1_blocks:
+    type: array
+    minItems: 1
+    items: {type: string, minLength: 1}
+    description: >-
+      the block order of GADGET format-1 snapshots, which name no blocks (e.g. [POS, VEL, ID, MASS,
+      U, RHO, HSML, NE, NH, SFR]); every block taken as positional. Default: GADGET-2's order, the
+      optional blocks NE NH SFR AGE Z BHMA only where their values fit (docs/formats.md)
   scene:
     type: string
     minLength: 1
     default: config/scenes/demo.yaml
-    description: the scene (config/scenes/*.yaml) that says what a frame shows
+    description: the scene (a file, or a name of config/scenes/*.yaml such as massiveblack, as render takes it) that says what a frame shows
   remap:
     description: the domain remap of the periodic box into a cuboid (docs/stages.md, remap)
     type: object
