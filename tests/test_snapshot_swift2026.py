@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline import images, snapshot
+from pipeline import snapshot
+from pipeline.formats.image import read_image
 from pipeline import render as render_mod
 from pipeline import scene as scene_mod
 from pipeline.cli import main as pipeline_main
@@ -37,7 +38,7 @@ def test_render(shared_data, tmp_path, name, scene, capsys):
     err = capsys.readouterr().err
     if scene == "massiveblack":
         assert "optional layer 'sfr' skipped" in err
-    img = images.read_image(out)
+    img = read_image(out)
     assert img.shape == (48, 48, 3) and _lit(img).mean() > 0.5
     if name in EVRARD:    # an isolated sphere centred in the frame, the corners outside it dark
         lit = _lit(img)
@@ -71,7 +72,7 @@ def test_render_uses_the_files_kernel(shared_data, tmp_path):
     for out, extra in ((own, []), (cubic, ["--kernel", "cubic"])):
         assert pipeline_main(["render", path, "--scene", "e5", "--shape", "48x48", "--quiet",
                               "--out", str(out), *extra]) == 0
-    assert not np.array_equal(images.read_image(own), images.read_image(cubic))
+    assert not np.array_equal(read_image(own), read_image(cubic))
 
 
 def _workflow(tmp_path, shared_data, names, scene, **extra):
@@ -96,7 +97,7 @@ def test_workflow_uniform_box_with_e5(shared_data, tmp_path):
     assert tm["scale_factors"] == pytest.approx([0.00990099, 0.10023991, 1.0], rel=1e-6)
     assert tm["times_gyr"][-1] == pytest.approx(6.5186, rel=1e-4)       # 2/(3 H0), h = 1
     for name in UNIFORM:
-        img = images.read_image(out / "frames" / name.replace(".hdf5", ".png"))
+        img = read_image(out / "frames" / name.replace(".hdf5", ".png"))
         assert img.shape == (48, 48, 3) and _lit(img).mean() > 0.5
 
 
@@ -110,7 +111,7 @@ def test_workflow_evrard_with_massiveblack(shared_data, tmp_path):
     assert job_stats(proc.stdout)["raster"] == 4
     for name in EVRARD:
         stem = name.replace(".hdf5", "")
-        lit = _lit(images.read_image(out / "frames" / f"{stem}.png"))
+        lit = _lit(read_image(out / "frames" / f"{stem}.png"))
         assert lit[20:28, 20:28].all() and not lit[0, 0]
         meta = json.loads((out / "work" / f"{stem}.meta.json").read_text())
         assert meta["a"] == 1.0 and not meta["cosmological"]
