@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from types import SimpleNamespace
@@ -134,6 +135,10 @@ class _Plan:
 
 def test_run_hooks(tmp_path, monkeypatch):
     monkeypatch.setenv("GAEPSI_JOBSERVER", "off")
+    # the start's sweep of dead job servers' folders looks in a temporary directory of its own:
+    # on a shared machine /tmp holds other runs' leftovers (whose removal is tested in the fault suite)
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     out = tmp_path / "out"
     err = io.StringIO()
     workflow = SimpleNamespace(is_main_process=True, local_exec=True, dryrun=False)
