@@ -66,8 +66,8 @@ class Frame:
 
 def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool = False,
                region=None, kernel=None) -> Frame:
-    """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
-    check the scene against it (``quiet``: without its warnings) and set up the view
+    """Open the snapshot (a path, or an opened ``pipeline.snapshot.Snapshot``; ``box``: the
+    periodic side where the header's BoxSize is 0 or wrong), check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
     ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
     run) is framed around its particles or the region's centre. ``kernel``: the SPH kernel,
@@ -79,7 +79,11 @@ def open_frame(snapshot_path, scene, shape, matrix=None, box=None, quiet: bool =
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
-    snap = snapshot_mod.open(snapshot_path, box=box)
+    # an opened Snapshot (pipeline.project, pipeline.render from a notebook) or a path
+    snap = snapshot_path if hasattr(snapshot_path, "read") else \
+        snapshot_mod.open(snapshot_path, box=box)
+    if hasattr(snapshot_path, "read"):
+        snapshot_path = snap.files[0] if getattr(snap, "files", None) else "snapshot"
     hush = contextlib.redirect_stderr(io.StringIO()) if quiet else contextlib.nullcontext()
     with hush:
         scene = scene.served(snap, where=str(snapshot_path))
