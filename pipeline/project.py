@@ -147,11 +147,13 @@ def field_unit(snap, ptype: int, name: str):
     from .snapshot.fields import physical_factor
     if name == "Temperature":
         return 1.0, unyt.Unit("K")
+    attrs = snap.field_units(ptype, name)
+    if name == "StarFormationRate" and not attrs:
+        return 1.0, unyt.Unit("Msun/yr")     # GADGET-2/3/4, AREPO, GIZMO write Msun/yr whatever the units
     try:
         phys = physical_factor(snap, ptype, name)
     except InputError:
         phys = None
-    attrs = snap.field_units(ptype, name)
     cgs_key = next((k for k in attrs if k.startswith("Conversion factor to CGS (not")), None)
     if cgs_key is not None and "U_L exponent" in attrs:
         dims = {s: float(attrs.get(f"U_{s} exponent", 0.0)) for s in ("L", "M", "t", "T", "I")}

@@ -309,7 +309,7 @@ def load(path) -> Scene:
     (``massiveblack``), looked up in config/scenes/."""
     from .configcheck import check_text
     path = Path(path)
-    if not path.exists() and not path.suffix and (SCENES / f"{path}.yaml").exists():
+    if not path.is_file() and not path.suffix and (SCENES / f"{path}.yaml").exists():
         path = SCENES / f"{path}.yaml"
     try:
         text = path.read_text(encoding="utf-8")
