@@ -7,6 +7,8 @@
 #
 # docs/workflow.md explains the config keys, the profiles and reruns of failed frames.
 
+import os
+
 from snakemake.utils import min_version, validate
 
 min_version("9.0")
@@ -16,13 +18,18 @@ min_version("9.0")
 # into the demo's keys); --config KEY=VALUE overrides single keys of either.
 if not workflow.overwrite_configfiles:
 
-    configfile: "config/config.yaml"
+    configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 
 
-from pipeline.configcheck import check as check_config
+from pipeline.configcheck import validate as check_config
+from pipeline.errors import one_line_errors
 
-check_config(config)  # bounded, finite numbers, string keys: what the schema cannot say
+# Bounded, finite numbers, string keys (what the schema cannot say), then the schema, an error as
+# one line naming the key (and for a typo the nearest valid key); Snakemake's validate then fills
+# in the schema's defaults.
+with one_line_errors():
+    check_config(config, os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml"))
 validate(config, "workflow/schemas/config.schema.yaml")
 
 # Jobs run the `pipeline` command of the Python that runs Snakemake (pipeline/runtime.py); PATH

@@ -116,3 +116,50 @@ class Budget:
               if in_flight else []),
             f"plan: memory per job (MiB, + particles where they are read): {mem}",
         ])
+
+
+# --- one frame in one process (pipeline render, pipeline.project) -----------------------------
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation now (/proc/meminfo MemAvailable; else the
+    free pages; 0 when unknown)."""
+    import os
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def frame_bytes(shape, scene, rgb: bool = True) -> int:
+    """Bytes one in-memory frame holds (``pipeline.render.render``): per pixel 8 B for the mass
+    map and for each mean map of every species an sph layer shows (float64, pipeline.raster),
+    16 B for each layer with percentile limits (its values and masses), 12 B of float RGB and
+    3 B of 8-bit image (``rgb``); particles come on top."""
+    ny, nx = (int(v) for v in shape)
+    maps = sum(1 + len(f) for f in scene.raster_quantities().values())
+    percentile = sum(1 for layer in scene.sph_layers
+                     if layer.limits.method == "percentile" and not layer.limits.reference)
+    per_px = 8 * maps + 16 * percentile + (15 if rgb else 0)
+    return ny * nx * per_px
+
+
+def check_frame_memory(shape, scene, where: str = "--shape", rgb: bool = True) -> int:
+    """Refuse (InputError, one line: the estimate against what is available) a frame that
+    cannot fit in memory, before anything is read. Returns the estimate in bytes."""
+    from .errors import InputError
+    need = frame_bytes(shape, scene, rgb)
+    have = available_memory()
+    if have and need > have:
+        ny, nx = shape
+        raise InputError(f"a {nx}x{ny} frame needs about {need / 2**30:.3g} GiB of maps and image, "
+                         f"more than the {have / 2**30:.3g} GiB available; give a smaller shape "
+                         "(or pipeline huge for frames larger than one node)",
+                         where=where, value=f"{ny}x{nx}")
+    return need

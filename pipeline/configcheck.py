@@ -79,3 +79,71 @@ def check(doc, where: str = "config") -> None:
         elif isinstance(value, (list, tuple)):
             for i, item in enumerate(value):
                 stack.append((item, _join(path, i), depth + 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# The schema, one line per error
+
+
+def nearest(key: str, allowed) -> str | None:
+    """The allowed key closest to a mistyped one (``difflib``), or None where none is close."""
+    import difflib
+    found = difflib.get_close_matches(str(key), [str(a) for a in allowed], n=1, cutoff=0.6)
+    return found[0] if found else None
+
+
+def key_path(parts) -> str:
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "(top level)"
+
+
+def schema_error(err, where: str) -> InputError:
+    """One line from a jsonschema error: the key path, what is wrong, and for an unknown key the
+    nearest valid one (never the schema itself)."""
+    at = f"{where}: {key_path(err.absolute_path)}"
+    v = err.validator
+    if v == "enum":
+        return InputError(f"unknown value {err.instance!r}; choose one of "
+                          f"{', '.join(map(str, err.validator_value))}", where=at)
+    if v == "additionalProperties":
+        allowed = sorted(err.schema.get("properties", {}))
+        extra = sorted(set(err.instance) - set(allowed))
+        key = extra[0] if extra else "?"
+        guess = nearest(key, allowed)
+        where_key = f"{at}.{key}" if err.absolute_path else f"{where}: {key}"
+        hint = f"did you mean {guess!r}? " if guess else ""
+        return InputError(f"unknown key {', '.join(map(repr, extra))}; {hint}allowed keys: "
+                          f"{', '.join(allowed)}", where=where_key)
+    if v == "required":
+        return InputError(err.message.replace("is a required property", "is required"), where=at)
+    if v in ("oneOf", "anyOf"):
+        desc = err.schema.get("description", "see the docs")
+        return InputError(f"{_short(err.instance)} is not valid here: expected {desc}", where=at)
+    bounds = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}
+    if v in bounds:
+        return InputError(f"must be {bounds[v]} {err.validator_value}", where=at,
+                          value=err.instance)
+    if v == "type":
+        return InputError(f"must be {err.validator_value}", where=at, value=_short(err.instance))
+    return InputError(err.message.splitlines()[0][:300], where=at)
+
+
+def _short(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def validate(doc, schema_path, where: str = "config") -> None:
+    """``check(doc)``, then the JSON schema at ``schema_path``: the deepest error (the one that
+    names the exact key; if/then and oneOf wrappers only repeat it) as one InputError line."""
+    import jsonschema
+    import yaml
+    check(doc, where)
+    with open(schema_path, encoding="utf-8") as f:
+        schema = yaml.safe_load(f)
+    errors = list(jsonschema.Draft202012Validator(schema).iter_errors(doc))
+    if errors:
+        err = max(errors, key=lambda e: len(e.absolute_path))
+        raise schema_error(err, where)

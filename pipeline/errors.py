@@ -28,3 +28,20 @@ class InputError(ValueError):
 
 class CoreError(RuntimeError):
     """The C core returned an error code that the Python side did not foresee."""
+
+
+class one_line_errors:
+    """``with one_line_errors(): ...`` where Snakemake reads the workflow (Snakefile,
+    workflow/rules/common.smk): an ``InputError`` raised inside is printed as one line
+    ``error: <where>: <message>`` on stderr and the process exits with status 1 — without
+    Snakemake's "InputError in file common.smk, line N" and its stack frames."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is not None and issubclass(kind, InputError):
+            import sys
+            print(f"error: {value}", file=sys.stderr, flush=True)
+            raise SystemExit(1)
+        return False

@@ -74,6 +74,9 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
     """
     if matrix is not None and not isinstance(matrix, np.ndarray):
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
+    if region is not None and region.auto:
+        raise InputError("center auto is found in a snapshot's particles: use snapshot_view "
+                         "(or geometry.resolve_region) first", where=f"{where}: region.center")
     if periodic:
         remap = Remap(np.eye(3, dtype=int) if matrix is None else matrix, box)
         if region is None:
@@ -87,6 +90,7 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
         size = np.minimum(size, sides)
         shift = None
         if region.center is not None:
+            _note_wrapped(region.center, remap.box, where)
             # The world point that the cuboid's centre shows, and the shift bringing the
             # region's centre there (modulo the box; a shift of the torus changes nothing else).
             mid = remap.inverse(sides[None, :] / 2)[0]
@@ -125,6 +129,19 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
     return View(None, frame=frame, region=region)
 
 
+def _note_wrapped(center, box: float, where: str) -> None:
+    """One line on stderr where a region's centre lies outside the periodic box [0, box): the
+    box is a torus, so the centre is wrapped into it (and the line says where to)."""
+    import sys
+    c = np.asarray(center, dtype=np.float64)
+    if np.all((c >= 0) & (c < box)):
+        return
+    wrapped = np.mod(c, box)
+    text = lambda v: "(" + ", ".join(f"{x:.6g}" for x in v) + ")"  # noqa: E731
+    print(f"note: {where}: region centre {text(c)} lies outside the periodic box [0, {box:.6g}); "
+          f"wrapped to {text(wrapped)}", file=sys.stderr)
+
+
 def kernel_bounds(positions_and_h) -> tuple[np.ndarray, np.ndarray] | None:
     """((lo), (hi)): min(x − h) and max(x + h) per axis over [(pos (N, 3), h (N,) or 0), ...]."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
@@ -143,6 +160,7 @@ def snapshot_view(snap, needs, sph, shape=None, matrix=None, region=None, empty=
     """The ``View`` of a snapshot (``pipeline.view.make_view``); for a non-periodic one without
     a full region, its frame encloses the kernels of the types in ``sph`` and the positions of
     the other types in ``needs`` (ptype -> fields, e.g. ``Scene.needs()``)."""
+    region = resolve_region(snap, region, where)
     periodic = is_periodic(snap)
     bounds = None
     if not periodic and (region is None or region.center is None or region.size is None):
@@ -156,6 +174,16 @@ def snapshot_view(snap, needs, sph, shape=None, matrix=None, region=None, empty=
         bounds = kernel_bounds(shown)
     return make_view(float(snap.header["BoxSize"]), periodic=periodic, matrix=matrix,
                      region=region, bounds=bounds, shape=shape, where=where)
+
+
+def resolve_region(snap, region, where: str = "snapshot"):
+    """``region`` with a ``center: auto`` found in ``snap`` (pipeline/center.py; the centre is
+    printed on stderr); any other region (or None) as it is."""
+    if region is None or not getattr(region, "auto", False):
+        return region
+    from .center import resolve_center
+    center = resolve_center(snap, region.center, where=f"{where}: region.center")
+    return Region(center=tuple(center), size=region.size)
 
 
 def _count(snap, ptype: int) -> int:

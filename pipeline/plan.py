@@ -158,7 +158,8 @@ def region_of(config: dict):
     region = Region.parse(config.get("region"), where="config: region")
     if region is None:
         return None, ""
-    opts = [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else []
+    opts = ([f"--center {region.center}"] if region.auto else
+            [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else [])
     opts += [f"--size {','.join(repr(v) for v in region.size)}"] if region.size else []
     return region, " ".join(opts)
 
@@ -295,9 +296,10 @@ def frame_meta(path, matrix, box=None, region=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads, from the header alone."""
     import numpy as np
     from . import snapshot
-    from .geometry import is_periodic, make_view
+    from .geometry import is_periodic, make_view, resolve_region
     snap = snapshot.open(path, box=box)
     header = snap.header
+    region = resolve_region(snap, region, where=str(path))      # center: auto
     view = make_view(header["BoxSize"], periodic=is_periodic(snap), matrix=matrix, region=region,
                      where=str(path))
     remap = view.remap
@@ -328,15 +330,18 @@ def write_frame_meta(path, matrix, target, box=None, region=None) -> None:
 class Plan:
     """Everything the rules need, from the validated config, computed once.
 
+    ``bases``: the config files' folders (relative scene paths are looked up there too).
     ``check_headers``: open every snapshot's header (one common box, the scene's fields in the
     first). The Snakemake process that builds the DAG does; a job process (Slurm re-reads the
     Snakefile in every job) reads the first header only, for the geometry — checked already."""
 
-    def __init__(self, config: dict, check_headers: bool = True):
+    def __init__(self, config: dict, check_headers: bool = True, bases=()):
         from . import scene as scene_mod
         self.config = config
         self.out = config["output"].rstrip("/")
-        self.scene_path = config["scene"]
+        # a relative scene path: from the working directory, the config file's folder (``bases``)
+        # or the checkout, whichever has it (pipeline.scene.find)
+        self.scene_path = scene_mod.find(config["scene"], bases, where="config: scene")
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)

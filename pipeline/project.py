@@ -120,11 +120,7 @@ def _region(region, center=None, size=None, radius=None, snap=None, species=0, p
             spec[key] = value
     if isinstance(spec.get("size"), (int, float, np.integer, np.floating)):
         spec["size"] = [spec["size"]] * 3
-    if isinstance(spec.get("center"), str):
-        from .center import resolve_center
-        spec["center"] = resolve_center(snap, spec["center"], where="region.center",
-                                        progress=progress)
-    return Region.parse(spec or None, where="region")
+    return Region.parse(spec or None, where="region")      # center "auto": open_frame finds it
 
 
 def physical_units(snap, ptype: int = 0):
@@ -205,7 +201,8 @@ def project(snap_or_path, field: str = "density", shape=(512, 512), region=None,
     """
     import unyt
 
-    from .frame import open_frame, raster_maps, read_particles
+    from .budget import check_frame_memory
+    from .frame import check_pixels, open_frame, raster_maps, read_particles
     from .scene import DENSITY, Scene, SphLayer
     from .snapshot import open as open_snapshot
 
@@ -223,8 +220,10 @@ def project(snap_or_path, field: str = "density", shape=(512, 512), region=None,
     if not _count(snap, ptype):
         raise InputError(f"the snapshot has no particles of type {ptype}", where="species",
                          value=species)
+    check_frame_memory(shape, scene, where="shape", rgb=False)
     reg = _region(region, center, size, radius, snap, ptype, say)
     fr = open_frame(snap, scene, shape, matrix, box, region=reg, kernel=kernel)
+    check_pixels(fr, shape, where="shape")
     if say:
         say(f"{fr.view}")
     particles = read_particles(fr.snap, fr.scene, fr.view, fr.empty, threads=threads,

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .frame import colour_rows, open_frame, raster_maps, read_particles, split_maps
+from .frame import check_pixels, colour_rows, open_frame, raster_maps, read_particles, split_maps
 
 
 def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
@@ -21,6 +21,7 @@ def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=
     """Everything up to the raster maps: (particles, maps, frame)."""
     fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region, kernel=kernel)
     scene = fr.scene                      # without the optional layers this snapshot cannot show
+    check_pixels(fr, shape)
     L1, L2, L3 = fr.sides
     ny, nx = shape
     if abs((L1 / nx) / (L2 / ny) - 1) > 0.01:

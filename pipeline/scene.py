@@ -304,6 +304,27 @@ def _schema_error(err, path) -> InputError:
     return InputError(err.message, where=where)
 
 
+def find(path, bases=(), where: str = "scene") -> str:
+    """The scene file a config's ``scene`` names: a bare name (``e5``) is config/scenes/e5.yaml;
+    an absolute path is itself; a relative one is taken from the working directory if it is
+    there, else from the first of ``bases`` (the config file's folder) that has it, else from
+    the checkout (so ``snakemake -s /path/to/Snakefile`` run elsewhere finds
+    ``config/scenes/e5.yaml``). A path found nowhere is an InputError naming where it looked."""
+    p = Path(str(path))
+    if not p.suffix and len(p.parts) == 1 and not p.is_file() and (SCENES / f"{p}.yaml").is_file():
+        return str(SCENES / f"{p}.yaml")
+    if p.is_file():
+        return str(p)
+    looked = [Path.cwd()]
+    if not p.is_absolute():
+        looked += [Path(b) for b in bases] + [ROOT]
+        for base in looked[1:]:
+            if (base / p).is_file():
+                return str(base / p)
+    raise InputError(f"no such scene file (looked in {', '.join(map(str, dict.fromkeys(looked)))})",
+                     where=where, value=str(path))
+
+
 def load(path) -> Scene:
     """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
     (``massiveblack``), looked up in config/scenes/."""

@@ -96,7 +96,7 @@ class Region:
     frame's axes (x: image columns, y: rows, z: line of sight). Either may be left out: the
     centre of a periodic frame is then the cuboid's, of a non-periodic one the particles'; the
     size the cuboid's sides, or the particles' extent."""
-    center: tuple | None = None
+    center: tuple | str | None = None
     size: tuple | None = None
 
     @classmethod
@@ -115,7 +115,11 @@ class Region:
                              where=where)
         if "size" in spec and "radius" in spec:
             raise InputError("give size or radius, not both", where=where)
-        center = _vector(spec["center"], f"{where}.center") if spec.get("center") is not None else None
+        center = spec.get("center")
+        if isinstance(center, str):
+            center = _auto(center, f"{where}.center")
+        elif center is not None:
+            center = _vector(center, f"{where}.center")
         size = None
         if spec.get("size") is not None:
             size = _vector(spec["size"], f"{where}.size", positive=True)
@@ -131,7 +135,8 @@ class Region:
             return None
         spec = {}
         if center is not None:
-            spec["center"] = _cli_numbers(center, "--center", 3)
+            spec["center"] = (str(center) if str(center).strip().lower().startswith("auto")
+                              else _cli_numbers(center, "--center", 3))
         if size is not None:
             values = _cli_numbers(size, "--size", None)
             spec["size"] = values * 3 if len(values) == 1 else values
@@ -142,9 +147,28 @@ class Region:
             raise InputError("give --size or --radius, not both", where=where)
         return cls.parse(spec, where=where)
 
+    @property
+    def auto(self) -> bool:
+        """Whether the centre is to be found in the snapshot (``center: auto``)."""
+        return isinstance(self.center, str)
+
     def to_dict(self) -> dict:
-        return {"center": None if self.center is None else list(self.center),
+        return {"center": None if self.center is None else
+                (self.center if self.auto else list(self.center)),
                 "size": None if self.size is None else list(self.size)}
+
+
+AUTO_CENTERS = ("auto", "auto:potential", "auto:shrinking")
+
+
+def _auto(text: str, where: str) -> str:
+    """``center: auto`` (pipeline/center.py: the potential minimum, else shrinking spheres), or
+    one rule of it: ``auto:potential``, ``auto:shrinking``."""
+    key = text.strip().lower()
+    if key not in AUTO_CENTERS:
+        raise InputError(f"a centre is three numbers [x, y, z] or one of {', '.join(AUTO_CENTERS)}",
+                         where=where, value=text)
+    return key
 
 
 def _number(v, where: str, positive: bool = False) -> float:

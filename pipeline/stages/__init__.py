@@ -41,27 +41,108 @@ def command_module(command: str):
     return importlib.import_module(COMMANDS[command][0])
 
 
-def run_command(argv: list[str]) -> int:
-    """Parse ``argv`` (``[COMMAND, ARG...]``) and run the command; its exit status."""
+def join_negative_values(argv: list[str], takes_value) -> list[str]:
+    """``--center -3145,4641,-1698`` -> ``--center=-3145,4641,-1698``: argparse takes a value
+    that starts with '-' for an option unless it is a plain negative number, so a list of
+    numbers (``--matrix -1,0,0;...``, a negative ``--shape``) needs the '='; this adds it for
+    the options in ``takes_value`` (those that take a value) when the next word is made of
+    numbers only."""
+    import re
+    numbers = re.compile(r"^-[0-9.][0-9.,;:xXeE+\- ]*$")
+    out, i = [], 0
+    while i < len(argv):
+        word = argv[i]
+        if word == "--":
+            out.extend(argv[i:])
+            break
+        if (word in takes_value and i + 1 < len(argv) and numbers.match(argv[i + 1])):
+            out.append(f"{word}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(word)
+        i += 1
+    return out
+
+
+class UsageError(Exception):
+    """A command line argparse refuses: printed as one line, exit status 2."""
+
+
+def _parser(prog: str, description: str):
     import argparse
 
+    class Parser(argparse.ArgumentParser):
+        def error(self, message):          # one line, no usage dump
+            raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+    return Parser(prog=prog, description=description)
+
+
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """A warning as the command prints it: ``warning: <message>`` (no source line)."""
+    return f"warning: {message}\n"
+
+
+def run_command(argv: list[str]) -> int:
+    """Parse ``argv`` (``[COMMAND, ARG...]``) and run the command; its exit status. Every error
+    a user can cause is one line on stderr (``error: ...``): bad input (``InputError``), a
+    command line argparse refuses, a file the system refuses (``OSError``); a closed stdout
+    (``pipeline inspect --json | head``) ends quietly; warnings print without their source."""
+    import warnings
+
+    formatwarning, warnings.formatwarning = warnings.formatwarning, _one_line_warning
+    try:
+        return _run(argv)
+    finally:
+        warnings.formatwarning = formatwarning
+
+
+def _run(argv: list[str]) -> int:
     from ..errors import InputError
 
-    parser = argparse.ArgumentParser(prog="pipeline", description=DESCRIPTION)
+    parser = _parser("pipeline", DESCRIPTION)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_) in COMMANDS.items():
         sub.add_parser(name, help=help_, add_help=False)
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
-        parser.parse_args(argv)  # prints help or the "invalid choice" error
-        parser.print_help()
-        return 2
-    command = argv[0]
-    module = command_module(command)
-    cmd_parser = argparse.ArgumentParser(prog=f"pipeline {command}", description=COMMANDS[command][1])
-    module.add_arguments(cmd_parser)
-    args = cmd_parser.parse_args(argv[1:])
     try:
+        if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+            if argv and argv[0] not in ("-h", "--help"):
+                import difflib
+                near = difflib.get_close_matches(argv[0], list(COMMANDS), n=1)
+                hint = f"; did you mean {near[0]!r}?" if near else ""
+                raise UsageError(f"pipeline: unknown command {argv[0]!r}{hint} "
+                                 f"(commands: {', '.join(COMMANDS)})")
+            parser.print_help()
+            return 0 if argv else 2
+        command = argv[0]
+        module = command_module(command)
+        cmd_parser = _parser(f"pipeline {command}", COMMANDS[command][1])
+        module.add_arguments(cmd_parser)
+        takes_value = {s for a in cmd_parser._actions for s in a.option_strings if a.nargs != 0}
+        args = cmd_parser.parse_args(join_negative_values(argv[1:], takes_value))
         return int(module.run(args) or 0)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # the reader of stdout has gone (``| head``): nothing more to say, and nothing to flush
+        import os
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 1
+    except MemoryError:
+        print("error: out of memory (a smaller --shape, a region or fewer --threads needs less)",
+              file=sys.stderr)
+        return 1
+    except OSError as err:
+        where = err.filename or "system"
+        print(f"error: {where}: {err.strerror or err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130

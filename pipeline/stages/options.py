@@ -13,8 +13,9 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
     parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
-    parser.add_argument("--center", default=None, metavar="X,Y,Z",
-                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z|auto",
+                        help="a region's centre in the snapshot's coordinates, or auto: the potential "
+                             "minimum, else shrinking spheres (docs/remap.md, Regions)")
     parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R",

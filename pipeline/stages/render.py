@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
+from ..budget import check_frame_memory
 from ..geometry import parse_shape
 from ..render import reference_limits, render
 from .options import add_frame_arguments, region_of
@@ -53,6 +54,7 @@ def run(args) -> int:
         raise InputError("the output must be .png, .tif or .tiff", where="--out", value=args.out)
     scene = load(args.scene)
     shape = parse_shape(args.shape)
+    check_frame_memory(shape, scene)             # before anything is read
     progress = Progress(quiet=args.quiet)
     region = region_of(args)
     limits = read_limits(args.limits) if args.limits else None

@@ -14,6 +14,7 @@ import os
 import re
 import shlex
 
+from pipeline.errors import one_line_errors
 from pipeline.plan import Plan
 
 ENV = "../envs/pipeline.yaml"
@@ -24,7 +25,12 @@ def q(value):
     return shlex.quote(str(value))
 
 
-PLAN = Plan(config, check_headers=workflow.is_main_process)
+# Relative paths in a config (its scene) are found from the working directory, then the config
+# file's folder, then the checkout (pipeline.scene.find).
+CONFIG_DIRS = [os.path.dirname(os.path.abspath(f)) for f in workflow.configfiles]
+
+with one_line_errors():  # an InputError: one line "error: <where>: <message>", exit 1
+    PLAN = Plan(config, check_headers=workflow.is_main_process, bases=CONFIG_DIRS)
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work

@@ -89,10 +89,13 @@ properties:
     additionalProperties: false
     properties:
       center:
-        type: array
-        minItems: 3
-        maxItems: 3
-        items: {type: number}
+        description: three numbers [x, y, z], or auto (auto:potential, auto:shrinking) to find it in each snapshot
+        oneOf:
+          - type: array
+            minItems: 3
+            maxItems: 3
+            items: {type: number}
+          - enum: [auto, "auto:potential", "auto:shrinking"]
       size:
         type: array
         minItems: 3
