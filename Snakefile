@@ -48,6 +48,11 @@ include: "workflow/rules/common.smk"
 RUN = runtime.Run(workflow, PLAN)
 RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
 
+# frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid)
+from pipeline.progress import FrameWatch
+
+FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names})
+
 # A second run on this output stops here, before its DAG reads the first one's files.
 from pipeline.lock import check_free_for_workflow
 
@@ -59,6 +64,7 @@ onstart:
     # from any working directory (pipeline/lock.py); then the intermediates' disk watch and,
     # for local jobs, the job server that makes their start cheap (pipeline/runtime.py).
     RUN.start()
+    FRAMES.start()
 
 
 include: "workflow/rules/snapshots.smk"
@@ -100,8 +106,10 @@ rule all:
 
 
 onsuccess:
+    FRAMES.stop()
     RUN.finish()
 
 
 onerror:
+    FRAMES.stop()
     RUN.finish()

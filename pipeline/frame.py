@@ -140,19 +140,42 @@ def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> 
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None, view=None, kernel="cubic"):
+                progress=None, view=None, kernel="cubic", meter=None):
     """ptype -> (mass map, {field: mean map}) for every species an sph layer shows, with the SPH
     kernel ``kernel`` (a name of pipeline.kernel.NAMES). With a ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
     fraction inside the frame's depth); without one (huge mode, whose records already hold the
-    deposits) the particles as they are."""
+    deposits) the particles as they are. ``meter``: a ``pipeline.progress.Progress`` over the
+    pixels of every species (``raster_pixels``): the rows then go in bands
+    (``pipeline.progress.Bands``, the same bytes) and the meter is updated after each."""
     from .raster import rasterize
     ny, nx = shape
     j0, j1 = rows or (0, ny)
     out = {}
+
+    def draw(pos, h, m, values, source):
+        if meter is None:
+            return rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=values or None,
+                             accuracy=accuracy, threads=threads, rows=rows, kernel=kernel,
+                             source=source)
+        from .progress import Bands, band_seconds
+        mass = np.empty((j1 - j0, nx))
+        means = {n: np.empty((j1 - j0, nx)) for n in values}
+        for b0, b1 in Bands(j1 - j0, j1 - j0, seconds=band_seconds(len(pos))):
+            mb, mm = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent, fields=values or None,
+                               accuracy=accuracy, threads=threads, rows=(j0 + b0, j0 + b1),
+                               kernel=kernel, source=source)
+            mass[b0:b1] = mb
+            for n in values:
+                means[n][b0:b1] = mm[n]
+            meter.update((b1 - b0) * nx)
+        return mass, means
+
     for ptype, names in scene.raster_quantities().items():
         fields = particles.get(ptype) or {}
         if not fields or len(fields["Coordinates"]) == 0:
             out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
+            if meter is not None:
+                meter.update((j1 - j0) * nx)
             continue
         pos, h, m = fields["Coordinates"], fields["SmoothingLength"], fields["Masses"]
         values = {n: fields[n] for n in names}
@@ -162,9 +185,7 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
             pos, h, m = dep.position, dep.take(h), dep.masses(m)
             values = {n: dep.take(v) for n, v in values.items()}
             images = dep.images
-        mass, means = rasterize(pos[:, 0], pos[:, 1], h, m, shape, extent,
-                                fields=values or None, accuracy=accuracy, threads=threads,
-                                rows=rows, kernel=kernel, source=f"PartType{ptype}")
+        mass, means = draw(pos, h, m, values, f"PartType{ptype}")
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(pos)} particles of type {ptype}"
@@ -172,6 +193,14 @@ def raster_maps(scene, particles, shape, extent, accuracy="default", threads=Non
                      + f" onto {nx}x{j1 - j0} pixels"
                      + (f" with means of {', '.join(names)}" if names else ""))
     return out
+
+
+def raster_pixels(scene, shape, rows=None) -> int:
+    """The pixels ``raster_maps`` makes: the rows times nx, once per species an sph layer
+    shows (the total of its ``meter``)."""
+    ny, nx = shape
+    j0, j1 = rows or (0, ny)
+    return (j1 - j0) * nx * len(scene.raster_quantities())
 
 
 def split_maps(maps: dict) -> tuple[dict, dict]:

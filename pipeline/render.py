@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .frame import check_pixels, colour_rows, open_frame, raster_maps, read_particles, split_maps
+from .frame import (check_pixels, colour_rows, open_frame, raster_maps, raster_pixels,
+                    read_particles, split_maps)
 
 
 def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
@@ -30,8 +31,14 @@ def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=
     progress(f"opened {snapshot_path}; {fr.view}")
     particles = read_particles(fr.snap, scene, fr.view, fr.empty, threads=threads,
                                progress=progress)
+    # rate and ETA within the raster, band by band, where the caller keeps a meter
+    # (pipeline/stages/render.py's Progress.meter: a pipeline.progress.Progress)
+    make = getattr(progress, "meter", None)
+    meter = make("raster", raster_pixels(scene, shape), "px") if make else None
     maps = raster_maps(scene, particles, shape, fr.extent, accuracy, threads, progress=progress,
-                       view=fr.view, kernel=fr.kernel)
+                       view=fr.view, kernel=fr.kernel, meter=meter)
+    if meter is not None:
+        meter.done()
     return particles, maps, fr
 
 

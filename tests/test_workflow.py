@@ -159,8 +159,10 @@ def test_schema_fills_defaults(tmp_path):
 def test_config_failing_the_schema_stops_snakemake(tmp_path):
     configfile = small_config(tmp_path)
     config = yaml.safe_load(configfile.read_text()) | {"resolution": {"width": -5}}
-    _refused(snakemake(tmp_path, _write(configfile, config), "-n"), "Error validating config",
-             "resolution")
+    proc = snakemake(tmp_path, _write(configfile, config), "-n")
+    # one line naming the key (pipeline.configcheck.validate), not Snakemake's schema dump
+    _refused(proc, "error: config: resolution.width: must be >= 1 (got -5)")
+    assert "Error validating config" not in proc.stdout and "$schema" not in proc.stdout
 
 
 def test_matrix_not_unimodular(tmp_path):

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import parse_shape
 from ..kernel import kernel_name
-from ..progress import Progress
+from ..progress import Bands, Progress, band_seconds
 from ..raster import PRESETS, rasterize
 
 
@@ -132,7 +132,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
-BAND_BYTES = 1 << 30   # maps rendered per band (tall bands amortise each particle's set-up)
+BAND_BYTES = 1 << 30   # maps rendered per band at most (tall bands amortise each particle's set-up)
+BAND_SECONDS = 3.0     # a band's time, once the rate is known (pipeline.progress.Bands)
 
 
 def run(args) -> int:
@@ -155,17 +156,20 @@ def run(args) -> int:
     band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
     out = None
     loaded = load_particles_dir(args.particles, quantities, args.kernel)   # once, for every band
-    progress = Progress(f"raster {args.out}", ny * nx, "px")
+    progress = Progress(f"raster {args.out}", ny * nx, "px", announce=True)
+    # bands of whole 64-row tiles: 64 rows first, then about BAND_SECONDS each (at most `band`;
+    # longer where a band's own cost would exceed 5%: progress.band_seconds), so the first
+    # progress line comes within seconds, whatever the frame
     try:
-        for j0 in range(0, ny, band):
+        count = sum(len(t[0]) for t in loaded["types"].values() if t is not None)
+        for j0, j1 in Bands(ny, band, seconds=band_seconds(count, BAND_SECONDS)):
             channels, attributes = raster_particles_dir(args.particles, quantities, shape,
                                                         args.accuracy, args.threads,
-                                                        rows=(j0, min(ny, j0 + band)),
-                                                        loaded=loaded)
+                                                        rows=(j0, j1), loaded=loaded)
             if out is None:
                 out = MapWriter(args.out, list(channels), shape, attributes)
             out.write_rows(j0, channels)
-            progress.update((min(ny, j0 + band) - j0) * nx)
+            progress.update((j1 - j0) * nx)
     except BaseException:
         if out is not None:
             out.abort()

@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import is_periodic, parse_matrix, snapshot_view
 from ..kernel import of_snapshot
+from ..progress import Progress
 from ..remap import matrix_for_shape, parse_aspect
 
 
@@ -138,12 +139,16 @@ def run(args) -> int:
     remap = view.remap
 
     counts = {}
+    # one field of one type at a time: rate and ETA in the job's log every few seconds
+    progress = Progress(f"remap {args.out}", sum(snap.counts[t] * len(f) for t, f in needs.items()),
+                        "values", announce=True)
     with atomic_dir(args.out) as tmp:
         for ptype, fields in needs.items():
             folder = Path(tmp) / f"PartType{ptype}"
             folder.mkdir()
             coords = folder / "Coordinates.npy"
             counts[str(ptype)] = _remap_coordinates(snap, ptype, view, coords, args.threads)
+            progress.update(snap.counts[ptype])
             keep = None
             if ptype not in sph and counts[str(ptype)]:   # points: those inside the frame box
                 pos = np.load(coords)
@@ -157,6 +162,7 @@ def run(args) -> int:
             for name in fields[1:]:
                 values = np.asarray(snap.read(ptype, name))
                 np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+                progress.update(snap.counts[ptype])
         sides = [b - a for a, b in view.frame]
         meta = {"snapshot": str(args.snapshot), "box": remap.box if remap else 0.0,
                 "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
@@ -165,6 +171,7 @@ def run(args) -> int:
                 "remap": remap.meta() if remap else None, "view": _jsonable(view.meta()),
                 "skipped_layers": skipped, "kernel": of_snapshot(snap)}
         (Path(tmp) / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    progress.done()
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
           f"{' x '.join(f'{s:.6g}' for s in sides)}{'' if remap else ' (not periodic)'}")
     return 0

@@ -7,6 +7,7 @@ raster → colormap → composite in memory). Progress goes to stderr, one line 
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -17,13 +18,24 @@ from ..geometry import parse_shape
 from ..render import reference_limits, render
 from .options import add_frame_arguments, region_of
 
+RENDER_INTERVAL = 2.0    # s between a long step's rate/ETA lines (GAEPSI_PROGRESS overrides)
+
 
 class Progress:
-    """One line per finished step on stderr: what was done and how long it took."""
+    """One line per finished step on stderr: what was done and how long it took; within the
+    long steps (the raster) a ``meter``: rate and ETA every few seconds (pipeline.progress)."""
 
     def __init__(self, quiet: bool = False, stream=None):
         self.quiet, self.stream = quiet, stream or sys.stderr
         self.t0 = self.last = time.perf_counter()
+
+    def meter(self, label: str, total: float, unit: str):
+        """A ``pipeline.progress.Progress`` for one long step (None when quiet)."""
+        if self.quiet:
+            return None
+        from ..progress import Progress as Meter
+        return Meter(f"render: {label}", total, unit, stream=self.stream, announce=True,
+                     interval=None if "GAEPSI_PROGRESS" in os.environ else RENDER_INTERVAL)
 
     def __call__(self, message: str) -> None:
         now = time.perf_counter()
