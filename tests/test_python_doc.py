@@ -35,3 +35,32 @@ def test_python_doc_examples_run(demo_dir, monkeypatch):
     runner.run(test)
     result = runner.summarize(verbose=False)
     assert result.failed == 0, f"{result.failed} of {result.attempted} examples of docs/python.md failed"
+
+
+def test_swiftsimio_one_liner_gives_our_map(shared_data):
+    """docs/python.md's swiftsimio line and ours on a real SWIFT snapshot (the Evrard collapse,
+    its dense core): the same surface density, pixel by pixel (swiftsimio's image is indexed
+    [x, y], ours [y, x]), to 1% in the median and a correlation of 0.999."""
+    sw = pytest.importorskip("swiftsimio", reason="swiftsimio is not installed "
+                             "(pip install -e '.[bench]')")
+    import warnings
+    from swiftsimio.visualisation.projection import project_gas
+
+    import pipeline
+    path = shared_data / "swift_evrard_0008.hdf5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        data = sw.load(str(path))
+        L = data.metadata.boxsize
+        region = [0.49 * L[0], 0.51 * L[0], 0.49 * L[1], 0.51 * L[1]]
+        theirs = project_gas(data, resolution=128, project="masses", region=region,
+                             parallel=False)
+    ours = pipeline.project(path, field="surface_density", shape=(128, 128),
+                            center=[50, 50, 50], size=[2, 2, 100])
+    a = ours.map.to("g/cm**2").value
+    b = theirs.to("g/cm**2").value.T
+    both = (a > 0) & (b > 0)
+    assert both.sum() > 0.5 * a.size
+    assert np.median(a[both] / b[both]) == pytest.approx(1.0, abs=0.01)
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.999
+    assert a.sum() == pytest.approx(b.sum(), rel=0.01)
