@@ -45,8 +45,9 @@ runtime.python_first_on_path()
 
 include: "workflow/rules/common.smk"
 
-RUN = runtime.Run(workflow, PLAN)
-RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
+with one_line_errors():
+    RUN = runtime.Run(workflow, PLAN)
+    RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
 
 # frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid)
 from pipeline.progress import FrameWatch
@@ -56,14 +57,16 @@ FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names})
 # A second run on this output stops here, before its DAG reads the first one's files.
 from pipeline.lock import check_free_for_workflow
 
-check_free_for_workflow(workflow, PLAN.out)
+with one_line_errors():
+    check_free_for_workflow(workflow, PLAN.out)
 
 
 onstart:
     # One onstart per workflow (a second would replace this one). One run per output folder,
     # from any working directory (pipeline/lock.py); then the intermediates' disk watch and,
     # for local jobs, the job server that makes their start cheap (pipeline/runtime.py).
-    RUN.start()
+    with one_line_errors():
+        RUN.start()
     FRAMES.start()
 
 

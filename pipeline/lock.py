@@ -114,9 +114,30 @@ def _real_run(workflow) -> bool:
 def check_free_for_workflow(workflow, folder) -> None:
     """When the Snakefile is parsed, before the DAG is built: a second run stops there, naming
     the holder, instead of building its DAG from files the first run is writing and deleting
-    (Snakemake then fails on a vanished temp file). The lock itself is taken by onstart."""
+    (Snakemake then fails on a vanished temp file); an output folder that cannot be made (a
+    file in its path, no write permission) stops there too, as one line, before Snakemake makes
+    its rules' folders. The lock itself is taken by onstart."""
     if _real_run(workflow):
+        check_creatable(folder)
         check_free(folder)
+
+
+def check_creatable(folder) -> None:
+    """Raise the InputError that ``acquire`` would where ``folder`` cannot be made: its nearest
+    existing ancestor is no folder, or one this process cannot write into. Creates nothing."""
+    path = Path(os.path.abspath(folder))
+    if path.is_dir():
+        return
+    parent = path
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        why = "Not a directory"
+    elif not os.access(parent, os.W_OK | os.X_OK):
+        why = "Permission denied"
+    else:
+        return
+    raise InputError(f"cannot create the output folder: {why} ({parent})", where=str(folder))
 
 
 def hold_for_workflow(workflow, folder) -> None:

@@ -176,3 +176,18 @@ def test_snakefile_from_another_directory_finds_the_scenes(tmp_path):
     path = demo_config(tmp_path, scene="scenes/mine.yaml")
     res = snakemake(sub, "--configfile", path)          # beside the config file, not the cwd
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_workflow_output_folder_error_is_one_line(tmp_path):
+    """An output folder that cannot be made: the lock (onstart, pipeline/lock.py) raises an
+    InputError, printed as one line naming the folder, without the Snakefile's stack frames."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder\n")
+    path = demo_config(tmp_path, output=str(blocker / "out"))
+    res = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
+                          "--cores", "1", "--configfile", str(path)], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode != 0
+    line = one_error_line(res.stderr)
+    assert str(blocker / "out") in line and "cannot create the output folder" in line, line
+    assert 'File "' not in res.stderr and "Traceback" not in res.stderr, res.stderr[-2000:]
