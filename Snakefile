@@ -47,18 +47,15 @@ include: "workflow/rules/common.smk"
 
 with one_line_errors():
     RUN = runtime.Run(workflow, PLAN)
-    RUN.parsed()  # the main process: the disk and memory estimate, the scheduler's one pending timer
+    # The main process: the output lock (a second run on this output stops here, before its DAG
+    # reads the first one's files; a killed run's stale Snakemake lock is removed once none of its
+    # processes is alive), the disk and memory estimate, the scheduler's one pending timer.
+    RUN.parsed()
 
 # frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid)
 from pipeline.progress import FrameWatch
 
 FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names})
-
-# A second run on this output stops here, before its DAG reads the first one's files.
-from pipeline.lock import check_free_for_workflow
-
-with one_line_errors():
-    check_free_for_workflow(workflow, PLAN.out)
 
 
 onstart:
@@ -105,7 +102,7 @@ rule all:
         rules.timemachine.output,
         [pyramid(name) for name in PLAN.names],
         [meta(name) for name in PLAN.names],
-        [] if PLAN.huge else [frame(name) for name in PLAN.names],
+        [] if PLAN.huge else [frame_image(name) for name in PLAN.names],
 
 
 onsuccess:

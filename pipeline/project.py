@@ -57,7 +57,7 @@ class Projection:
     """A map and what it shows. ``map``: (ny, nx) unyt_array, row j = y, column i = x (pixel
     (i, j) spans [x0 + i·dx, x0 + (i+1)·dx) × [y0 + j·dy, ...): ``imshow(map, origin="lower",
     extent=extent)``); ``extent``: unyt_array [x0, x1, y0, y1] (physical kpc); ``view``: the
-    ``pipeline.view.View`` (code units: ``view.extent``, ``view.frame``); ``field``, ``species``
+    ``pipeline.view.View`` (code units: ``view.extent``, ``view.frame_box``); ``field``, ``species``
     (particle type); ``mass``: the mass per pixel map (unyt, Msun) the map was made from."""
     map: object
     extent: object
@@ -259,7 +259,7 @@ def snapshot_extent(view) -> np.ndarray:
     region = view.region
     if (view.periodic and region is not None and region.center is not None
             and np.array_equal(view.remap.matrix, np.eye(3))):
-        (x0, x1), (y0, y1), _ = view.frame
+        (x0, x1), (y0, y1), _ = view.frame_box
         ext[:2] += region.center[0] - (x0 + x1) / 2
         ext[2:] += region.center[1] - (y0 + y1) / 2
     return ext

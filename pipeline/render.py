@@ -18,9 +18,10 @@ from .frame import (check_pixels, colour_rows, open_frame, raster_maps, raster_p
 
 
 def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=None,
-          region=None, kernel=None):
+          region=None, kernel=None, format1_blocks=None):
     """Everything up to the raster maps: (particles, maps, frame)."""
-    fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region, kernel=kernel)
+    fr = open_frame(snapshot_path, scene, shape, matrix, box, region=region, kernel=kernel,
+                    format1_blocks=format1_blocks)
     scene = fr.scene                      # without the optional layers this snapshot cannot show
     check_pixels(fr, shape)
     L1, L2, L3 = fr.sides
@@ -43,13 +44,13 @@ def _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box=
 
 
 def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default", threads=None,
-                     progress=None, box=None, region=None, kernel=None) -> dict:
+                     progress=None, box=None, region=None, kernel=None, format1_blocks=None) -> dict:
     """Layer name -> limits of every sph layer on this (reference) snapshot, by each layer's rule:
     what ``pipeline raster`` + ``pipeline limits`` give, in memory."""
-    from .colormap import compute_limits
+    from .limits import compute_limits
     progress = progress or (lambda message: None)
     _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
-                        region, kernel)
+                        region, kernel, format1_blocks)
     scene = fr.scene
     mass, means = split_maps(maps)
     geometry = fr.geometry
@@ -59,7 +60,8 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
 
 
 def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=None,
-           threads=None, progress=None, box=None, region=None, kernel=None) -> np.ndarray:
+           threads=None, progress=None, box=None, region=None, kernel=None,
+           format1_blocks=None) -> np.ndarray:
     """The frame (ny, nx, 3) float32 in [0, 1] of one snapshot with one scene.
 
     ``scene``: a ``Scene``, a scene file or a scene name (config/scenes/);
@@ -67,10 +69,11 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     ``limits``: a limits file's dict for layers whose limits come from a reference snapshot;
     ``box``: the periodic box side where the header's BoxSize is 0 or wrong; ``region``: a
     ``pipeline.view.Region`` (docs/remap.md, Regions) or None (the whole cuboid); ``kernel``: the
-    SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot). ``image`` (also
+    SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot); ``format1_blocks``: the
+    block order of a GADGET format-1 file (``pipeline.snapshot.open``). ``image`` (also
     ``pipeline.render(...)``) gives the maps with it."""
     return _render(snapshot_path, scene, shape, matrix, accuracy, limits, threads, progress, box,
-                   region, kernel)[0]
+                   region, kernel, format1_blocks)[0]
 
 
 def _scene(scene):
@@ -79,13 +82,13 @@ def _scene(scene):
 
 
 def _render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=None,
-            threads=None, progress=None, box=None, region=None, kernel=None):
+            threads=None, progress=None, box=None, region=None, kernel=None, format1_blocks=None):
     """(rgb, maps, frame, limits) of ``render``."""
-    from .colormap import frame_limits
+    from .limits import frame_limits
 
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, _scene(scene), shape, matrix, accuracy, threads,
-                                progress, box, region, kernel)
+                                progress, box, region, kernel, format1_blocks)
     scene = fr.scene
     _refuse_empty(fr, particles, maps)
     mass, means = split_maps(maps)
@@ -110,7 +113,7 @@ def _refuse_empty(fr, particles, maps) -> None:
     region = fr.view.region
     raise InputError("no particles in view: the frame would be black"
                      + (f" (region centre {list(region.center) if region.center else 'the box centre'}, "
-                        f"sides {[round(b - a, 6) for a, b in fr.view.frame]})" if region else ""),
+                        f"sides {[round(b - a, 6) for a, b in fr.view.frame_box]})" if region else ""),
                      where="--center/--size/--radius" if region else str(fr.snap.files[0]))
 
 

@@ -233,8 +233,8 @@ def skipped_layers(path) -> list[str]:
             return []       # the stage reading the folder reports what is wrong with it
         value = meta.get("skipped_layers", (meta.get("attributes") or {}).get("skipped_layers"))
     else:
-        from .images import _spec
-        value = next((a.value for a in _spec(path).extra_attribs if a.name == "skipped_layers"),
+        from .formats.oiio import spec_of
+        value = next((a.value for a in spec_of(path).extra_attribs if a.name == "skipped_layers"),
                      None)
     if value is None:
         return []
@@ -325,13 +325,20 @@ def find(path, bases=(), where: str = "scene") -> str:
                      where=where, value=str(path))
 
 
-def load(path) -> Scene:
-    """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
-    (``massiveblack``), looked up in config/scenes/."""
-    from .configcheck import check_text
+def resolve(path) -> Path:
+    """The scene file ``path`` names: itself, or for a bare scene name (``massiveblack``) that
+    is no file here, config/scenes/<name>.yaml. ``load`` uses it (the workflow's plan: ``find``)."""
     path = Path(path)
     if not path.is_file() and not path.suffix and (SCENES / f"{path}.yaml").exists():
         path = SCENES / f"{path}.yaml"
+    return path
+
+
+def load(path) -> Scene:
+    """Read and validate a scene file -> ``Scene``. ``path`` may also be a bare scene name
+    (``massiveblack``), looked up in config/scenes/ (``resolve``)."""
+    from .configcheck import check_text
+    path = resolve(path)
     try:
         text = path.read_text(encoding="utf-8")
         check_text(text, str(path))

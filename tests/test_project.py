@@ -12,7 +12,8 @@ import pytest
 import unyt
 
 import pipeline
-from pipeline import cli, images, snapshot
+from pipeline import cli, snapshot
+from pipeline.formats import maps as map_files
 
 BOX = 1000.0
 
@@ -154,7 +155,7 @@ def test_project_is_the_stages_maps(box, tmp_path):
                      "--out", str(parts)]) == 0
     assert cli.main(["raster", str(parts), "--scene", str(scene), "--shape", "48x80",
                      "--accuracy", "fast", "--out", str(maps)]) == 0
-    stage = images.read_maps(maps, ["PartType0.mass"])[0]["PartType0.mass"]
+    stage = map_files.read_maps(maps, ["PartType0.mass"])[0]["PartType0.mass"]
     snap = pipeline.open(box)
     p = pipeline.project(snap, field="mass", shape=(48, 80), matrix=matrix,
                          region={"center": [100, 950, 500], "size": [1500, 900, 50]},

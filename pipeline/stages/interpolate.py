@@ -10,6 +10,7 @@ changed type or present in one snapshot only.
 from __future__ import annotations
 
 from ..errors import InputError
+from .options import add_format1_argument, format1_blocks_of
 
 
 def add_arguments(parser) -> None:
@@ -19,13 +20,14 @@ def add_arguments(parser) -> None:
     when.add_argument("--scale-factor", type=float, help="target scale factor, in [a_A, a_B]")
     when.add_argument("--redshift", type=float, help="target redshift, in [z_B, z_A]")
     when.add_argument("--time", type=float,
-                      help="target cosmic time in Gyr (a non-cosmological run: in the file's time unit)")
+                      help="target time in Gyr: cosmic time (a non-cosmological run: the code's time, in Gyr)")
     when.add_argument("--fraction", type=float, help="fraction of the way from A to B, in [0, 1], of --spacing")
     parser.add_argument("--spacing", default="log_a", choices=("log_a", "a", "time"),
                         help="what --fraction is a fraction of (default: ln a)")
     parser.add_argument("--scene", help="scene file or name: write only the fields it needs")
     parser.add_argument("--needs", help='instead of --scene: "0:Density,SmoothingLength;1:"')
     parser.add_argument("--box", type=float, default=None, help="periodic box side when the headers have 0")
+    add_format1_argument(parser)
     parser.add_argument("--threads", type=int, default=None, help="OpenMP threads (default: all cores)")
     parser.add_argument("--out", required=True, help="output snapshot, a .hdf5 file")
 
@@ -43,15 +45,16 @@ def run(args) -> int:
     if not str(args.out).endswith(".hdf5"):
         raise InputError("the output is an HDF5 snapshot: its name must end in .hdf5", where="--out",
                          value=args.out)
-    snap_a = snapshot.open(args.a, box=args.box)
-    snap_b = snapshot.open(args.b, box=args.box)
+    blocks = format1_blocks_of(args)
+    snap_a = snapshot.open(args.a, box=args.box, format1_blocks=blocks)
+    snap_b = snapshot.open(args.b, box=args.box, format1_blocks=blocks)
     ea, eb = interpolate.epoch(snap_a), interpolate.epoch(snap_b)
     tgt = interpolate.target(ea, eb, scale_factor=args.scale_factor, redshift=args.redshift, time=args.time,
                              fraction=args.fraction, spacing=args.spacing)
     report = interpolate.Report()
     particles, header = interpolate.between(snap_a, snap_b, tgt, needs=needs, threads=args.threads, report=report)
     interpolate.write(args.out, particles, header)
-    when = f"a = {tgt.a:.6g} (z = {tgt.redshift:.4g}, t = {tgt.t:.4g} Gyr)" if tgt.cosmological else f"t = {tgt.t:.6g}"
+    when = f"a = {tgt.a:.6g} (z = {tgt.redshift:.4g}, t = {tgt.t:.4g} Gyr)" if tgt.cosmological else f"t = {tgt.t:.6g} Gyr"
     print(f"interpolate: {args.out} at {when}, s = {tgt.s:.4f}: {report.pairs} paired ({report.method}), "
           f"{report.type_changed} changed type, {report.only_a} in A only, {report.only_b} in B only; "
           f"written {sum(report.written.values())}")

@@ -34,7 +34,7 @@ with one_line_errors():  # an InputError: one line "error: <where>: <message>", 
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work
-frame = PLAN.frame
+frame_image = PLAN.frame_image
 log = PLAN.log
 bench = PLAN.bench
 pyramid = PLAN.pyramid
