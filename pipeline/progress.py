@@ -13,7 +13,8 @@ Lines go to stderr (a workflow job's log: the rules send stderr there) at most o
 line; so a log never grows by more than one line per interval, however fine the updates.
 ``bar=True`` draws a bar (huge mode's stripes); on a terminal the line is redrawn in place;
 ``announce=True`` prints a first line at once (``label: started, <total> <unit>``), so a log
-shows the stage from its start.
+shows the stage from its start; ``brief=True`` prints nothing at all for work that ends before
+its first line was due (a library step that is only sometimes long: derived smoothing lengths).
 
 ``Bands`` cuts rows into bands for a stage that works band by band (the raster): a first small
 band, then each sized from the rate measured so far to take about ``seconds``, so progress lines
@@ -55,7 +56,8 @@ class Progress:
 
     def __init__(self, label: str, total: float, unit: str = "", bar: bool = False,
                  stream=None, interval: float | None = None, clock=time.monotonic,
-                 announce: bool = False):
+                 announce: bool = False, brief: bool = False):
+        self.brief = brief
         self.label, self.total, self.unit, self.bar = label, max(float(total), 0.0), unit, bar
         self.stream = sys.stderr if stream is None else stream
         self.interval = _interval() if interval is None else interval
@@ -112,7 +114,7 @@ class Progress:
             return
         self.finished = True
         self.count = max(self.count, self.total)
-        if self.interval:
+        if self.interval and not (self.brief and not self.lines):
             self._emit(self.line(), final=True)
 
     def __enter__(self):

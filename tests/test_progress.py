@@ -157,3 +157,38 @@ def test_frame_watch_counts_frames_with_rate_and_eta(tmp_path):
     watch.stop()
     assert out.getvalue().splitlines()[-1] == \
         "workflow: frames 5/5 (1 done before this run), 2 frames/min, 2 min 00 s"
+
+
+def test_brief_says_nothing_for_short_work_and_all_for_long():
+    clock, out = Clock(), io.StringIO()
+    p = Progress("x", total=10, unit="particles", stream=out, interval=5, clock=clock, brief=True)
+    clock.t = 4.0
+    p.update(10)                                   # done before its first line was due
+    assert out.getvalue() == ""
+    q = Progress("y", total=10, unit="particles", stream=out, interval=5, clock=clock, brief=True)
+    for _ in range(10):
+        clock.t += 1.0
+        q.update(1)
+    lines = out.getvalue().splitlines()
+    assert lines == ["y:  50.0% (5/10 particles), 1 particles/s, ETA 5 s",
+                     "y: 100.0% (10/10 particles), 1 particles/s, 10 s"]
+
+
+def test_derived_smoothing_lengths_report_their_progress(monkeypatch, capsys):
+    """A snapshot without smoothing lengths: their neighbour search (seconds to minutes for 1e6
+    particles) prints rate and ETA lines naming the file and the field, and nothing where it is
+    short (the default interval)."""
+    import numpy as np
+
+    from pipeline.snapshot import derived
+    rng = np.random.default_rng(3)
+    pos, mass = rng.random((6000, 3)) * 100.0, np.ones(6000)
+    h = derived.smoothing_length(pos, mass, 100.0, label="snap: PartType0 SmoothingLength")
+    assert capsys.readouterr().err == ""           # well under the default 5 s
+    monkeypatch.setenv("GAEPSI_PROGRESS", "1e-9")  # a line at every chunk
+    again = derived.smoothing_length(pos, mass, 100.0, label="snap: PartType0 SmoothingLength")
+    lines = capsys.readouterr().err.splitlines()
+    assert np.array_equal(h, again)
+    assert len(lines) >= 2 and all(l.startswith("snap: PartType0 SmoothingLength: ") for l in lines)
+    assert "particles/s" in lines[0] and "ETA" in lines[0]
+    assert lines[-1].split(": ", 2)[2].startswith("100.0% (6k/6k particles)")

@@ -138,12 +138,15 @@ def _coincident(pos):
     return cand[shared], group[shared]
 
 
-def _neighbour_rounds(tree, pos, k: int, settle, refuse) -> None:
+def _neighbour_rounds(tree, pos, k: int, settle, refuse, label=None) -> None:
     """Query every particle's ``k`` nearest neighbours in chunks; ``settle(idx, d, j, k)`` uses a
     chunk's distances ``d`` and indices ``j`` (rows sorted by distance) and returns the mask of
     the particles it settled; the others are queried again with twice as many neighbours, while
     the work stays bounded (``_EXTRA_ROUNDS`` first rounds + ``_EXTRA_MIN`` entries after the
-    first): beyond, ``refuse(i, k)`` raises for the first unsettled particle i."""
+    first): beyond, ``refuse(i, k)`` raises for the first unsettled particle i. ``label``: a
+    progress line (rate, ETA: pipeline.progress, ``brief``) every few seconds of a long search."""
+    from ..progress import Progress
+    meter = Progress(label, len(pos), "particles", brief=True) if label else None
     n = tree.n
     todo = np.arange(len(pos))
     budget = _EXTRA_ROUNDS * len(pos) * k + _EXTRA_MIN
@@ -159,18 +162,22 @@ def _neighbour_rounds(tree, pos, k: int, settle, refuse) -> None:
             idx = todo[start:start + rows]
             d, j = tree.query(pos[idx], k=k, workers=-1)
             d, j = d.reshape(len(idx), k), j.reshape(len(idx), k)
-            unsolved.append(idx[~settle(idx, d, j, k)])
+            settled = settle(idx, d, j, k)
+            unsolved.append(idx[~settled])
+            if meter is not None:
+                meter.update(int(np.count_nonzero(settled)))
         todo = np.concatenate(unsolved)
         k, first = min(n, 2 * k), False
 
 
-def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e-7):
+def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e-7, label=None):
     """h [length unit] with (4π/3) h³ ρ = n_ngb m for every particle (periodic if ``box``).
 
     Refused (InputError naming the particle) where no h > 0 solves the definition in bounded
     time: particles piled on one point (their own weights reach n_ngb at any h), too few
     particles (in a periodic box: within half the box, the reach of the minimum image), positions
-    so degenerate that the neighbour search would grow past its bounded work."""
+    so degenerate that the neighbour search would grow past its bounded work. ``label``: progress
+    lines of a long search (``_neighbour_rounds``)."""
     n = len(pos)
     if n == 0:
         return np.zeros(0)
@@ -230,7 +237,7 @@ def smoothing_length(pos, mass, box=None, n_ngb: float = N_NGB, rtol: float = 1e
                          where=f"Coordinates[{i}]", value=pos[i].tolist())
 
     # ~N_ngb lie inside h; the few short of it are re-queried with more neighbours
-    _neighbour_rounds(tree, pos, min(n, int(1.5 * n_ngb) + 8), settle, refuse)
+    _neighbour_rounds(tree, pos, min(n, int(1.5 * n_ngb) + 8), settle, refuse, label)
     return _finite(h, "no positive, finite smoothing length solves the definition here", "Coordinates", pos)
 
 
@@ -260,7 +267,7 @@ def _solve(d, ratio, hi, n_ngb, rtol):
     return h
 
 
-def density(pos, mass, h, box=None):
+def density(pos, mass, h, box=None, label=None):
     """SPH density ρ_i = Σ_j m_j W(r_ij, h_i) over same-type neighbours (periodic if ``box``).
 
     Particles piled on one position count as one neighbour of their summed mass (the same sum;
@@ -303,7 +310,7 @@ def density(pos, mass, h, box=None):
                          "O(n²) sum", where=f"SmoothingLength[{i}]", value=float(h[i]))
 
     with np.errstate(over="ignore"):
-        _neighbour_rounds(tree, pos, min(m, 2 * N_NGB + 1), settle, refuse)
+        _neighbour_rounds(tree, pos, min(m, 2 * N_NGB + 1), settle, refuse, label)
     return _finite(rho, "the density overflows (h too small for the mass)", "SmoothingLength", h)
 
 

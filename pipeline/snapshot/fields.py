@@ -101,11 +101,12 @@ def whole(snap, ptype, name, stored):
     mass = snap.read(ptype, "Masses") if "Masses" in derivable(snap, ptype, stored) else \
         np.ones(len(pos))   # masses unknown (an N-body file of POS VEL ID): the neighbour count alone
     box = snap.header["BoxSize"] if snap.periodic else None
+    label = f"{snap.files[0]}: PartType{ptype} {name} (derived)"    # progress of a long search
     try:
         if name == "SmoothingLength":
-            value = derived.smoothing_length(pos, mass, box, snap.n_ngb)
+            value = derived.smoothing_length(pos, mass, box, snap.n_ngb, label=label)
         elif "SmoothingLength" in stored:
-            value = derived.density(pos, mass, snap.read(ptype, "SmoothingLength"), box)
+            value = derived.density(pos, mass, snap.read(ptype, "SmoothingLength"), box, label=label)
         else:
             value = derived.density_from_h(mass, whole(snap, ptype, "SmoothingLength", stored), snap.n_ngb)
     except InputError as err:   # name the snapshot: index i counts over all its files
