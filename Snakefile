@@ -52,10 +52,13 @@ with one_line_errors():
     # processes is alive), the disk and memory estimate, the scheduler's one pending timer.
     RUN.parsed()
 
-# frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid)
+# frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid),
+# through Snakemake's logger, so that a line never lands inside one of Snakemake's own
+from snakemake.logging import logger
+
 from pipeline.progress import FrameWatch
 
-FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names})
+FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names}, say=logger.info)
 
 
 onstart:

@@ -179,15 +179,18 @@ class FrameWatch:
     started are counted apart (a rerun after a fault makes only the rest)::
 
         workflow: frames 3/10 (2 done before this run), 1.2 frames/min, ETA 4 min 10 s
+
+    ``say``: where a line goes (default: ``stream``); the Snakefile gives Snakemake's logger.
     """
 
     def __init__(self, frames: dict, label: str = "workflow", stream=None, interval=None,
-                 poll: float = 2.0, clock=time.monotonic):
+                 poll: float = 2.0, clock=time.monotonic, say=None):
         import os.path
         self.frames = {name: list(paths) for name, paths in frames.items()}
         self.exists = os.path.exists
         self.label, self.poll, self.clock = label, float(poll), clock
         self.stream = sys.stderr if stream is None else stream
+        self.say = say          # one line out (the Snakefile: Snakemake's logger, under its lock)
         self.interval = _interval() if interval is None else interval
         self._thread = self._stop = None
         self.before = self.done = 0
@@ -240,6 +243,9 @@ class FrameWatch:
         if not self.interval:
             return
         self.lines.append(text)
+        if self.say is not None:
+            self.say(text)
+            return
         self.stream.write(text + "\n")
         self.stream.flush()
 
