@@ -191,3 +191,22 @@ def test_workflow_output_folder_error_is_one_line(tmp_path):
     line = one_error_line(res.stderr)
     assert str(blocker / "out") in line, line
     assert 'File "' not in res.stderr and "Traceback" not in res.stderr, res.stderr[-2000:]
+
+
+def test_stages_refuse_a_region_with_no_particles(shared_data, tmp_path):
+    """The workflow's stages as ``pipeline render`` does: a region placed where the particles
+    are not (the real, non-periodic SWIFT Evrard sphere sits at (50, 50, 50)) is one line from
+    the raster stage, exit 2, no black maps file; the same region on the sphere rasterises."""
+    path = shared_data / "swift_evrard_0008.hdf5"
+    for center, ok in (("500,500,500", False), ("50,50,50", True)):
+        parts, maps = tmp_path / f"{ok}.particles", tmp_path / f"{ok}.maps.exr"
+        res = run("remap", path, "--scene", "e5", "--matrix", "1,0,0;0,1,0;0,0,1", "--center",
+                  center, "--size", "1", "--out", parts)
+        assert res.returncode == 0, res.stderr
+        res = run("raster", parts, "--scene", "e5", "--shape", "32x32", "--out", maps)
+        if ok:
+            assert res.returncode == 0 and maps.exists(), res.stderr
+            continue
+        assert res.returncode == 2 and not maps.exists()
+        line = one_error_line(res.stderr)
+        assert "no particles in view" in line and str(parts) in line and "500.0" in line, line

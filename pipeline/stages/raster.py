@@ -104,6 +104,23 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output float maps, {snap}.maps.exr")
 
 
+def refuse_empty(directory, quantities, loaded) -> None:
+    """A frame with nothing in view is an error, not a black image (as ``pipeline render``'s):
+    the sph types have particles but none of them deposits on the frame (a region placed where
+    the particles are not) and no points type has one inside it."""
+    types = [t for p, t in loaded["types"].items() if t is not None]
+    if not types or any(len(t.pos) for t in types):
+        return                                    # something to draw, or no particles at all
+    meta = particles.read_meta(Path(directory))
+    if any(particles.count(meta, p) for p in range(6) if p not in quantities):
+        return                                    # points inside the frame box (remap kept those)
+    region = (meta.get("view") or {}).get("region")
+    sides = [round(b - a, 6) for a, b in (meta.get("view") or {}).get("frame", [])]
+    raise InputError("no particles in view: the frame would be black"
+                     + (f" (region {region}, frame sides {sides})" if region else ""),
+                     where=f"{directory}: {meta.get('snapshot', 'snapshot')}")
+
+
 BAND_BYTES = 1 << 30   # maps rendered per band at most (tall bands amortise each particle's set-up)
 BAND_SECONDS = 3.0     # a band's time, once the rate is known (pipeline.progress.Bands)
 
@@ -128,6 +145,7 @@ def run(args) -> int:
     band = max(64, BAND_BYTES // (nx * 12 * nch) // 64 * 64)   # whole 64-row tiles of the file
     out = None
     loaded = load_particles_dir(args.particles, quantities, args.kernel)   # once, for every band
+    refuse_empty(args.particles, quantities, loaded)
     progress = Progress(f"raster {args.out}", ny * nx, "px", announce=True)
     # bands of whole 64-row tiles: 64 rows first, then about BAND_SECONDS each (at most `band`;
     # longer where a band's own cost would exceed 5%: progress.band_seconds), so the first
