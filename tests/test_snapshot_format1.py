@@ -104,6 +104,48 @@ def test_nbody_file_of_pos_vel_id_opens(tmp_path, fmt, capsys):
     assert "PartType1  400 particles" in capsys.readouterr().out
 
 
+def _nbody(path, n, mass):
+    rng = np.random.default_rng(4)
+    parts = {1: {"Coordinates": rng.random((n, 3)) * 10, "Velocities": rng.normal(size=(n, 3)),
+                 "ParticleIDs": np.arange(n)}}
+    header = {"BoxSize": 10.0, "Time": 0.5, "Redshift": 1.0, "MassTable": [0.0, mass, 0, 0, 0, 0],
+              "NumPart_Total": [0, n, 0, 0, 0, 0], "NumFilesPerSnapshot": 1}
+    gadget.write_file(path, parts, header, "gadget1")
+    return path
+
+
+def test_nbody_files_render(tmp_path, capsys):
+    """POS VEL ID only, through render: dark matter as points whatever its mass table; as an SPH
+    map where the mass table gives the mass (the frame holds n × m); without masses an SPH
+    layer is one line naming the missing field, not a guess."""
+    from pipeline import render as render_mod, scene as scene_mod
+    from pipeline import images
+    points = tmp_path / "points.yaml"
+    points.write_text("name: p\nlayers:\n  - {name: dm, kind: points, species: dm, color: white}\n")
+    sph = tmp_path / "sph.yaml"
+    sph.write_text("name: s\nlayers:\n  - {name: dm, kind: sph, species: {type: 1}, field: density}\n")
+    massless, table = _nbody(tmp_path / "massless", 2000, 0.0), _nbody(tmp_path / "table", 2000, 0.25)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for path in (massless, table):
+            out = tmp_path / f"{path.name}.png"
+            assert main(["render", str(path), "--scene", str(points), "--shape", "64x64", "--quiet",
+                         "--out", str(out)]) == 0
+            img = images.read_image(out).astype(int)       # 2000 white points over 4096 pixels
+            assert (img.max(axis=2) > 0).mean() > 0.3 and (img[..., 0] == img[..., 2]).all()
+        assert main(["render", str(table), "--scene", str(sph), "--shape", "64x64", "--quiet",
+                     "--out", str(tmp_path / "sph.png")]) == 0
+        _, maps, _ = render_mod._maps(table, scene_mod.load(str(sph)), (64, 64), None, "default", 1,
+                                      lambda message: None)
+        assert maps[1][0].sum() == pytest.approx(2000 * 0.25, rel=1e-9)
+        capsys.readouterr()
+        assert main(["render", str(massless), "--scene", str(sph), "--shape", "64x64", "--quiet",
+                     "--out", str(tmp_path / "no.png")]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
+    assert len(err) == 1 and "massless" in err[0] and "no field 'Masses' for particle type 1" in err[0]
+    assert not (tmp_path / "no.png").exists()
+
+
 def test_file_cut_after_id_with_gas_is_still_refused(tmp_path):
     """The N-body rule does not hide truncation where gas makes U (and MASS) necessary."""
     n = 100
