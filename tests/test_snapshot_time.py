@@ -84,7 +84,7 @@ def test_non_comoving_gadget_run_has_time_not_a(tmp_path):
     assert np.array_equal(snap.read(0, "Coordinates", physical=True), snap.read(0, "Coordinates").astype(float))
 
 
-def test_gizmo_units_spelling_and_comoving_flag(tmp_path):
+def test_gizmo_units_spelling_and_comoving_flag(tmp_path, capsys):
     """GIZMO writes UnitLength_In_CGS & co., ComovingIntegrationOn, Omega_Matter/Omega_Lambda
     (io.c write_header_attributes_in_hdf5); its units carry 1/h in every run (its guide, §9)."""
     path = tmp_path / "gizmo.hdf5"
@@ -114,6 +114,9 @@ def test_gizmo_units_spelling_and_comoving_flag(tmp_path):
     c = snap.cosmology
     assert (c.Omega_m, c.Omega_Lambda, c.Omega_b, c.h) == (0.31, 0.69, 0.048, 0.68)
     assert snap.time == pytest.approx(Cosmology(0.31, 0.69, 0.68).age_gyr(0.5), rel=1e-12)
+    assert main(["inspect", str(path)]) == 0       # the units the file records, not GADGET's defaults
+    units = [line for line in capsys.readouterr().out.splitlines() if line.startswith("units")]
+    assert units == ["units       length 2.09826e+24 cm, mass 1.35252e+43 g, velocity 100000 cm/s (× 1/h) (/Header)"]
 
 
 @pytest.fixture(scope="module")
