@@ -85,27 +85,28 @@ def by_name(paths) -> dict:
     return out
 
 
-def common_box(snapshots: dict, scene, box=None, format1_blocks=None) -> float:
+def common_box(snapshots: dict, scene, box=None, open_snapshot=None, format1_blocks=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
     isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
     first. ``box``: config ``box`` (headers without a usable BoxSize); ``format1_blocks``: config
-    ``format1_blocks`` (the block order of GADGET format-1 files)."""
+    ``format1_blocks`` (the block order of GADGET format-1 files). ``open_snapshot(path)``: how to
+    open one (default ``pipeline.snapshot.open(path, box=box, format1_blocks=format1_blocks)``;
+    the Plan's, which opens each once)."""
     from . import snapshot
-    from .geometry import is_periodic
+    from .geometry import check_true_box, is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
         try:
-            snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
+            snap = (open_snapshot(path) if open_snapshot else
+                    snapshot.open(path, box=box, format1_blocks=format1_blocks))
         except InputError:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
             raise InputError(f"cannot read the snapshot: {err}", where=path) from err
         boxes[name] = float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        if boxes[name] > 0 and box is None and snap.header.get("BoxSize_source") == "inferred":
-            raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {boxes[name]:g}); "
-                             "the remap needs the true periodic box: give the box side in the "
-                             "config key `box`", where=f"{path}: BoxSize")
+        if boxes[name] > 0 and box is None:
+            check_true_box(snap, f"{path}: BoxSize", "give the box side in the config key `box`")
         if name == first:   # optional layers the file cannot serve are skipped, as render does
             scene.served(snap, where=path).check(snap, where=path)
     for name, side in boxes.items():
@@ -200,8 +201,8 @@ FRAME_ON_SNAPSHOT = 1e-4   # a frame this close to a snapshot (fraction of its p
 
 
 @dataclass(frozen=True)
-class Frame:
-    """One frame of the run: a snapshot itself (``pair`` None), or interpolated at ``fraction``
+class FrameTime:
+    """When one frame of the run is: a snapshot itself (``pair`` None), or interpolated at ``fraction``
     (of ``spacing``) of the way from snapshot ``pair[0]`` to ``pair[1]`` (`pipeline interpolate`)."""
     name: str
     pair: tuple | None = None
@@ -215,22 +216,22 @@ def interpolated_name(a: str, j: int) -> str:
 
 
 def plan_frames(spec, names: list, coordinate=None) -> dict:
-    """name -> ``Frame`` in time order, for config ``frames`` (None: the snapshots themselves).
+    """name -> ``FrameTime`` in time order, for config ``frames`` (None: the snapshots themselves).
     ``between: N``: N frames evenly in ``spacing`` between each pair of consecutive snapshots;
     ``count: K``: K frames in all, evenly in ``spacing`` from the first snapshot to the last,
     ``coordinate`` giving each snapshot's value of the spacing variable (ln a, a or t)."""
     if not spec:
-        return {n: Frame(n) for n in names}
+        return {n: FrameTime(n) for n in names}
     spacing = spec.get("spacing", "log_a")
     out: dict = {}
     if "between" in spec:
         n = int(spec["between"])
         for i, a in enumerate(names):
-            out[a] = Frame(a)
+            out[a] = FrameTime(a)
             if i + 1 < len(names):
                 for j in range(1, n + 1):
                     name = _check_name(interpolated_name(a, j), names)
-                    out[name] = Frame(name, (a, names[i + 1]), j / (n + 1), spacing)
+                    out[name] = FrameTime(name, (a, names[i + 1]), j / (n + 1), spacing)
     else:
         k = int(spec["count"])
         v = [float(x) for x in coordinate]
@@ -243,11 +244,11 @@ def plan_frames(spec, names: list, coordinate=None) -> dict:
             f = (target - v[i]) / (v[i + 1] - v[i])
             if f <= FRAME_ON_SNAPSHOT or f >= 1 - FRAME_ON_SNAPSHOT:
                 name = names[i] if f <= FRAME_ON_SNAPSHOT else names[i + 1]
-                out[name] = Frame(name)
+                out[name] = FrameTime(name)
                 continue
             counts[i] = counts.get(i, 0) + 1
             name = _check_name(interpolated_name(names[i], counts[i]), names)
-            out[name] = Frame(name, (names[i], names[i + 1]), f, spacing)
+            out[name] = FrameTime(name, (names[i], names[i + 1]), f, spacing)
     return out
 
 
@@ -293,14 +294,14 @@ def reference_snapshot(scene, scene_path, names: list):
 
 
 def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=None) -> dict:
-    """The keys of remap's meta.json that the Time Machine reads, from the header alone; for a
-    non-periodic snapshot whose ``region`` leaves the centre or size open, the frame remap
-    makes (around the kernels of the ``scene``'s particles: ``geometry.snapshot_view``)."""
-    import numpy as np
+    """The keys of remap's meta.json that the Time Machine reads (``formats.particles.frame_meta``),
+    from the header alone, and ``length_unit_mpc_h``; for a non-periodic snapshot whose ``region``
+    leaves the centre or size open, the frame remap makes (around the kernels of the ``scene``'s
+    particles: ``geometry.snapshot_view``)."""
     from . import snapshot
+    from .formats.particles import frame_meta as meta
     from .geometry import is_periodic, make_view, snapshot_view
     snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
-    header = snap.header
     periodic = is_periodic(snap)
     if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
         import contextlib
@@ -311,13 +312,9 @@ def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=N
         sph = {t for t, fields in needs.items() if "SmoothingLength" in fields}
         view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(path))
     else:
-        view = make_view(header["BoxSize"], periodic=periodic, matrix=matrix, region=region, where=str(path))
-    remap = view.remap
-    return {"snapshot": path, "box": remap.box if remap else 0.0,
-            "matrix": (remap.matrix if remap else np.eye(3, dtype=int)).tolist(),
-            "sides": [b - a for a, b in view.frame], "extent": list(view.extent),
-            **snap.time_meta(), "header": header,
-            "length_unit_mpc_h": length_unit_mpc_h(snap)}
+        view = make_view(snap.header["BoxSize"], periodic=periodic, matrix=matrix,
+                         region=region, where=str(path))
+    return {**meta(path, snap, view), "length_unit_mpc_h": length_unit_mpc_h(snap)}
 
 
 def length_unit_mpc_h(snap) -> float:
@@ -353,6 +350,7 @@ class Plan:
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
+        self._opened = {}                       # path -> Snapshot (open_snapshot)
         from .snapshot.blocks import parse_order   # the block order of GADGET format-1 files
         self.format1_blocks = parse_order(config.get("format1_blocks"), where="config: format1_blocks")
         #: what every command that opens a user's snapshot is told of it: --box, --format1-blocks
@@ -395,7 +393,7 @@ class Plan:
         return f"--kernel {shlex.quote(str(self.kernel))}" if self.kernel else ""
 
     def _frames(self, spec, check_headers: bool) -> None:
-        """The frames (config frames): ``names`` in time order, ``frames`` name -> Frame; each
+        """The frames (config frames): ``names`` in time order, ``frames`` name -> FrameTime; each
         interpolated frame's snapshot is the temp file ``work(name, "snapshot.hdf5")`` made by
         the `interpolate` rule (in ``snapshots``/``snapshot_files`` like a real one)."""
         coordinate = None
@@ -417,21 +415,29 @@ class Plan:
     def _epochs(self):
         """Each snapshot's ``pipeline.interpolate.Epoch`` (headers only); the synthetic
         universe's from its config (uniform in a from z_start to z_end)."""
-        from . import interpolate, snapshot
-        if self.synthetic:
-            from .synthetic import Cosmology
-            syn, cosmo = self.config["synthetic"], Cosmology()
+        from . import interpolate
+        if self.synthetic:     # the files do not exist yet: their times from the config
+            from .snapshot.cosmology import Cosmology
+            from .synthetic import Cosmology as Synthetic
+            syn, c = self.config["synthetic"], Synthetic()
+            cosmo = Cosmology(Omega_m=c.Omega0, Omega_Lambda=c.OmegaLambda, h=c.HubbleParam, source="synthetic")
             n = syn["snapshots"]
             scale = np.linspace(1 / (1 + syn["z_start"]), 1 / (1 + syn["z_end"]), n) if n > 1 else \
                 np.array([1 / (1 + syn["z_end"])])
-            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a),
-                                      t=interpolate.cosmic_time(a, cosmo.Omega0, cosmo.OmegaLambda, cosmo.HubbleParam),
-                                      omega_m=cosmo.Omega0, omega_l=cosmo.OmegaLambda, h=cosmo.HubbleParam,
-                                      length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
+            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a), t=cosmo.age_gyr(a),
+                                      cosmology=cosmo, length_cm=0, velocity_cm_s=0, box=0, periodic=True,
                                       kernel="cubic", velocity_to_peculiar=1, dxdp=0)
                     for p, a in zip(self.snapshots.values(), scale)]
-        return [interpolate.epoch(snapshot.open(p, box=self.box_override, format1_blocks=self.format1_blocks))
-                for p in self.snapshots.values()]
+        return [interpolate.epoch(self.open_snapshot(p)) for p in self.snapshots.values()]
+
+    def open_snapshot(self, path):
+        """The snapshot at ``path`` (``pipeline.snapshot.open`` with config ``box``), opened once
+        in this process however many of the plan's steps read its header."""
+        if path not in self._opened:
+            from . import snapshot
+            self._opened[path] = snapshot.open(path, box=self.box_override,
+                                                  format1_blocks=self.format1_blocks)
+        return self._opened[path]
 
     def snapshot_input(self, name) -> list:
         """The files a frame's first job reads: its snapshot's (an interpolated frame's temp
@@ -452,12 +458,11 @@ class Plan:
         if self.synthetic:
             return self.config["synthetic"]["box"]  # `pipeline synth --box`
         if not check_headers:
-            from . import snapshot
             from .geometry import is_periodic
-            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override,
-                                 format1_blocks=self.format1_blocks)
+            snap = self.open_snapshot(self.snapshots[self.snapshot_names[0]])
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        return common_box(self.snapshots, self.scene, self.box_override, self.format1_blocks)
+        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot,
+                          self.format1_blocks)
 
     def _timemachine(self) -> None:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""
@@ -496,7 +501,8 @@ class Plan:
         """A per-frame intermediate file under OUT/work/."""
         return f"{self.out}/work/{snap}.{name}"
 
-    def frame(self, snap="{snap}") -> str:
+    def frame_image(self, snap="{snap}") -> str:
+        """A frame's image (the composite stage's 8/16-bit PNG)."""
         return f"{self.out}/frames/{snap}.png"
 
     def log(self, rule, key="{snap}") -> str:

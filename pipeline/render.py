@@ -37,7 +37,7 @@ def reference_limits(snapshot_path, scene, shape, matrix=None, accuracy="default
                      progress=None, box=None, region=None, kernel=None, format1_blocks=None) -> dict:
     """Layer name -> limits of every sph layer on this (reference) snapshot, by each layer's rule:
     what ``pipeline raster`` + ``pipeline limits`` give, in memory."""
-    from .colormap import compute_limits
+    from .limits import compute_limits
     progress = progress or (lambda message: None)
     _, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress, box,
                         region, kernel, format1_blocks)
@@ -60,7 +60,7 @@ def render(snapshot_path, scene, shape, matrix=None, accuracy="default", limits=
     ``pipeline.view.Region`` (docs/remap.md, Regions) or None (the whole cuboid); ``kernel``: the
     SPH kernel (default: the snapshot's own, pipeline.kernel.of_snapshot); ``format1_blocks``: the
     block order of a GADGET format-1 file (``pipeline.snapshot.open``)."""
-    from .colormap import frame_limits
+    from .limits import frame_limits
 
     progress = progress or (lambda message: None)
     particles, maps, fr = _maps(snapshot_path, scene, shape, matrix, accuracy, threads, progress,

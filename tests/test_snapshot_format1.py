@@ -192,7 +192,7 @@ def test_render_names_format1_blocks(tmp_path, capsys):
             warnings.simplefilter("ignore")
             assert main(["render", str(path), "--scene", "e5", "--shape", "48x48", "--quiet",
                          "--out", str(out[name]), *extra]) == 0
-    from pipeline.images import read_image
+    from pipeline.formats.image import read_image
     assert np.array_equal(read_image(out["g3"]), read_image(out["plain"]))
     assert not np.array_equal(read_image(out["wrong"]), read_image(out["plain"]))
     assert main(["render", str(g3), "--scene", "e5", "--shape", "48x48", "--quiet", "--out",

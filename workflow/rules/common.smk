@@ -33,7 +33,7 @@ except InputError as err:   # bad input: its one line (file, key, value), not a 
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work
-frame = PLAN.frame
+frame_image = PLAN.frame_image
 log = PLAN.log
 bench = PLAN.bench
 pyramid = PLAN.pyramid
