@@ -119,7 +119,7 @@ def test_nbody_files_render(tmp_path, capsys):
     map where the mass table gives the mass (the frame holds n × m); without masses an SPH
     layer is one line naming the missing field, not a guess."""
     from pipeline import render as render_mod, scene as scene_mod
-    from pipeline import images
+    from pipeline.formats import image as images
     points = tmp_path / "points.yaml"
     points.write_text("name: p\nlayers:\n  - {name: dm, kind: points, species: dm, color: white}\n")
     sph = tmp_path / "sph.yaml"

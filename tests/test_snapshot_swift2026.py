@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline import images, snapshot
+from pipeline import snapshot
+from pipeline.formats import image as images
 from pipeline import render as render_mod
 from pipeline import scene as scene_mod
 from pipeline.cli import main as pipeline_main
