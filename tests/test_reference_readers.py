@@ -169,7 +169,11 @@ def test_arepo_against_pynbody(auriga):
     # pynbody's arrays carry a and h (Mpc a h^-1, km a^1/2 s^-1, 1e10 Msol h^-1,
     # 1e10 Msol h^2 a^-3 Mpc^-3): in_units of the file's nominal units applies them
     assert snap.units["length_cm"] == pytest.approx(float(pynbody.units.Unit("Mpc").in_units("cm")), rel=RTOL)
-    fams = [(0, ref.gas[:]), (1, ref.dm[:snap.counts[1]]), (4, ref.star[:])]
+    # pynbody's dm family is types 1, 2, 3 in order: the zoom's three resolutions, each compared
+    n1, n2, n3 = snap.counts[1:4]
+    fams = [(0, ref.gas[:]), (1, ref.dm[:n1]), (2, ref.dm[n1:n1 + n2]), (3, ref.dm[n1 + n2:n1 + n2 + n3]),
+            (4, ref.star[:])]
+    assert len(ref.dm) == n1 + n2 + n3 and min(n2, n3) > 0
     for ptype, fam in fams:
         assert np.array_equal(snap.read(ptype, "ParticleIDs"), np.asarray(fam["iord"])), ptype
         close(snap.read(ptype, "Coordinates", physical=True), fam["pos"].in_units("Mpc"), f"type {ptype} pos")
