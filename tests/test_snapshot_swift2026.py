@@ -93,19 +93,26 @@ def _sfr_skipped_in_every_remap_log(out, n):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene", ["e5", "massiveblack"])
-def test_workflow_uniform_box(shared_data, tmp_path, scene):
+@pytest.mark.parametrize("scene, label", [("e5", "redshift"), ("massiveblack", "time")])
+def test_workflow_uniform_box(shared_data, tmp_path, scene, label):
     """The three redshifts of the uniform box to a Time Machine with either README scene: labels
-    from Scale-factor and Redshift, times from the cosmology (never Header/Time); e5's limits
-    from the last frame, massiveblack's optional sfr layer skipped in every remap job."""
-    proc, out = _workflow(tmp_path, shared_data, UNIFORM, scene)
+    from Scale-factor and Redshift, or cosmic times integrated from the cosmology (never
+    Header/Time: 6.52 Gyr at z = 0, not 20.9 Gyr at z = 4); e5's limits from the last frame,
+    massiveblack's optional sfr layer skipped in every remap job."""
+    tm_config = {"video_width": 48, "video_height": 48, "fps": 4, "encoders": 1, "label": label}
+    proc, out = _workflow(tmp_path, shared_data, UNIFORM, scene, timemachine=tm_config)
     assert job_stats(proc.stdout)["raster"] == 3
     if scene == "e5":
         assert job_stats(proc.stdout)["limits"] == 1
     else:
         _sfr_skipped_in_every_remap_log(out, 3)
     tm = json.loads((out / "timemachine" / "tm.json").read_text())
-    assert tm["capture-times"] == ["z = 100.00", "z = 8.98", "z = 0.00"]
+    if label == "redshift":
+        assert tm["capture-times"] == ["z = 100.00", "z = 8.98", "z = 0.00"]
+    else:    # each snapshot's Snapshot.time, as inspect prints it
+        times = [snapshot.open(shared_data / name).time for name in UNIFORM]
+        assert tm["capture-times"] == [f"t = {t:.3f} Gyr" for t in times]
+        assert tm["capture-times"][-1] == "t = 6.519 Gyr"
     assert tm["scale_factors"] == pytest.approx([0.00990099, 0.10023991, 1.0], rel=1e-6)
     assert tm["times_gyr"][-1] == pytest.approx(6.5186, rel=1e-4)       # 2/(3 H0), h = 1
     for name in UNIFORM:
