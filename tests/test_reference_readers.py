@@ -192,6 +192,39 @@ def test_arepo_against_pynbody(auriga):
     close(stated.read(0, "Temperature"), (5 / 3 - 1) * mu * m_p * u_cgs / k_b, "Temperature (μ = 0.6)")
 
 
+# -- GADGET-4 HDF5 of a real run: pynbody -------------------------------------------------------
+@pytest.mark.parametrize("name", ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_013.hdf5"))
+def test_gadget4_against_pynbody(shared_data, name):
+    """A real GADGET-4 run's outputs: pynbody takes a and h from the file and declares the
+    physical units (kpc a h^-1, km a^1/2 s^-1, 1e10 Msol h^-1, h^2 a^-3 density, support radius
+    kpc a h^-1); in_units of the file's nominal units applies them."""
+    path = shared_data / name
+    if not path.exists():
+        pytest.skip(f"{path} is absent: the GADGET-4 fixtures came to ../shared/data with issue 21")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = pynbody.load(str(path))
+    snap = snapshot.open(path)
+    assert (snap.scale_factor, snap.cosmology.h) == (float(ref.properties["a"]), float(ref.properties["h"]))
+    assert snap.time == pytest.approx(float(ref.properties["time"].in_units("Gyr")), rel=RTOL)
+    kpc, msun10 = "3.085678e21 cm", "1.989e43 g"
+    for ptype, fam in ((0, ref.gas), (1, ref.dm)):
+        assert np.array_equal(snap.read(ptype, "ParticleIDs"), np.asarray(fam["iord"])), ptype
+        close(snap.read(ptype, "Coordinates", physical=True), fam["pos"].in_units(kpc), f"type {ptype} pos")
+        close(snap.read(ptype, "Velocities", physical=True), fam["vel"].in_units("km s**-1"), f"type {ptype} vel")
+        close(snap.read(ptype, "Masses", physical=True), fam["mass"].in_units(msun10), f"type {ptype} mass")
+    close(snap.read(0, "Density", physical=True), ref.gas["rho"].in_units(f"{1.989e43 / 3.085678e21 ** 3!r} g cm**-3"),
+          "density")
+    close(snap.read(0, "SmoothingLength", physical=True), ref.gas["smooth"].in_units(kpc), "support radius")
+    # u: a_scaling 0 in the file (physical); pynbody's km^2 a s^-2 is its GADGET-HDF default (module doc)
+    close(snap.read(0, "InternalEnergy"), ref.gas["u"], "u as stored")
+    mu = 4 / (1 + 3 * 0.76)
+    u_cgs = np.asarray(ref.gas["u"], np.float64) * 1e10
+    m_p, k_b = float(pynbody.units.m_p.in_units("g")), float(pynbody.units.k.in_units("erg K**-1"))
+    close(snapshot.open(path, mu=mu).read(0, "Temperature"), (5 / 3 - 1) * mu * m_p * u_cgs / k_b,
+          "Temperature (neutral μ)")
+
+
 # -- SWIFT-layout initial conditions written by pNbody: pynbody ------------------------------------
 def test_swift_layout_ics_against_pynbody(shared_data):
     """swiftsimio cannot read these ICs (no Header/Time); pynbody reads them as GADGET-HDF. Its
