@@ -7,6 +7,8 @@
 #
 # docs/workflow.md explains the config keys, the profiles and reruns of failed frames.
 
+import os
+
 from snakemake.utils import min_version, validate
 
 min_version("9.0")
@@ -16,13 +18,18 @@ min_version("9.0")
 # into the demo's keys); --config KEY=VALUE overrides single keys of either.
 if not workflow.overwrite_configfiles:
 
-    configfile: "config/config.yaml"
+    configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 
 
-from pipeline.configcheck import check as check_config
+from pipeline.configcheck import validate as check_config
+from pipeline.errors import one_line_errors
 
-check_config(config)  # bounded, finite numbers, string keys: what the schema cannot say
+# Bounded, finite numbers, string keys (what the schema cannot say), then the schema, an error as
+# one line naming the key (and for a typo the nearest valid key); Snakemake's validate then fills
+# in the schema's defaults.
+with one_line_errors():
+    check_config(config, os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml"))
 validate(config, "workflow/schemas/config.schema.yaml")
 
 # Jobs run the `pipeline` command of the Python that runs Snakemake (pipeline/runtime.py); PATH
@@ -38,18 +45,29 @@ runtime.python_first_on_path()
 
 include: "workflow/rules/common.smk"
 
-RUN = runtime.Run(workflow, PLAN)
-# The main process: the output lock (a second run on this output stops here, before its DAG
-# reads the first one's files; a killed run's stale Snakemake lock is removed once none of its
-# processes is alive), the disk and memory estimate, the scheduler's one pending timer.
-RUN.parsed()
+with one_line_errors():
+    RUN = runtime.Run(workflow, PLAN)
+    # The main process: the output lock (a second run on this output stops here, before its DAG
+    # reads the first one's files; a killed run's stale Snakemake lock is removed once none of its
+    # processes is alive), the disk and memory estimate, the scheduler's one pending timer.
+    RUN.parsed()
+
+# frames done / total with rate and ETA on the run's stderr (a frame is done with its pyramid),
+# through Snakemake's logger, so that a line never lands inside one of Snakemake's own
+from snakemake.logging import logger
+
+from pipeline.progress import FrameWatch
+
+FRAMES = FrameWatch({name: [pyramid(name)] for name in PLAN.names}, say=logger.info)
 
 
 onstart:
     # One onstart per workflow (a second would replace this one). One run per output folder,
     # from any working directory (pipeline/lock.py); then the intermediates' disk watch and,
     # for local jobs, the job server that makes their start cheap (pipeline/runtime.py).
-    RUN.start()
+    with one_line_errors():
+        RUN.start()
+    FRAMES.start()
 
 
 include: "workflow/rules/snapshots.smk"
@@ -91,8 +109,10 @@ rule all:
 
 
 onsuccess:
+    FRAMES.stop()
     RUN.finish()
 
 
 onerror:
+    FRAMES.stop()
     RUN.finish()
