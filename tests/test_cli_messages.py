@@ -210,3 +210,17 @@ def test_stages_refuse_a_region_with_no_particles(shared_data, tmp_path):
         assert res.returncode == 2 and not maps.exists()
         line = one_error_line(res.stderr)
         assert "no particles in view" in line and str(parts) in line and "500.0" in line, line
+
+
+def test_huge_refuses_a_region_with_no_particles(shared_data, tmp_path):
+    """``pipeline huge`` (one rank) as ``render``: a region off the particles is one line, exit 2,
+    no pyramid; on the sphere it renders."""
+    path = shared_data / "swift_evrard_0008.hdf5"
+    res = run("huge", path, "--scene", "e5", "--shape", "64x64", "--center", "500,500,500",
+              "--size", "1", "--quiet", "--out", tmp_path / "off" / "p.dzi", timeout=300)
+    assert res.returncode == 2 and not (tmp_path / "off" / "p.dzi").exists()
+    line = one_error_line(res.stderr)
+    assert "no particles in view" in line and "500.0" in line, line
+    res = run("huge", path, "--scene", "e5", "--shape", "64x64", "--center", "50,50,50",
+              "--size", "1", "--quiet", "--out", tmp_path / "on" / "p.dzi", timeout=300)
+    assert res.returncode == 0 and (tmp_path / "on" / "p.dzi").exists(), res.stderr

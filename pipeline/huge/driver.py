@@ -196,6 +196,13 @@ def _run(args, comm, scratch: Scratch) -> int:
     del parts
     total = int(comm.allreduce(sum(len(r) for r in records.values())))
     log(f"{comm.size} rank(s) read and remapped {total} particles")
+    with stages("remap"):     # nothing in view: an error (as render's), not a black frame
+        if total == 0 and any(fr.snap.counts[p] for p in job.needs):
+            region = fr.view.region
+            raise InputError("no particles in view: the frame would be black"
+                             + (f" (region centre {list(region.center) if region.center else 'the box centre'}, "
+                                f"sides {[round(b - a, 6) for a, b in fr.view.frame_box]})" if region else ""),
+                             where="--center/--size/--radius" if region else str(fr.snap.files[0]))
     dec = decompose.decompose(comm, stages, records, job.reach, fr, layout.align, layout.halo,
                               args.balance)
     log(f"stripes {dec.stripes} (balance {args.balance}, {layout.local_levels} local level(s))")
