@@ -126,6 +126,34 @@ class Progress:
         return False
 
 
+STEPS_INTERVAL = 2.0    # s between a long step's rate/ETA lines (GAEPSI_PROGRESS overrides)
+
+
+class Steps:
+    """One line per finished step on stderr (``<label>: <what was done> (<s>, total <s>)``)
+    and, within the long steps (the raster), a ``meter``: a ``Progress`` with rate and ETA every
+    ``STEPS_INTERVAL`` seconds. ``pipeline render``, ``pipeline.render(..., progress=True)`` and
+    ``pipeline.project(..., progress=True)`` report through one."""
+
+    def __init__(self, label: str, quiet: bool = False, stream=None):
+        self.label, self.quiet, self.stream = label, quiet, stream or sys.stderr
+        self.t0 = self.last = time.perf_counter()
+
+    def meter(self, label: str, total: float, unit: str):
+        """A ``Progress`` for one long step (None when quiet)."""
+        if self.quiet:
+            return None
+        return Progress(f"{self.label}: {label}", total, unit, stream=self.stream, announce=True,
+                        interval=None if "GAEPSI_PROGRESS" in os.environ else STEPS_INTERVAL)
+
+    def __call__(self, message: str) -> None:
+        now = time.perf_counter()
+        if not self.quiet:
+            print(f"{self.label}: {message} ({now - self.last:.2f} s, total {now - self.t0:.2f} s)",
+                  file=self.stream, flush=True)
+        self.last = now
+
+
 class Bands:
     """Row bands ``(j0, j1)`` covering ``[0, n)``: the first ``first`` rows, then each sized from
     the rows per second measured so far (all bands so far, timed between iterations) to take

@@ -197,7 +197,8 @@ def project(snap_or_path, field: str = "density", shape=(512, 512), region=None,
     a remap (text "a,b,c;d,e,f;g,h,i" or 3×3; default identity: the whole box along z);
     ``kernel``: the SPH kernel (default the snapshot's); ``accuracy``: a raster preset
     (docs/accuracy.md); ``species``: gas, dm, stars, bh or a type number; ``box``: the periodic
-    side where the header's is 0 or wrong; ``progress``: print each step on stderr.
+    side where the header's is 0 or wrong; ``progress``: print each step on stderr, and rate
+    and ETA within the raster (pipeline.progress.Steps).
     """
     import unyt
 
@@ -208,8 +209,8 @@ def project(snap_or_path, field: str = "density", shape=(512, 512), region=None,
 
     shape = _shape(shape)
     ptype = _species(species)
-    say = (lambda message: print(f"project: {message}", file=sys.stderr, flush=True)) \
-        if progress else None
+    from .progress import Steps
+    say = Steps("project") if progress else None     # steps, and rate/ETA within the raster
     snap = snap_or_path if hasattr(snap_or_path, "read") else open_snapshot(snap_or_path, box=box)
     if not isinstance(field, str) or not field:
         raise InputError("field must be a name: mass, surface_density, density or a field",
@@ -228,8 +229,11 @@ def project(snap_or_path, field: str = "density", shape=(512, 512), region=None,
         say(f"{fr.view}")
     particles = read_particles(fr.snap, fr.scene, fr.view, fr.empty, threads=threads,
                                progress=say)
+    meter = say.meter("raster", shape[0] * shape[1], "px") if say else None
     maps = raster_maps(fr.scene, particles, shape, fr.extent, accuracy, threads, progress=say,
-                       view=fr.view, kernel=fr.kernel)
+                       view=fr.view, kernel=fr.kernel, meter=meter)
+    if meter is not None:
+        meter.done()
     mass_map, means = maps[ptype]
     if not np.any(mass_map > 0):
         raise InputError(f"no particles of type {ptype} in view: the region holds none",

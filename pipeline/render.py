@@ -149,8 +149,8 @@ def image(snapshot, scene="massiveblack", shape=(1080, 1920), matrix=None, regio
 
     shape = _shape(shape)
     scene = _scene(scene)
-    say = (lambda message: print(f"render: {message}", file=sys.stderr, flush=True)) \
-        if progress else None
+    from .progress import Steps
+    say = Steps("render") if progress else None      # steps, and rate/ETA within the raster
     snap = snapshot if hasattr(snapshot, "read") else open_snapshot(snapshot, box=box)
     reg = _region(region, center, size, radius, snap, 0, say)
     rgb, maps, fr, lims = _render(snap, scene, shape, matrix, accuracy, limits, threads, say,

@@ -192,3 +192,29 @@ def test_derived_smoothing_lengths_report_their_progress(monkeypatch, capsys):
     assert len(lines) >= 2 and all(l.startswith("snap: PartType0 SmoothingLength: ") for l in lines)
     assert "particles/s" in lines[0] and "ETA" in lines[0]
     assert lines[-1].split(": ", 2)[2].startswith("100.0% (6k/6k particles)")
+
+
+def test_project_and_render_from_python_report_steps_and_the_raster(tmp_path, capsys):
+    """``pipeline.project(..., progress=True)`` and ``pipeline.render(..., progress=True)``: the
+    steps as ``pipeline render`` prints them, and the raster's meter (started, final line)."""
+    import numpy as np
+
+    import pipeline
+    from pipeline import snapshot
+    rng = np.random.default_rng(5)
+    n = 3000
+    gas = {"Coordinates": rng.uniform(0, 100, (n, 3)).astype(np.float32),
+           "Masses": np.ones(n, np.float32), "SmoothingLength": np.full(n, 8.0, np.float32)}
+    path = snapshot.write(tmp_path / "snap_000", {0: gas}, {"BoxSize": 100.0, "Time": 1.0,
+                          "Redshift": 0.0, "HubbleParam": 0.7, "Omega0": 0.3,
+                          "OmegaLambda": 0.7}, format="gadget2")[0]
+    pipeline.project(path, field="mass", shape=(64, 64), progress=True)
+    err = capsys.readouterr().err.splitlines()
+    assert "project: raster: started, 4.1k px" in err
+    assert any(l.startswith("project: raster: 100.0% (4.1k/4.1k px)") for l in err), err
+    assert any(l.startswith("project: rasterised ") and "onto 64x64 pixels" in l for l in err), err
+    pipeline.render(path, scene="demo", shape=(32, 32), progress=True)
+    err = capsys.readouterr().err.splitlines()
+    assert any(l.startswith("render: raster: 100.0%") for l in err), err
+    assert not pipeline.project(path, field="mass", shape=(16, 16)) is None
+    assert capsys.readouterr().err == ""            # quiet by default

@@ -7,42 +7,22 @@ raster → colormap → composite in memory). Progress goes to stderr, one line 
 """
 from __future__ import annotations
 
-import os
-import sys
-import time
 from pathlib import Path
 
-from ..errors import InputError
 from ..budget import check_frame_memory
+from ..errors import InputError
 from ..geometry import parse_shape
+from ..progress import Steps
 from ..render import reference_limits, render
 from .options import add_frame_arguments, format1_blocks_of, region_of
 
-RENDER_INTERVAL = 2.0    # s between a long step's rate/ETA lines (GAEPSI_PROGRESS overrides)
 
-
-class Progress:
-    """One line per finished step on stderr: what was done and how long it took; within the
-    long steps (the raster) a ``meter``: rate and ETA every few seconds (pipeline.progress)."""
+class Progress(Steps):
+    """``render: <step> (<s>, total <s>)`` per finished step, rate and ETA within the raster
+    (pipeline.progress.Steps)."""
 
     def __init__(self, quiet: bool = False, stream=None):
-        self.quiet, self.stream = quiet, stream or sys.stderr
-        self.t0 = self.last = time.perf_counter()
-
-    def meter(self, label: str, total: float, unit: str):
-        """A ``pipeline.progress.Progress`` for one long step (None when quiet)."""
-        if self.quiet:
-            return None
-        from ..progress import Progress as Meter
-        return Meter(f"render: {label}", total, unit, stream=self.stream, announce=True,
-                     interval=None if "GAEPSI_PROGRESS" in os.environ else RENDER_INTERVAL)
-
-    def __call__(self, message: str) -> None:
-        now = time.perf_counter()
-        if not self.quiet:
-            print(f"render: {message} ({now - self.last:.2f} s, total {now - self.t0:.2f} s)",
-                  file=self.stream, flush=True)
-        self.last = now
+        super().__init__("render", quiet, stream)
 
 
 def add_arguments(parser) -> None:
