@@ -122,25 +122,12 @@ def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: b
                  of_snapshot(snap, kernel), needs, sph)
 
 
-MAX_PIXEL_ASPECT = 64.0   # a pixel wider than 64 of its heights (or taller): a mistyped shape
-
-
 def check_pixels(fr, shape, where: str = "--shape") -> None:
-    """Refuse a shape whose pixels would be more than ``MAX_PIXEL_ASPECT`` times wider than
-    tall (or taller than wide) on the frame's image plane (``render --shape 10x10000000`` of a
-    cube), before any particle is read; name a shape of the plane's aspect instead."""
-    from .errors import InputError
-    L1, L2 = fr.sides[0], fr.sides[1]
-    ny, nx = shape
-    aspect = (L1 / nx) / (L2 / ny)
-    if not 1 / MAX_PIXEL_ASPECT <= aspect <= MAX_PIXEL_ASPECT:
-        fit = (f"{ny}x{max(1, round(ny * L1 / L2))}" if aspect < 1
-               else f"{max(1, round(nx * L2 / L1))}x{nx}")
-        how = (f"{1 / aspect:.3g} times taller than wide" if aspect < 1
-               else f"{aspect:.3g} times wider than tall")
-        raise InputError(f"the frame's {L1:.6g} x {L2:.6g} plane on {nx}x{ny} pixels makes pixels "
-                         f"{how}; a shape of the plane's aspect is {fit}", where=where,
-                         value=f"{ny}x{nx}")
+    """Refuse a shape whose pixels would be more than ``geometry.MAX_PIXEL_ASPECT`` times wider
+    than tall (or taller than wide) on the frame's image plane (``render --shape 10x10000000`` of
+    a cube), before any particle is read; name a shape of the plane's aspect instead."""
+    from .geometry import check_pixel_aspect
+    check_pixel_aspect(fr.sides[0], fr.sides[1], shape, where)
 
 
 def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:

@@ -188,6 +188,26 @@ def snapshot_view(snap, needs, sph, shape=None, matrix=None, region=None, empty=
                      region=region, bounds=bounds, shape=shape, where=where)
 
 
+MAX_PIXEL_ASPECT = 64.0   # a pixel wider than 64 of its heights (or taller): a mistyped shape
+
+
+def check_pixel_aspect(L1: float, L2: float, shape, where: str = "--shape") -> None:
+    """Refuse ``shape`` (ny, nx) on an image plane of sides L1 (x) × L2 (y) where a pixel would
+    be more than ``MAX_PIXEL_ASPECT`` times wider than tall (or taller than wide); the error names
+    a shape of the plane's aspect. ``pipeline render`` (after the header) and the workflow's plan
+    (config ``resolution.shape``) refuse alike."""
+    ny, nx = shape
+    aspect = (L1 / nx) / (L2 / ny)
+    if not 1 / MAX_PIXEL_ASPECT <= aspect <= MAX_PIXEL_ASPECT:
+        fit = (f"{ny}x{max(1, round(ny * L1 / L2))}" if aspect < 1
+               else f"{max(1, round(nx * L2 / L1))}x{nx}")
+        how = (f"{1 / aspect:.3g} times taller than wide" if aspect < 1
+               else f"{aspect:.3g} times wider than tall")
+        raise InputError(f"the frame's {L1:.6g} x {L2:.6g} plane on {nx}x{ny} pixels makes pixels "
+                         f"{how}; a shape of the plane's aspect is {fit}", where=where,
+                         value=f"{ny}x{nx}")
+
+
 def resolve_region(snap, region, where: str = "snapshot"):
     """``region`` with a ``center: auto`` found in ``snap`` (pipeline/center.py; the centre is
     printed on stderr); any other region (or None) as it is."""

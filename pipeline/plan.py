@@ -191,6 +191,9 @@ def frame_shape(resolution: dict, matrix, box, region=None) -> tuple[int, int]:
         raise InputError(f"a frame of {shape[0]:.4g} x {shape[1]:.4g} px: more than {MAX_FRAME_SIDE} px "
                          "per side", where=f"config: resolution ({resolution})")
     if "shape" in resolution:
+        from .geometry import check_pixel_aspect     # (a non-periodic run has a sized region)
+        l1, l2 = region.size[:2] if sized else Remap(matrix, float(box or 1.0)).sides[:2]
+        check_pixel_aspect(l1, l2, shape, where="config: resolution.shape")
         return shape
     if "width" in resolution:
         return max(1, round(shape[0])), shape[1]

@@ -224,3 +224,16 @@ def test_huge_refuses_a_region_with_no_particles(shared_data, tmp_path):
     res = run("huge", path, "--scene", "e5", "--shape", "64x64", "--center", "50,50,50",
               "--size", "1", "--quiet", "--out", tmp_path / "on" / "p.dzi", timeout=300)
     assert res.returncode == 0 and (tmp_path / "on" / "p.dzi").exists(), res.stderr
+
+
+def test_workflow_refuses_pixels_far_from_square(tmp_path):
+    """config ``resolution: {shape: [10, 1000000]}`` on the demo's slab: one line when the plan
+    is built (as ``render --shape``), naming a shape of the frame's aspect; a sane shape passes."""
+    path = demo_config(tmp_path, resolution={"shape": [10, 1000000]})
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode != 0
+    line = one_error_line(res.stderr)
+    assert "config: resolution.shape" in line and "times taller than wide" in line, line
+    path = demo_config(tmp_path, resolution={"shape": [270, 480]})
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode == 0, res.stderr[-2000:]
