@@ -22,8 +22,12 @@ if not workflow.overwrite_configfiles:
 
 
 
+import warnings
+
 from pipeline.configcheck import validate as check_config
-from pipeline.errors import one_line_errors
+from pipeline.errors import one_line_errors, one_line_warning
+
+warnings.formatwarning = one_line_warning  # "warning: <message>", not the source line that raised it
 
 # Bounded, finite numbers, string keys (what the schema cannot say), then the schema, an error as
 # one line naming the key (and for a typo the nearest valid key); Snakemake's validate then fills

@@ -47,6 +47,12 @@ class one_line_errors:
         return False
 
 
+def one_line_warning(message, category, filename, lineno, line=None):
+    """A warning as the commands and the workflow print it (``warnings.formatwarning``):
+    ``warning: <message>``, without the source line that raised it."""
+    return f"warning: {message}\n"
+
+
 # --- I/O errors: one line naming the file and the cause -----------------------------------------
 # A full disk (ENOSPC, EDQUOT), a read-only file system (EROFS), no permission (EACCES, EPERM), a
 # file where a folder should be (ENOTDIR): the command prints ``error: <file>: <cause>``

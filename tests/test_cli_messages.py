@@ -237,3 +237,17 @@ def test_workflow_refuses_pixels_far_from_square(tmp_path):
     path = demo_config(tmp_path, resolution={"shape": [270, 480]})
     res = snakemake(tmp_path, "--configfile", path)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_workflow_warnings_print_without_their_source_line(shared_data, tmp_path):
+    """A warning while the Snakefile reads the headers (the AREPO piece's '8 files' header) is
+    ``warning: <message>``, without plan.py's source line."""
+    path = tmp_path / "arepo.yaml"
+    path.write_text(yaml.safe_dump({"output": str(tmp_path / "out"), "scene": "e5",
+                                    "snapshots": [str(shared_data / "arepo_auriga_cosmo.hdf5")],
+                                    "resolution": {"width": 64}}))
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    warned = [l for l in res.stderr.splitlines() if "header says 8 files" in l]
+    assert warned and all(l.startswith("warning: ") for l in warned), res.stderr[-2000:]
+    assert "UserWarning" not in res.stderr and "snapshot.open(" not in res.stderr

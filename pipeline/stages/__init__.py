@@ -80,11 +80,6 @@ def _parser(prog: str, description: str):
     return Parser(prog=prog, description=description)
 
 
-def _one_line_warning(message, category, filename, lineno, line=None):
-    """A warning as the command prints it: ``warning: <message>`` (no source line)."""
-    return f"warning: {message}\n"
-
-
 def run_command(argv: list[str]) -> int:
     """Parse ``argv`` (``[COMMAND, ARG...]``) and run the command; its exit status. Every error
     a user can cause is one line on stderr (``error: ...``): bad input (``InputError``), a
@@ -92,7 +87,9 @@ def run_command(argv: list[str]) -> int:
     (``pipeline inspect --json | head``) ends quietly; warnings print without their source."""
     import warnings
 
-    formatwarning, warnings.formatwarning = warnings.formatwarning, _one_line_warning
+    from ..errors import one_line_warning
+
+    formatwarning, warnings.formatwarning = warnings.formatwarning, one_line_warning
     try:
         return _run(argv)
     finally:
