@@ -210,3 +210,44 @@ def test_stages_refuse_a_region_with_no_particles(shared_data, tmp_path):
         assert res.returncode == 2 and not maps.exists()
         line = one_error_line(res.stderr)
         assert "no particles in view" in line and str(parts) in line and "500.0" in line, line
+
+
+def test_huge_refuses_a_region_with_no_particles(shared_data, tmp_path):
+    """``pipeline huge`` (one rank) as ``render``: a region off the particles is one line, exit 2,
+    no pyramid; on the sphere it renders."""
+    path = shared_data / "swift_evrard_0008.hdf5"
+    res = run("huge", path, "--scene", "e5", "--shape", "64x64", "--center", "500,500,500",
+              "--size", "1", "--quiet", "--out", tmp_path / "off" / "p.dzi", timeout=300)
+    assert res.returncode == 2 and not (tmp_path / "off" / "p.dzi").exists()
+    line = one_error_line(res.stderr)
+    assert "no particles in view" in line and "500.0" in line, line
+    res = run("huge", path, "--scene", "e5", "--shape", "64x64", "--center", "50,50,50",
+              "--size", "1", "--quiet", "--out", tmp_path / "on" / "p.dzi", timeout=300)
+    assert res.returncode == 0 and (tmp_path / "on" / "p.dzi").exists(), res.stderr
+
+
+def test_workflow_refuses_pixels_far_from_square(tmp_path):
+    """config ``resolution: {shape: [10, 1000000]}`` on the demo's slab: one line when the plan
+    is built (as ``render --shape``), naming a shape of the frame's aspect; a sane shape passes."""
+    path = demo_config(tmp_path, resolution={"shape": [10, 1000000]})
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode != 0
+    line = one_error_line(res.stderr)
+    assert "config: resolution.shape" in line and "times taller than wide" in line, line
+    path = demo_config(tmp_path, resolution={"shape": [270, 480]})
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_workflow_warnings_print_without_their_source_line(shared_data, tmp_path):
+    """A warning while the Snakefile reads the headers (the AREPO piece's '8 files' header) is
+    ``warning: <message>``, without plan.py's source line."""
+    path = tmp_path / "arepo.yaml"
+    path.write_text(yaml.safe_dump({"output": str(tmp_path / "out"), "scene": "e5",
+                                    "snapshots": [str(shared_data / "arepo_auriga_cosmo.hdf5")],
+                                    "resolution": {"width": 64}}))
+    res = snakemake(tmp_path, "--configfile", path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    warned = [l for l in res.stderr.splitlines() if "header says 8 files" in l]
+    assert warned and all(l.startswith("warning: ") for l in warned), res.stderr[-2000:]
+    assert "UserWarning" not in res.stderr and "snapshot.open(" not in res.stderr
