@@ -8,6 +8,7 @@
 #endif
 
 #include "levels.h"
+#include "quadrature.h"
 
 /* STENCIL_DEN x the deviation of the right child's mass from M/2, from the seven stencil pixels'
  * masses, for the pixel at offset off in its stencil (3: centred; 0..2, 4..6 at the plane's
@@ -121,6 +122,22 @@ static inline double split_right(const double *p, int64_t st, int off, int64_t c
     return split_right_k(p, st, off, g, c == n - 1 && w < 1.0);
 }
 
+/* The right (upper) child's mass of a pixel of mass M owned by o, whose stencil split gave r,
+ * the children being the rectangles l and rr (x0, x1, y0, y1; plane pixels): none outside o's
+ * support, all where the other child is outside it, else r unless r left a child empty; then
+ * the two children's nearest points' Sigma share M. */
+static inline double owned_right(const level_grid *C, int32_t o, double M, double r,
+                                 const double *l, const double *rr)
+{
+    const double *d = C->disc + 4 * (size_t)o;
+    const double tl = levels_near_t(d, l[0], l[1], l[2], l[3]), tr = levels_near_t(d, rr[0], rr[1], rr[2], rr[3]);
+    if (!(tr < 1.0)) return 0.0;
+    if (!(tl < 1.0)) return M;
+    if (r > 0.0 && r < M) return r;
+    const double vl = sigma_tau(C->tau, tl), vr = sigma_tau(C->tau, tr);
+    return vl + vr > 0.0 ? M * (vr / (vl + vr)) : 0.5 * M;
+}
+
 #if defined(__AVX2__)
 /* stencil_sum for four lanes: p[l], p[st + l], ..., p[6 st + l] with coefficients k and g, the
  * same operations in the same order (so the same bits). */
@@ -184,6 +201,19 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, int64_t c0, 
         double r = split_right(m + s, 1, off, c, n, C->wx, cut_gain(s, n, C->wx));
         xm[2 * c] = m[c] - r;
         xm[2 * c + 1] = r;
+    }
+    if (C->own) {                                             /* owners: levels.h */
+        const int32_t *own = C->own + (p - C->lo) * n;
+        const double sc = C->scale, sf = 0.5 * sc, y0 = (double)p * sc, y1 = y0 + sc;
+        for (int64_t c = c0; c < c1; c++) {
+            const int32_t o = own[c];
+            if (o < 0 || 2 * c + 1 >= fnx || (c == n - 1 && C->wx < 1.0)) continue;
+            const double x = (double)(2 * c) * sf;
+            const double l[4] = {x, x + sf, y0, y1}, rr[4] = {x + sf, x + sc, y0, y1};
+            const double r = owned_right(C, o, m[c], xm[2 * c + 1], l, rr);
+            xm[2 * c] = m[c] - r;
+            xm[2 * c + 1] = r;
+        }
     }
     if (!nf) return;
     const int64_t q0 = stencil_start(c0, n), q1 = stencil_start(c1 - 1, n) + STENCIL_W;
@@ -286,6 +316,22 @@ static void field_rows(const double *a, const double *mq, const double *M, const
     }
 }
 
+/* Owners (levels.h) of the y-split of coarse row c: the lw half pixels M[i] of fine columns b + i,
+ * their upper children RM[i]. */
+static void owned_rows(const level_grid *C, int64_t c, int64_t b, int64_t lw, const double *M,
+                       double *RM)
+{
+    const int32_t *own = C->own + (c - C->lo) * C->nx;
+    const double sc = C->scale, sf = 0.5 * sc, y = (double)(2 * c) * sf;
+    for (int64_t i = 0; i < lw; i++) {
+        const int32_t o = own[(b + i) >> 1];
+        if (o < 0) continue;
+        const double x = (double)(b + i) * sf;
+        const double l[4] = {x, x + sf, y, y + sf}, rr[4] = {x, x + sf, y + sf, y + sc};
+        RM[i] = owned_right(C, o, M[i], RM[i], l, rr);
+    }
+}
+
 #define BLOCK_ROWS 32     /* finer rows per block of work */
 
 int prolong_scratch_alloc(prolong_scratch *s, const level_grid *C, int64_t width)
@@ -352,6 +398,7 @@ void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t 
             }
             if (have != c) {                   /* both children rows of c share its splits */
                 split_columns(xm, lw, off, g, cut, s->RM);
+                if (C->own && !cut) owned_rows(C, c, b, lw, xm + off * lw, s->RM);
                 have = c;
             }
             put_child(fm, xm + off * lw + i0, s->RM + i0, n, right);

@@ -33,7 +33,29 @@ typedef struct {
     int nfields;
     int64_t nx, ny, lo, hi;
     double wx, wy;
+    /* Owners (issue 28; NULL: none): own[(row - lo) nx + column] = the one coarse particle whose
+     * support meets the pixel (OWN_NONE: none, OWN_MIXED: several), its disc disc[4 id ..] = its
+     * centre and inverse support radii in plane pixels (px, py, 1 / hx, 1 / hy); scale: this level's pixel in
+     * plane pixels (2^k). prolong_rect gives no mass to a child outside its parent's owner's
+     * support, and splits by the owner's kernel where the stencil's split would leave a child
+     * inside it empty. */
+    const int32_t *own;
+    const double *disc;
+    const double *tau;
+    double scale;
 } level_grid;
+#define OWN_NONE (-1)
+#define OWN_MIXED (-2)
+
+/* The squared distance, in units of the support, from disc d's centre (d: px, py, 1 / hx, 1 / hy) of the
+ * nearest point of the rectangle [x0, x1] x [y0, y1] (plane pixels): < 1 where they meet. */
+static inline double levels_near_t(const double *d, double x0, double x1, double y0, double y1)
+{
+    const double nx = d[0] < x0 ? x0 : d[0] > x1 ? x1 : d[0];
+    const double ny = d[1] < y0 ? y0 : d[1] > y1 ? y1 : d[1];
+    const double u = (nx - d[0]) * d[2], v = (ny - d[1]) * d[3];
+    return u * u + v * v;
+}
 
 /* The coarsest level a plane of nx x ny pixels may have (0: none). */
 GAEPSI_HIDDEN int levels_max(int64_t nx, int64_t ny);

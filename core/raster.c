@@ -13,6 +13,9 @@
 #include <omp.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 #include "common.h"
 #include "kernel.h"
@@ -58,6 +61,7 @@ static plane level_plane(const plane *P, int k)
     L.idy = ldexp(P->idy, -k);
     L.xe = ldexp((double)P->nx, -k);
     L.ye = ldexp((double)P->ny, -k);
+    L.level = k;
     return L;
 }
 
@@ -101,13 +105,87 @@ static int level_sets_make(const gaepsi_particles *in, const uint8_t *lev, const
 static level_grid grid_alloc(int64_t nx, int64_t ny, int64_t lo, int64_t hi, int nf,
                              double **acc)
 {
-    level_grid g = {NULL, acc, nf, nx, ny, lo, hi, 1.0, 1.0};
+    level_grid g = {NULL, acc, nf, nx, ny, lo, hi, 1.0, 1.0, NULL, NULL, NULL, 1.0};
     size_t npix = (size_t)nx * (size_t)(hi - lo);
     double *block = pool_get(sizeof(double) * npix * (size_t)(1 + nf));
     if (!block) return g;
     g.mass = block;
     for (int k = 0; k < nf; k++) acc[k] = block + npix * (size_t)(1 + k);
     return g;
+}
+
+#define NO_GRID ((level_grid){NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0, NULL, NULL, NULL, 1.0})
+
+/* Pixels o[c0 .. c1] met by particle id: none -> id, another -> OWN_MIXED. */
+static inline void own_run(int32_t *o, int64_t c0, int64_t c1, int32_t id)
+{
+    int64_t c = c0;
+#if defined(__AVX2__)
+    const __m256i vid = _mm256_set1_epi32(id), none = _mm256_set1_epi32(OWN_NONE),
+                  mixed = _mm256_set1_epi32(OWN_MIXED);
+    for (; c + 8 <= c1 + 1; c += 8) {
+        const __m256i v = _mm256_loadu_si256((const __m256i *)(o + c));
+        const __m256i keep = _mm256_or_si256(_mm256_cmpeq_epi32(v, none),
+                                             _mm256_cmpeq_epi32(v, vid));
+        _mm256_storeu_si256((__m256i *)(o + c), _mm256_blendv_epi8(mixed, vid, keep));
+    }
+#endif
+    for (; c <= c1; c++) o[c] = o[c] == OWN_NONE || o[c] == id ? id : OWN_MIXED;
+}
+
+/* The owners of level k's grid g (rows g->lo .. g->hi): each pixel's parent's owner (prev: level
+ * k + 1, or none) where its support meets the pixel, then combined with the supports of level k's
+ * n particles of mass m (ids id0 ..; their discs in disc) that meet it: none -> the id, another
+ * id -> OWN_MIXED (the result does not depend on their order). Each thread takes a block of rows
+ * and every particle's rows in it. Returns the map (NULL when out of memory). */
+static int32_t *level_owners(const level_grid *g, const level_grid *prev, int k, const double *disc,
+                             int64_t id0, int64_t n, const double *m, int threads)
+{
+    const int64_t nx = g->nx, rows = g->hi - g->lo;
+    int32_t *own = pool_get(sizeof(int32_t) * (size_t)(nx * rows > 0 ? nx * rows : 1));
+    if (!own) return NULL;
+    const double sc = ldexp(1.0, k);
+    #pragma omp parallel num_threads(threads)
+    {
+        const int nt = omp_get_num_threads(), t = omp_get_thread_num();
+        const int64_t ra = g->lo + rows * t / nt, rb = g->lo + rows * (t + 1) / nt;
+        for (int64_t r = ra; r < rb; r++) {
+            int32_t *o = own + (r - g->lo) * nx;
+            if (!prev || !prev->own) {
+                for (int64_t c = 0; c < nx; c++) o[c] = OWN_NONE;
+                continue;
+            }
+            const int32_t *po = prev->own + ((r >> 1) - prev->lo) * prev->nx;
+            const double y0 = (double)r * sc;
+            for (int64_t c = 0; c < nx; c++) {
+                const int32_t q = po[c >> 1];
+                o[c] = q >= 0 && !(levels_near_t(disc + 4 * (size_t)q, (double)c * sc,
+                                                 (double)(c + 1) * sc, y0, y0 + sc) < 1.0)
+                           ? OWN_NONE : q;
+            }
+        }
+        for (int64_t i = 0; i < n; i++) {
+            const double *d = disc + 4 * (size_t)(id0 + i);
+            if (!(m[i] > 0.0)) continue;
+            const double hx = 1.0 / d[2], hy = 1.0 / d[3];    /* disc: inverse radii */
+            const double fa = floor((d[1] - hy) / sc), fb = floor((d[1] + hy) / sc);
+            if (!(fb >= (double)ra && fa < (double)rb)) continue;
+            const int64_t r0 = fa > (double)ra ? (int64_t)fa : ra;
+            const int64_t r1 = fb < (double)(rb - 1) ? (int64_t)fb : rb - 1;
+            const int32_t id = (int32_t)(id0 + i);
+            for (int64_t r = r0; r <= r1; r++) {
+                const double y0 = (double)r * sc, y1 = y0 + sc;
+                const double cy = d[1] < y0 ? y0 : d[1] > y1 ? y1 : d[1], v = (cy - d[1]) * d[3];
+                if (!(v * v < 1.0)) continue;
+                const double hc = hx * sqrt(1.0 - v * v);
+                const double ca = floor((d[0] - hc) / sc), cb = ceil((d[0] + hc) / sc) - 1.0;
+                const int64_t c0 = ca > 0.0 ? (int64_t)ca : 0;
+                const int64_t c1 = cb < (double)(nx - 1) ? (int64_t)cb : nx - 1;
+                own_run(own + (r - g->lo) * nx, c0, c1, id);
+            }
+        }
+    }
+    return own;
 }
 
 /* Steps 1-3 with coarse levels (levels.h): each level's particles rasterised on its rows (those
@@ -146,14 +224,31 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
     hi[0] = j1;
     for (int k = 1; k <= top; k++)
         levels_rows(level_size(P->ny, k), lo[k - 1], hi[k - 1], &lo[k], &hi[k]);
+    /* owners (levels.h): the coarse particles' discs in plane pixels, ids by level then order */
+    int64_t base[LEVEL_MAX + 2], ncoarse = 0;
+    for (int k = 1; k <= top; k++) {
+        base[k] = ncoarse;
+        ncoarse += count[k];
+    }
+    double *disc = ncoarse < INT32_MAX ? pool_get(sizeof(double) * 4 * (size_t)ncoarse) : NULL;
+    for (int k = 1; disc && k <= top; k++) {
+        const gaepsi_particles *q = &ls.sub[k];
+        for (int64_t i = 0; i < q->n; i++) {
+            double *d = disc + 4 * (size_t)(base[k] + i);
+            d[0] = (q->x[i] - P->xmin) * P->idx;
+            d[1] = (q->y[i] - P->ymin) * P->idy;
+            d[2] = 1.0 / (q->h[i] * P->idx);     /* inverse radii (levels_near_t) */
+            d[3] = 1.0 / (q->h[i] * P->idy);
+        }
+    }
     int code = GAEPSI_OK;
     double *acc[2][FIELDS_MAX];
-    level_grid prev = {NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0};   /* level k + 1, once rendered */
+    level_grid prev = NO_GRID;                 /* level k + 1, once rendered */
     for (int k = top; k >= 0 && code == GAEPSI_OK; k--) {
         const plane L = k ? level_plane(P, k) : *P;
         level_grid g = k ? grid_alloc(L.nx, L.ny, lo[k], hi[k], in->nfields, acc[k & 1]) :
                            (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
-                                        1.0, 1.0};
+                                        1.0, 1.0, NULL, NULL, NULL, 1.0};
         g.wx = L.xe - (double)(L.nx - 1);
         g.wy = L.ye - (double)(L.ny - 1);
         if (!g.mass) {
@@ -166,10 +261,23 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
         code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, threads, &t, prev.mass ? &prev : NULL,
                             &c);
         *contributions += c;
+        if (code == GAEPSI_OK && k && disc) {
+            g.own = level_owners(&g, prev.mass ? &prev : NULL, k, disc, base[k], count[k],
+                                 ls.sub[k].m, threads);
+            if (!g.own) code = GAEPSI_ENOMEM;
+            g.disc = disc;
+            g.tau = P->tau;
+            g.scale = ldexp(1.0, k);
+        }
         pool_put(prev.mass);
-        prev = k ? g : (level_grid){NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0};
-        if (code != GAEPSI_OK && k) pool_put(g.mass);
+        pool_put((void *)prev.own);
+        prev = k ? g : NO_GRID;
+        if (code != GAEPSI_OK && k) {
+            pool_put(g.mass);
+            pool_put((void *)g.own);
+        }
     }
+    pool_put(disc);
     pool_put(ls.block);
     return code;
 }
@@ -195,7 +303,8 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
 
     plane P = {nx, ny, pl->xmin, pl->ymin, pl->dx, pl->dy, 1.0 / pl->dx, 1.0 / pl->dy,
                {0, 0, 0, 0, NULL, NULL}, params->large_points, params->large_support,
-               params->exact != 0, params->kernel, tau_tab[params->kernel], (double)nx, (double)ny};
+               params->exact != 0, params->kernel, tau_tab[params->kernel], (double)nx, (double)ny,
+               0};
     int owned = 0;
     if (!P.exact && !table_get(P.kernel, params->table_size, params->rank, &P.T, &owned))
         return GAEPSI_ENOMEM;

@@ -39,6 +39,34 @@ static inline double gauss_pixel(int g, const double *tau, const double *cu, con
     return 0.25 * area * s;
 }
 
+/* The Gauss scheme's rim (issue 28): a pixel whose points all miss the support but which meets
+ * it takes rim_floor (table.h) instead of 0. g: rim_floor's geometry, in plane columns and rows. */
+static inline void gauss_rim(const footprint *f, const double *tau, rim_rows *g)
+{
+    g->px = f->px; g->py = f->py; g->ihx = f->ihx; g->ihy = f->ihy; g->xe = f->xe; g->ye = f->ye;
+    g->c0 = g->r0 = 0;
+    g->tau = tau;
+    g->masked = 1;
+}
+
+/* gauss_rim's row: plane row j. */
+static inline void gauss_rim_row(rim_rows *g, int64_t j)
+{
+    const double y0 = (double)j, y1 = y0 + 1.0 < g->ye ? y0 + 1.0 : g->ye;
+    const double cy = g->py < y0 ? y0 : g->py > y1 ? y1 : g->py, t = (cy - g->py) * g->ihy;
+    g->r0 = j;
+    g->v2[0] = t * t;
+    g->ah[0] = (y1 - y0) * g->ihy;
+}
+
+/* The weight of pixel (plane column i) of gauss_rim_row's row, of points' value v and cut area wa
+ * (1 unless the plane's edge cuts it). */
+static inline double gauss_weight(const rim_rows *g, double v, double wa, int64_t i)
+{
+    const double w = wa == 1.0 ? v : v * wa;
+    return w > 0.0 ? w : rim_floor(g, 0, i);
+}
+
 int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t wrows)
 {
     size_t n = (size_t)ncol_max + 8, g = (size_t)gpts, r = (size_t)(rp > 0 ? rp : 4);
@@ -73,8 +101,11 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
     for (int64_t jc = r->ra; jc <= r->rb; jc += ROW_CHUNK) {
         int64_t nrow = r->rb - jc + 1 < ROW_CHUNK ? r->rb - jc + 1 : ROW_CHUNK;
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
+        rim_rows g;
+        rim_rows_make(&g, f->rim, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, jc, nrow,
+                      tau_tab[T->kernel]);
         sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
-        sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S);
+        sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S, &g);
         if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol, 1);
     }
     return sep_total(S);
@@ -86,8 +117,9 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
  * same S, to the bit), with the column factors held in registers and the column loops fixed at
  * compile time. Weights go to w (stride 4 NG); returns their sum S. */
 static inline __attribute__((always_inline)) double
-table_small_k(const sep_table *T, const int R, const int NG, const footprint *f, int64_t ra,
-              int64_t nrow, int64_t ca, int64_t ncol, double *restrict w, double *restrict Ec)
+table_small_k(const sep_table *T, const int R, const int NG, const int MASK, const footprint *f,
+              int64_t ra, int64_t nrow, int64_t ca, int64_t ncol, double *restrict w,
+              double *restrict Ec, const rim_rows *grow)
 {
     __m256d A[4][4];                               /* [group][r]: 4 columns' factor r */
     sep_corners_k(T->E, T->size, 4, ca, ncol + 1, f->xe, f->px, f->ihx, Ec);
@@ -108,7 +140,7 @@ table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
         for (int g = 0; g < NG; g++) {
             __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
             for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
-            a0 = _mm256_max_pd(a0, zero);
+            a0 = MASK ? rim_apply4(a0, grow, j, 4 * g) : _mm256_max_pd(a0, zero);
             _mm256_storeu_pd(w + 4 * g, a0);
             rs = _mm256_add_pd(rs, a0);
         }
@@ -137,7 +169,11 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
                  scratch *s, const small_job *jb)
 {
     const int64_t nrow = r->rb - r->ra + 1, ncol = r->cb - r->ca + 1;
-    double S = table_small_k(T, R, NG, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec);
+    rim_rows rg;
+    rim_rows_make(&rg, f->rim, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, r->ra, nrow,
+                  tau_tab[T->kernel]);
+    double S = rg.masked ? table_small_k(T, R, NG, 1, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg)
+                         : table_small_k(T, R, NG, 0, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg);
     const target *out = jb->out;
     if (!out) return S;
     double wm = jb->ld.wm;
@@ -214,14 +250,17 @@ double gauss_scale_fe(const plane *P, const footprint *f, scratch *s, double fe)
     double sum = 0.0;
     int g = P->gpts;
     double area = f->ihx * f->ihy;
+    rim_rows rg;
+    gauss_rim(f, P->tau, &rg);
     gauss_offsets(g, f->px, f->ihx, f->i0, f->i1, f->xe, s->cu);
     for (int64_t j = f->k0; j <= f->k1; j++) {
         gauss_offsets(g, f->py, f->ihy, j, j, f->ye, s->cv);
+        gauss_rim_row(&rg, j);
         const double wr = cut_width(j, f->ye);
         for (int64_t i = f->i0; i <= f->i1; i++) {
             double wc = cut_width(i, f->xe), v = gauss_pixel(g, P->tau, s->cu + (i - f->i0) * g,
                                                              s->cv, area);
-            sum += wc * wr == 1.0 ? v : v * (wc * wr);
+            sum += gauss_weight(&rg, v, wc * wr, i);
         }
     }
     return sum > 0.0 ? fe / sum : 0.0;
@@ -240,14 +279,17 @@ static void render_particle(const plane *P, const footprint *f, const load *ld, 
     } else if (f->scheme == SCHEME_GAUSS) {
         int g = P->gpts;
         double area = f->ihx * f->ihy;
+        rim_rows rg;
+        gauss_rim(f, P->tau, &rg);
         gauss_offsets(g, f->px, f->ihx, ca, cb, f->xe, s->cu);
         for (int64_t j = r->ra; j <= r->rb; j++) {
             gauss_offsets(g, f->py, f->ihy, j, j, f->ye, s->cv);
+            gauss_rim_row(&rg, j);
             const double wr = cut_width(j, f->ye);
             for (int64_t c = 0; c < ncol; c++) {
                 double wc = cut_width(ca + c, f->xe);
-                w[c] = gauss_pixel(g, P->tau, s->cu + c * g, s->cv, area);
-                if (wc * wr != 1.0) w[c] *= wc * wr;
+                w[c] = gauss_weight(&rg, gauss_pixel(g, P->tau, s->cu + c * g, s->cv, area),
+                                    wc * wr, ca + c);
             }
             deposit_rows(out, j, ca, ld, w, 0, 1, ncol, 0);
         }
@@ -340,6 +382,7 @@ int64_t render_tile(const plane *P, const entry *list, int64_t e0, int64_t e1,
             f.xe = P->xe;
             f.ye = P->ye;
             f.scheme = SCHEME_TABLE;
+            f.rim = P->level > 0;
         } else {
             if (!footprint_at(P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;
             if (p->code == CODE_GAUSS) f.scheme = SCHEME_GAUSS;

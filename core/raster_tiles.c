@@ -284,7 +284,8 @@ static void raster_bin(const job *J, int t)
 static level_grid window_grid(const plane *P, int64_t j0, int64_t j1, const target *out)
 {
     return (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
-                        P->xe - (double)(P->nx - 1), P->ye - (double)(P->ny - 1)};
+                        P->xe - (double)(P->nx - 1), P->ye - (double)(P->ny - 1), NULL, NULL,
+                        NULL, 1.0};
 }
 
 /* Without particles: the window is zeros or the prolongation of coarse. */
