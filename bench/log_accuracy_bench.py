@@ -23,7 +23,8 @@ map, with "peak" the exact map's largest pixel and thresholds per preset (the is
   pixel centre's distance from the particle, pixels), the largest lit pixel beyond, of the peak.
 
 Exact maps are cached in $GAEPSI_BENCH_CACHE (default /tmp/gaepsi_log_accuracy_cache). Writes
-bench/results/log_accuracy.json and prints the tables.
+bench/results/log_accuracy.json and .md and, from a full run, the tables of docs/accuracy.md
+between its "log_accuracy" markers.
 """
 from __future__ import annotations
 
@@ -38,7 +39,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 from pipeline.kernel import NAMES  # noqa: E402
+from raster_common import machine, write_doc_section  # noqa: E402
 from pipeline.raster import rasterize  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
@@ -143,24 +146,31 @@ def summary(rows):
     return out
 
 
-def print_tables(rows, summ):
-    print("\nThe issue's table (cubic, support h px; one line per offset):")
-    print("| preset | h | zero pixels inside r < h - 2 | lit pixels beyond r > h + 1.5 | "
-          "largest lit pixel beyond (of the peak) |")
-    print("|---|---|---|---|---|")
+def tables(rows, summ):
+    out = ["The issue's table (cubic, support h px; one line per offset):", "",
+           "| preset | h | zero pixels inside r < h - 2 | lit pixels beyond r > h + 1.5 | "
+           "largest lit pixel beyond (of the peak) |", "|---|---|---|---|---|"]
     for r in rows:
         if r["kernel"] == "cubic" and r["h"] in (40.0, 90.0, 150.0):
-            print(f"| {r['preset']} | {r['h']:g} | {r['zero_inside']} | {r['lit_beyond']} | "
-                  f"{r['max_beyond']:.2g} |")
-    print("\nTargets per preset and kernel (worst over supports 0.01..1000 px and offsets):")
-    print("| preset | kernel | holes (target 0) | lit outside (target 0) | log10 p99.9 "
-          "(target) | at h | worst L1 | cases failing |")
-    print("|---|---|---|---|---|---|---|---|")
+            out.append(f"| {r['preset']} | {r['h']:g} | {r['zero_inside']} | {r['lit_beyond']} | "
+                       f"{r['max_beyond']:.2g} |")
+    out += ["", "Targets per preset and kernel (worst over the supports and offsets; holes: pixels "
+            "<= 0 where exact >= t_pos x peak; lit: pixels > t_pos x peak where exact is 0; log: "
+            "the 99.9th percentile of |log10(ours / exact)| where exact >= t_log x peak):", "",
+            "| preset | kernel | holes (target 0) | lit outside (target 0) | log10 p99.9 "
+            "(target) | at h | worst L1 | cases failing |", "|---|---|---|---|---|---|---|---|"]
     for (preset, kernel), s in summ.items():
         tol = TARGETS[preset][2]
-        print(f"| {preset} | {kernel} | {s['holes']} | {s['lit']} | {s['log_p999']:.3g} "
-              f"({tol:g}) | {s['worst_log_h']:g} | {s['l1']:.2g} | {s['failing']} of "
-              f"{s['cases']} |")
+        out.append(f"| {preset} | {kernel} | {s['holes']} | {s['lit']} | {s['log_p999']:.3g} "
+                   f"({tol:g}) | {s['worst_log_h']:g} | {s['l1']:.2g} | {s['failing']} of "
+                   f"{s['cases']} |")
+    by_h = {}
+    for r in rows:
+        if r["kernel"] == "cubic" and r["preset"] == "default":
+            by_h[r["h"]] = max(by_h.get(r["h"], 0.0), r["log_p999"])
+    out += ["", "default, cubic: log10 p99.9 by support (worst offset): " + ", ".join(
+        f"{h:g} px {v:.2g}" for h, v in by_h.items())]
+    return "\n".join(out)
 
 
 def main(argv=None):
@@ -168,22 +178,35 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer supports")
     ap.add_argument("--kernels", default=",".join(NAMES))
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--tag", default="", help="write log_accuracy_TAG.{json,md}, not docs/ "
+                    "(e.g. another build through GAEPSI_CORE_LIB)")
     a = ap.parse_args(argv)
     kernels = [k for k in a.kernels.split(",") if k]
     supports = QUICK if a.quick else SUPPORTS
     t0 = time.time()
     rows = single_particle(kernels, supports)
     summ = summary(rows)
-    print_tables(rows, summ)
-    print(f"\n{len(rows)} maps in {time.time() - t0:.0f} s; load {os.getloadavg()}")
+    text = tables(rows, summ)
+    lib = os.environ.get("GAEPSI_CORE_LIB", "core/build/libgaepsi.so")
+    stamp = (f"{len(rows)} maps in {time.time() - t0:.0f} s; one thread; {machine()['cpu']}, "
+             f"load {' '.join(f'{v:.1f}' for v in os.getloadavg())}; library {lib}")
+    print(text + "\n\n" + stamp)
     if not a.no_write:
         RESULTS.mkdir(exist_ok=True)
         doc = {"machine_load": os.getloadavg(), "targets": TARGETS, "supports": supports,
                "single": rows,
                "summary": [{"preset": p, "kernel": k, **s} for (p, k), s in summ.items()]}
-        tmp = RESULTS / "log_accuracy.json.tmp"
+        name = "log_accuracy" + (f"_{a.tag}" if a.tag else "")
+        tmp = RESULTS / f"{name}.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
-        tmp.replace(RESULTS / "log_accuracy.json")
+        tmp.replace(RESULTS / f"{name}.json")
+        md = RESULTS / f"{name}.md.tmp"
+        md.write_text("# One particle on a log scale (bench/log_accuracy_bench.py)\n\n" + text
+                      + "\n\n" + stamp + "\n")
+        md.replace(RESULTS / f"{name}.md")
+        if not a.quick and not a.tag and kernels == list(NAMES):
+            write_doc_section(ROOT / "docs" / "accuracy.md", "log_accuracy",
+                              text + "\n\n" + stamp + " (bench/results/log_accuracy.md)")
     return rows
 
 
