@@ -8,7 +8,8 @@
     fast / default >= 5;
   * the marginal cost per particle (bench/raster_common.particle_cost) of the default preset at
     3 and 100 px -- target: 100 px / 3 px <= 30;
-  * fine / default per particle at supports 0.3 .. 300 px -- target: <= 3 at every support.
+  * fine / default per particle at supports 0.3 .. 300 px -- target: <= 3 at every support
+    (us_per_particle of particle_cost; --quick: 3, 12 and 100 px and a 0.25e6 scene).
 
 With --base LIB (another build's libgaepsi.so, e.g. main's before a change), the scene and the
 per-particle costs are measured with it too, in child processes alternated with this checkout's,
@@ -47,7 +48,8 @@ def scene_times(n, side, repeat):
 def per_particle(supports):
     out = {}
     for p in ("default", "fine"):
-        out[p] = {str(hp): particle_cost(hp, accuracy=p, repeat=3) for hp in supports}
+        out[p] = {str(hp): particle_cost(hp, accuracy=p, repeat=3)["us_per_particle"]
+                  for hp in supports}
     return out
 
 
@@ -120,8 +122,8 @@ def main(argv=None):
         print(f"  swiftsimio: {sw}")
     r100 = pp["default"]["100.0"] / pp["default"]["3.0"]
     res["default_100_over_3"] = r100
-    print(f"default per particle: 3 px {pp['default']['3.0'] * 1e6:.2f} us, 100 px "
-          f"{pp['default']['100.0'] * 1e6:.2f} us: {r100:.1f}x (target <= 30)")
+    print(f"default per particle: 3 px {pp['default']['3.0']:.3g} us, 100 px "
+          f"{pp['default']['100.0']:.3g} us: {r100:.1f}x (target <= 30)")
     res["fine_over_default"] = {s: pp["fine"][s] / pp["default"][s] for s in pp["default"]}
     print("fine / default per particle (target <= 3): " + ", ".join(
         f"{s} px {v:.2f}" for s, v in res["fine_over_default"].items()))
