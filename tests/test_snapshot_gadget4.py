@@ -54,7 +54,7 @@ def test_gadget4_read_from_its_own_groups(shared_data, name):
     m_gas, m_dm = h["MassTable"][:2]
     assert m_gas / m_dm == pytest.approx(OMEGA_B / (OMEGA_M - OMEGA_B), rel=1e-6)
     # total mass = Ω_m ρ_crit L³: ρ_crit = 3 H0² / 8πG in 10^10 Msun/h per (kpc/h)³, with the G
-    # of the code that wrote the ICs (GADGET-2's GRAVITY 6.672e-8, allvars.h; CODATA's is 3e-4 larger)
+    # of the code that wrote the ICs (GADGET-2's GRAVITY 6.672e-8, allvars.h:61; CODATA's is 3e-4 larger)
     rho_crit = 3 * (100e5 / (1e3 * 3.085678e21)) ** 2 / (8 * np.pi * 6.672e-8) / 1.989e43 * 3.085678e21 ** 3
     assert 32768 * (m_gas + m_dm) == pytest.approx(OMEGA_M * rho_crit * BOX ** 3, rel=1e-5)
 
