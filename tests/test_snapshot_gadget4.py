@@ -19,7 +19,7 @@ from pipeline.snapshot import derived
 from pipeline.snapshot.cosmology import Cosmology
 from test_workflow_util import job_stats, snakemake
 
-G4 = ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_013.hdf5")
+G4 = ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_040.hdf5", "gadget4_lcdm_gas_080.hdf5")   # z = 10, 2.32, 0
 BOX = 50000.0                                # kpc/h, the run's BoxSize
 # the run's parameter file (bench/gadget4/param.txt): cosmology and InitGasTemp
 OMEGA_M, OMEGA_L, OMEGA_B, H = 0.3, 0.7, 0.04, 0.7
@@ -101,14 +101,16 @@ def test_gadget4_temperature_is_its_init_gas_temp(shared_data, capsys):
 def test_gadget4_smoothing_length_is_the_support_radius(shared_data, name):
     """GADGET-4's SmoothingLength is the cubic spline's support radius: (4π/3) h³ ρ / m is
     DesNumNgb 64 ± MaxNumNgbDeviation 1, and our SPH sum with the stored h and our kernel gives
-    its stored density (to float32 rounding at the synchronised first output, 2e-6 later)."""
+    its stored density: to float32 rounding at the first output, where every particle's density
+    was just computed; later to 2e-5, the densities of particles not active at the output time
+    being GADGET-4's prediction (drifted with dρ/dt), not a new sum."""
     snap = snapshot.open(g4_path(shared_data, name))
     x, m = snap.read(0, "Coordinates"), snap.read(0, "Masses")
     h, rho = snap.read(0, "SmoothingLength").astype(np.float64), snap.read(0, "Density").astype(np.float64)
     n_ngb = 4 * np.pi / 3 * h ** 3 * rho / m
     assert n_ngb.min() >= 63 - 1e-4 and n_ngb.max() <= 65 + 1e-4
     ours = derived.density(x, m, h, box=BOX)
-    assert np.abs(ours / rho - 1).max() < (1e-6 if name == G4[0] else 2e-6)
+    assert np.abs(ours / rho - 1).max() < (1e-6 if name == G4[0] else 2e-5)
 
 
 @pytest.mark.parametrize("scene", ["e5", "massiveblack"])
@@ -125,15 +127,41 @@ def test_gadget4_renders(shared_data, tmp_path, name, scene):
 
 @pytest.mark.slow
 def test_gadget4_workflow_labels_by_cosmic_time(shared_data, tmp_path):
-    """The two outputs through the workflow (e5), labelled by the cosmic time of the file's own
-    cosmology: t = 0.466 and 0.835 Gyr, never Header/Time (a)."""
+    """The three outputs through the workflow (e5), labelled by the cosmic time of the file's own
+    cosmology: t = 0.466, 2.786, 13.467 Gyr (flat ΛCDM, Ω_m 0.3, h 0.7), never Header/Time (a)."""
     paths = [str(g4_path(shared_data, n)) for n in G4]
     config = {"output": "out", "snapshots": paths, "scene": "e5", "resolution": {"width": 48}, "threads": 1,
               "timemachine": {"video_width": 48, "video_height": 48, "fps": 4, "encoders": 1, "label": "time"}}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
     proc = snakemake(tmp_path, tmp_path / "config.yaml", timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:]
-    assert job_stats(proc.stdout)["raster"] == 2
+    assert job_stats(proc.stdout)["raster"] == 3
     tm = json.loads((tmp_path / "out" / "timemachine" / "tm.json").read_text())
     times = [snapshot.open(p).time for p in paths]
-    assert tm["capture-times"] == [f"t = {t:.3f} Gyr" for t in times] == ["t = 0.466 Gyr", "t = 0.835 Gyr"]
+    assert tm["capture-times"] == [f"t = {t:.3f} Gyr" for t in times] == ["t = 0.466 Gyr", "t = 2.786 Gyr", "t = 13.467 Gyr"]
+
+
+# the data README's statements about each output, as it writes them (digits = precision)
+README = {
+    "gadget4_lcdm_gas_000.hdf5": {"a": "0.090909", "z": "10", "t": "0.4659"},
+    "gadget4_lcdm_gas_040.hdf5": {"a": "0.301511", "z": "2.3166", "t": "2.7857", "T": ("49.9", "110.6", "1.67e7"),
+                                  "T_ionised": "53.3", "overdensity": "89"},
+    "gadget4_lcdm_gas_080.hdf5": {"a": "1", "z": "0", "t": "13.467", "T": ("2.3", "9.5e4", "6.3e7"),
+                                  "T_ionised": "4.59e4", "overdensity": "27"},
+}
+
+
+@pytest.mark.parametrize("name", G4)
+def test_gadget4_outputs_hold_what_the_readme_says(shared_data, name):
+    from test_snapshot_swift2026 import as_stated
+    said = README[name]
+    path = g4_path(shared_data, name)
+    snap = snapshot.open(path, ionisation="neutral")
+    assert as_stated(snap.scale_factor, said["a"]) and as_stated(snap.redshift, said["z"])
+    assert as_stated(snap.time, said["t"])
+    if "T" in said:
+        t = snap.read(0, "Temperature")
+        assert all(as_stated(v, s) for v, s in zip((t.min(), np.median(t), t.max()), said["T"]))
+        assert as_stated(np.median(snapshot.open(path).read(0, "Temperature")), said["T_ionised"])
+        rho = snap.read(0, "Density")
+        assert as_stated((rho / rho.mean()).max(), said["overdensity"])
