@@ -73,7 +73,8 @@ class Frame:
 def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: bool = False,
                region=None, kernel=None, needs=None, true_box: bool = False,
                format1_blocks=None) -> Frame:
-    """Open the snapshot (``box``: the periodic side where the header's BoxSize is 0 or wrong),
+    """Open the snapshot (a path, or an opened ``pipeline.snapshot.Snapshot``; ``box``: the
+    periodic side where the header's BoxSize is 0 or wrong),
     check the scene against it (``quiet``: without its warnings) and set up the view
     (``matrix``: text or 3×3; default identity, the whole box projected along z; ``region``: a
     ``pipeline.view.Region`` or None). A snapshot that is not periodic (BoxSize 0, an isolated
@@ -90,7 +91,12 @@ def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: b
 
     if matrix is not None:
         matrix = parse_matrix(matrix) if isinstance(matrix, str) else check_matrix(matrix)
-    snap = snapshot_mod.open(snapshot_path, box=box, format1_blocks=format1_blocks)
+    # an opened Snapshot (pipeline.project, pipeline.render from a notebook) or a path
+    if hasattr(snapshot_path, "read"):
+        snap = snapshot_path
+        snapshot_path = snap.files[0] if getattr(snap, "files", None) else "snapshot"
+    else:
+        snap = snapshot_mod.open(snapshot_path, box=box, format1_blocks=format1_blocks)
     where = str(snapshot_path)
     if true_box:
         check_true_box(snap, f"{where}: BoxSize", "give --box")
@@ -114,6 +120,27 @@ def open_frame(snapshot_path, scene, shape=None, matrix=None, box=None, quiet: b
     view = snapshot_view(snap, needs, sph, shape, matrix, region, empty, where=where)
     return Frame(snap, view, empty, None if shape is None else tuple(shape), scene,
                  of_snapshot(snap, kernel), needs, sph)
+
+
+MAX_PIXEL_ASPECT = 64.0   # a pixel wider than 64 of its heights (or taller): a mistyped shape
+
+
+def check_pixels(fr, shape, where: str = "--shape") -> None:
+    """Refuse a shape whose pixels would be more than ``MAX_PIXEL_ASPECT`` times wider than
+    tall (or taller than wide) on the frame's image plane (``render --shape 10x10000000`` of a
+    cube), before any particle is read; name a shape of the plane's aspect instead."""
+    from .errors import InputError
+    L1, L2 = fr.sides[0], fr.sides[1]
+    ny, nx = shape
+    aspect = (L1 / nx) / (L2 / ny)
+    if not 1 / MAX_PIXEL_ASPECT <= aspect <= MAX_PIXEL_ASPECT:
+        fit = (f"{ny}x{max(1, round(ny * L1 / L2))}" if aspect < 1
+               else f"{max(1, round(nx * L2 / L1))}x{nx}")
+        how = (f"{1 / aspect:.3g} times taller than wide" if aspect < 1
+               else f"{aspect:.3g} times wider than tall")
+        raise InputError(f"the frame's {L1:.6g} x {L2:.6g} plane on {nx}x{ny} pixels makes pixels "
+                         f"{how}; a shape of the plane's aspect is {fit}", where=where,
+                         value=f"{ny}x{nx}")
 
 
 def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> dict:
@@ -142,15 +169,24 @@ def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> 
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None, view=None, kernel="cubic"):
+                progress=None, view=None, kernel="cubic", meter=None):
     """ptype -> (mass map, {field: mean map}) for every species an sph layer shows
     (``pipeline.raster.maps`` of ``scene.raster_quantities()``, the raster stage's loop): with a
     ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
     fraction inside the frame's depth); without one (huge mode, whose records already hold the
-    deposits) the particles as they are."""
+    deposits) the particles as they are. ``meter``: a ``pipeline.progress.Progress`` over the
+    pixels of every species (``raster_pixels``), updated band by band (``raster.maps``)."""
     from .raster import maps
     return maps(scene.raster_quantities(), particles, shape, extent, accuracy, threads, rows,
-                progress, view, kernel)
+                progress, view, kernel, meter=meter)
+
+
+def raster_pixels(scene, shape, rows=None) -> int:
+    """The pixels ``raster_maps`` makes: the rows times nx, once per species an sph layer
+    shows (the total of its ``meter``)."""
+    ny, nx = shape
+    j0, j1 = rows or (0, ny)
+    return (j1 - j0) * nx * len(scene.raster_quantities())
 
 
 def split_maps(maps: dict) -> tuple[dict, dict]:

@@ -84,16 +84,21 @@ def load(directory, ptype: int, name: str, why: str = "the remap stage writes wh
     return np.load(path, mmap_mode="r")
 
 
-def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=None) -> int:
+def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=None,
+               progress=None) -> int:
     """Type ``ptype``'s ``fields`` (Coordinates first) of the opened snapshot into
     ``folder/PartType<p>/``: positions in the frame's coordinates (``view.apply``, file by file
     into a memory-mapped .npy: memory is one file's particles), the other fields as the
     snapshot gives them; ``points``: keep only the particles inside the frame box
-    (``view.inside``). Returns the count written."""
+    (``view.inside``); ``progress(n)``, if given, after each field (n: the type's particles).
+    Returns the count written."""
     folder = Path(folder) / f"PartType{ptype}"
     folder.mkdir()
     coords = folder / "Coordinates.npy"
     n = _remap_coordinates(snap, ptype, view, coords, threads)
+    total = n
+    if progress is not None:
+        progress(total)
     keep = None
     if points and n:
         pos = np.load(coords)
@@ -107,6 +112,8 @@ def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=Non
     for name in fields[1:]:
         values = np.asarray(snap.read(ptype, name))
         np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+        if progress is not None:
+            progress(total)
     return n
 
 
