@@ -193,7 +193,8 @@ def test_arepo_against_pynbody(auriga):
 
 
 # -- GADGET-4 HDF5 of a real run: pynbody -------------------------------------------------------
-@pytest.mark.parametrize("name", ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_040.hdf5", "gadget4_lcdm_gas_080.hdf5"))
+@pytest.mark.parametrize("name", ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_013.hdf5", "gadget4_lcdm_gas_040.hdf5",
+                                  "gadget4_lcdm_gas_080.hdf5"))
 def test_gadget4_against_pynbody(shared_data, name):
     """A real GADGET-4 run's outputs: pynbody takes a and h from the file and declares the
     physical units (kpc a h^-1, km a^1/2 s^-1, 1e10 Msol h^-1, h^2 a^-3 density, support radius

@@ -19,7 +19,8 @@ from pipeline.snapshot import derived
 from pipeline.snapshot.cosmology import Cosmology
 from test_workflow_util import job_stats, snakemake
 
-G4 = ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_040.hdf5", "gadget4_lcdm_gas_080.hdf5")   # z = 10, 2.32, 0
+# z = 10, 6.45 (a first run of the same set-up: README), 2.32, 0
+G4 = ("gadget4_lcdm_gas_000.hdf5", "gadget4_lcdm_gas_013.hdf5", "gadget4_lcdm_gas_040.hdf5", "gadget4_lcdm_gas_080.hdf5")
 BOX = 50000.0                                # kpc/h, the run's BoxSize
 # the run's parameter file (bench/gadget4/param.txt): cosmology and InitGasTemp
 OMEGA_M, OMEGA_L, OMEGA_B, H = 0.3, 0.7, 0.04, 0.7
@@ -127,23 +128,26 @@ def test_gadget4_renders(shared_data, tmp_path, name, scene):
 
 @pytest.mark.slow
 def test_gadget4_workflow_labels_by_cosmic_time(shared_data, tmp_path):
-    """The three outputs through the workflow (e5), labelled by the cosmic time of the file's own
-    cosmology: t = 0.466, 2.786, 13.467 Gyr (flat ΛCDM, Ω_m 0.3, h 0.7), never Header/Time (a)."""
+    """The four outputs through the workflow (e5), labelled by the cosmic time of the file's own
+    cosmology: t = 0.466, 0.835, 2.786, 13.467 Gyr (flat ΛCDM, Ω_m 0.3, h 0.7), never Header/Time (a)."""
     paths = [str(g4_path(shared_data, n)) for n in G4]
     config = {"output": "out", "snapshots": paths, "scene": "e5", "resolution": {"width": 48}, "threads": 1,
               "timemachine": {"video_width": 48, "video_height": 48, "fps": 4, "encoders": 1, "label": "time"}}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
     proc = snakemake(tmp_path, tmp_path / "config.yaml", timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:]
-    assert job_stats(proc.stdout)["raster"] == 3
+    assert job_stats(proc.stdout)["raster"] == 4
     tm = json.loads((tmp_path / "out" / "timemachine" / "tm.json").read_text())
     times = [snapshot.open(p).time for p in paths]
-    assert tm["capture-times"] == [f"t = {t:.3f} Gyr" for t in times] == ["t = 0.466 Gyr", "t = 2.786 Gyr", "t = 13.467 Gyr"]
+    assert tm["capture-times"] == [f"t = {t:.3f} Gyr" for t in times] == ["t = 0.466 Gyr", "t = 0.835 Gyr", "t = 2.786 Gyr",
+                                                                         "t = 13.467 Gyr"]
 
 
 # the data README's statements about each output, as it writes them (digits = precision)
 README = {
     "gadget4_lcdm_gas_000.hdf5": {"a": "0.090909", "z": "10", "t": "0.4659"},
+    "gadget4_lcdm_gas_013.hdf5": {"a": "0.134225", "z": "6.4502", "t": "0.8353", "T": ("391", "468", "12962"),
+                                  "overdensity": "3.5"},
     "gadget4_lcdm_gas_040.hdf5": {"a": "0.301511", "z": "2.3166", "t": "2.7857", "T": ("49.9", "110.6", "1.67e7"),
                                   "T_ionised": "53.3", "overdensity": "89"},
     "gadget4_lcdm_gas_080.hdf5": {"a": "1", "z": "0", "t": "13.467", "T": ("2.3", "9.5e4", "6.3e7"),
@@ -162,6 +166,7 @@ def test_gadget4_outputs_hold_what_the_readme_says(shared_data, name):
     if "T" in said:
         t = snap.read(0, "Temperature")
         assert all(as_stated(v, s) for v, s in zip((t.min(), np.median(t), t.max()), said["T"]))
-        assert as_stated(np.median(snapshot.open(path).read(0, "Temperature")), said["T_ionised"])
+        if "T_ionised" in said:
+            assert as_stated(np.median(snapshot.open(path).read(0, "Temperature")), said["T_ionised"])
         rho = snap.read(0, "Density")
         assert as_stated((rho / rho.mean()).max(), said["overdensity"])
