@@ -258,10 +258,8 @@ def _two_with_types(tmp_path):
     a_parts = gas(traj, 0.25)
     b_parts = gas(traj, 0.35)
     A = {0: {k: v[:50] for k, v in a_parts.items()}}
-    keep = np.r_[10:20 * 0 + 10, 20:55]
-    B = {0: {k: v[np.r_[20:55]] for k, v in b_parts.items()},
+    B = {0: {k: v[20:55] for k, v in b_parts.items()},
          4: {k: v[:10] for k, v in b_parts.items()}}
-    del keep
     sa = snapshot.open(gadget_file(tmp_path / "a.hdf5", 0.25, A))
     sb = snapshot.open(gadget_file(tmp_path / "b.hdf5", 0.35, B))
     return traj, sa, sb
@@ -290,6 +288,9 @@ def test_type_change_at_the_midpoint_and_mass_conserved(tmp_path, a_target):
     xa = traj.x(0.25)[np.sort(ids[gone]).astype(int) - 1]
     expect = (xa + traj.dxda(0.25)[np.sort(ids[gone]).astype(int) - 1] * (a_target - 0.25)) % BOX
     assert periodic_error(x[np.argsort(ids[gone])], expect).max() < 1e-8 * BOX
+    rows = ids[new].astype(int) - 1                      # new in B: drifted back from B
+    back = (traj.x(0.35)[rows] + traj.dxda(0.35)[rows] * (a_target - 0.35)) % BOX
+    assert periodic_error(parts[0]["Coordinates"][new], back).max() < 1e-8 * BOX
     # the switched particles follow the Hermite path whatever their type
     xs = (parts[0] if s < 0.5 else parts[4])
     sel = np.isin(xs["ParticleIDs"], list(switched))
