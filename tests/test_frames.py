@@ -144,5 +144,9 @@ def test_workflow_with_frames_between_keeps_reference_and_limits(tmp_path):
     # each interpolated frame labelled with its own redshift, between its neighbours'
     assert tm["capture-times"] == [f"z = {zk:.2f}" for zk in z]
     assert len(set(tm["capture-times"])) == 5
+    # and with its own cosmic time (the run's cosmology, read back from the interpolated file)
+    t = [json.loads((b / "work" / f"{n}.meta.json").read_text())["time_gyr"] for n in names]
+    assert all(t[k] < t[k + 1] for k in range(4)), t
+    assert tm["times_gyr"] == t
     img = np.asarray(Image.open(b / "frames" / "snap_000_i001.png"))
     assert img.shape[:2] == np.asarray(Image.open(b / "frames" / "snap_000.png")).shape[:2] and img.std() > 0
