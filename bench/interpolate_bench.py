@@ -7,7 +7,7 @@
   z = 10 to 0 are interpolated to a_k and compared with the universe at a_k: mean position
   error in units of the mean interparticle spacing, against straight lines between the two.
 * **real**: a GADGET-4 run of the shared Gadget-2 ICs (32³ gas + 32³ DM, 50 Mpc/h, 81 outputs
-  evenly in ln a from z = 10 to 0; docs/interpolation.md says how to make it; ``--run`` or
+  evenly in ln a from z = 10 to 0; bench/gadget4/run.sh makes it; ``--run`` or
   GAEPSI_SIM_RUN names its output folder, skipped with a reason where absent). The midpoint of
   snapshots k−d and k+d is rendered (total matter surface density Σ, gas + DM, through the whole
   box along z, 512² px) and compared with snapshot k rendered the same way: mean |Δlog10 Σ| over
@@ -136,7 +136,8 @@ def bench_real(run: Path, ks=None, shape=(512, 512), keep_example=(40, 16)):
     files = [run / f"snapshot_{k:03d}.hdf5" for k in range(NOUT)]
     missing = [f for f in files if not f.exists()]
     if missing:
-        print(f"real: skipped, {len(missing)} of the run's 81 snapshots are absent (first {missing[0]})")
+        print(f"real: skipped, {len(missing)} of the run's 81 snapshots are absent (first {missing[0]}); "
+              "bench/gadget4/run.sh GADGET4_SOURCE makes the run")
         return None
     a = np.array([interpolate.epoch(snapshot.open(f)).a for f in files])
     spacing = np.diff(np.log(a))

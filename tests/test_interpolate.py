@@ -506,7 +506,8 @@ def _sim(k):
     path = SIM_RUN / f"snapshot_{k:03d}.hdf5"
     if not path.exists():
         pytest.skip(f"{path} is absent: the GADGET-4 run of the shared ICs lives outside the "
-                    "repository (docs/interpolation.md says how to make it; GAEPSI_SIM_RUN names it)")
+                    "repository (bench/gadget4/run.sh GADGET4_SOURCE makes it; GAEPSI_SIM_RUN names "
+                    "another output folder)")
     return path
 
 
