@@ -3,7 +3,8 @@ snapshot is periodic, and its ``pipeline.view.View`` (the remap cuboid or a regi
 
 * ``parse_shape("NYxNX")`` -> (ny, nx); ``parse_matrix("a,b,c;d,e,f;g,h,i")`` -> 3×3 int64
   (``pipeline.remap.check_matrix``); ``resolve_matrix``: the workflow's matrix or shape;
-* ``is_periodic(snap)``: the snapshot's own word, else BoxSize > 0;
+* ``is_periodic(snap)``: the snapshot's own word, else BoxSize > 0; ``check_true_box``: refuse
+  a periodic one whose BoxSize is a guess;
 * ``make_view(box, periodic, matrix, region, bounds, shape)``: the View; ``snapshot_view``: the
   View of an opened snapshot (a non-periodic one framed around its particles' kernels).
 
@@ -62,6 +63,17 @@ def is_periodic(snap) -> bool:
     return bool(float(snap.header["BoxSize"]) > 0 if periodic is None else periodic)
 
 
+def check_true_box(snap, where: str, remedy: str) -> None:
+    """Refuse a periodic snapshot whose BoxSize is not the header's own (a header of 0, its
+    reader's guess from the coordinates): a remap needs the true periodic box. ``remedy``:
+    how the user gives it (``give --box``)."""
+    box = snap.header.get("BoxSize")
+    if is_periodic(snap) and (snap.header.get("BoxSize_source") == "inferred"
+                              or not box or not float(box) > 0):
+        raise InputError(f"the header's BoxSize is 0 (the coordinates suggest {float(box or 0):g}); "
+                         f"the remap needs the true periodic box: {remedy}", where=where)
+
+
 def make_view(box, periodic: bool = True, matrix=None, region: Region | None = None,
               bounds=None, shape=None, where: str = "snapshot") -> View:
     """The View of a snapshot.
@@ -97,7 +109,7 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
         for a in range(3):
             if size[a] == sides[a]:
                 frame[a] = (0.0, float(sides[a]))
-        return View(remap, frame=frame, shift=shift, region=region)
+        return View(remap, frame_box=frame, shift=shift, region=region)
     if matrix is not None and not np.array_equal(matrix, np.eye(3, dtype=int)):
         raise InputError("a remap needs a periodic box, and this snapshot is not periodic "
                          "(BoxSize 0 or an isolated run); give --box if it is", where=f"{where}: BoxSize")
@@ -122,7 +134,7 @@ def make_view(box, periodic: bool = True, matrix=None, region: Region | None = N
                 px = max(size[0] / nx, size[1] / ny)
                 size[0], size[1] = px * nx, px * ny
     frame = [(float(a - s / 2), float(a + s / 2)) for a, s in zip(c, size)]
-    return View(None, frame=frame, region=region)
+    return View(None, frame_box=frame, region=region)
 
 
 def kernel_bounds(positions_and_h) -> tuple[np.ndarray, np.ndarray] | None:
