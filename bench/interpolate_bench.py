@@ -131,6 +131,22 @@ def _sigma(path, scene, shape):
     return total / ((x1 - x0) / shape[1] * (y1 - y0) / shape[0])
 
 
+def _position_errors(parts, snaps, box) -> dict:
+    """Mean |x − x_k| (gas and DM, by ID) of the interpolated particles and of the straight line
+    between snapshots k−d and k+d, in mean interparticle spacings (of each type)."""
+    sa, sk, sb = snaps
+    out = {"pos_hermite": [], "pos_linear": []}
+    for t in (0, 1):
+        ids = parts[t]["ParticleIDs"]
+        x = np.asarray(parts[t]["Coordinates"], np.float64)[np.argsort(ids)]
+        xk, xa, xb = _by_id(sk, t), _by_id(sa, t), _by_id(sb, t)
+        spacing = box / len(ids) ** (1 / 3)
+        out["pos_hermite"].append(np.linalg.norm(periodic(x - xk, box), axis=1).mean() / spacing)
+        line = xa + 0.5 * periodic(xb - xa, box)
+        out["pos_linear"].append(np.linalg.norm(periodic(line - xk, box), axis=1).mean() / spacing)
+    return {key: float(np.mean(v)) for key, v in out.items()}
+
+
 def bench_real(run: Path, ks=None, shape=(512, 512), keep_example=(40, 16)):
     from pipeline import scene as scene_mod
     files = [run / f"snapshot_{k:03d}.hdf5" for k in range(NOUT)]
@@ -140,6 +156,7 @@ def bench_real(run: Path, ks=None, shape=(512, 512), keep_example=(40, 16)):
               "bench/gadget4/run.sh GADGET4_SOURCE makes the run")
         return None
     a = np.array([interpolate.epoch(snapshot.open(f)).a for f in files])
+    box = float(snapshot.open(files[0]).header["BoxSize"])
     spacing = np.diff(np.log(a))
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = Path(tmp) / "sigma.yaml"
@@ -164,6 +181,7 @@ def bench_real(run: Path, ks=None, shape=(512, 512), keep_example=(40, 16)):
                                                   scale_factor=float(a[k]), needs={0: ["SmoothingLength"], 1: []},
                                                   report=rep)
                 interpolate.write(mid, parts, head)
+                pos = _position_errors(parts, [snapshot.open(files[j]) for j in (k - d, k, k + d)], box)
                 s_int, s_real = _sigma(mid, scene, shape), real(k)
                 s_a, s_b = real(k - d), real(k + d)
                 fade_lin = 0.5 * (s_a + s_b)
@@ -171,19 +189,20 @@ def bench_real(run: Path, ks=None, shape=(512, 512), keep_example=(40, 16)):
                 dense = s_real >= np.quantile(s_real, 0.9)
                 err = lambda s: float(np.mean(np.abs(np.log10(s[dense]) - np.log10(s_real[dense]))))  # noqa: E731
                 rows.append({"k": k, "interpolated": err(s_int), "crossfade_sigma": err(fade_lin),
-                             "crossfade_log": err(fade_log), "z": float(1 / a[k] - 1)})
+                             "crossfade_log": err(fade_log), "z": float(1 / a[k] - 1), **pos})
                 if (k, d) == keep_example:
                     example = (s_real, s_int, fade_lin, k, d)
                 mid.unlink()
             r = {key: float(np.mean([row[key] for row in rows])) for key in
-                 ("interpolated", "crossfade_sigma", "crossfade_log")}
+                 ("interpolated", "crossfade_sigma", "crossfade_log", "pos_hermite", "pos_linear")}
             r["best_crossfade"] = min(r["crossfade_sigma"], r["crossfade_log"])
             r["ratio"] = r["interpolated"] / r["best_crossfade"]
             r["rows"] = rows
             out[d] = r
             print(f"real d={d:2d}: interpolated {r['interpolated']:.4f} dex, crossfade {r['crossfade_sigma']:.4f} "
                   f"(of Sigma) / {r['crossfade_log']:.4f} (of log Sigma) dex; ratio {r['ratio']:.3f} over "
-                  f"{len(rows)} midpoints", flush=True)
+                  f"{len(rows)} midpoints; positions: Hermite {r['pos_hermite']:.3g}, straight line "
+                  f"{r['pos_linear']:.3g} mean spacings", flush=True)
     return {"run": str(run), "shape": list(shape), "dlna": [float(spacing.min()), float(spacing.max())],
             "by_d": out, "example": example}
 
@@ -256,7 +275,7 @@ def figures(res):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     syn = res.get("synthetic")
     if syn:
         ds = sorted(int(d) for d in syn["by_d"])
@@ -280,8 +299,17 @@ def figures(res):
         ax.set_ylabel("mean |Δ log10 Σ|, densest 10 % of pixels")
         ax.set_title("GADGET-4 run of the shared ICs (32³ + 32³)")
         ax.legend(fontsize=8)
+        ax = axes[2]
+        if all("pos_hermite" in real["by_d"][d] for d in ds):
+            ax.loglog(ds, [real["by_d"][d]["pos_hermite"] for d in ds], "o-", label="Hermite (pipeline interpolate)")
+            ax.loglog(ds, [real["by_d"][d]["pos_linear"] for d in ds], "s--", label="straight line")
+            ax.set_xlabel("d")
+            ax.set_ylabel("mean |x − x_k| / mean spacing")
+            ax.set_title("GADGET-4 run: positions against snapshot k")
+            ax.legend(fontsize=8)
     else:
-        ax.text(0.5, 0.5, "real run absent", ha="center", transform=ax.transAxes)
+        for ax in axes[1:]:
+            ax.text(0.5, 0.5, "real run absent", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(DOCS / "interpolation_accuracy.png", dpi=110)
     plt.close(fig)
@@ -311,12 +339,16 @@ def tables(res) -> dict:
         out["synthetic"] = ("Mean position error in units of the mean interparticle spacing, at the midpoint "
                             "of snapshots k−d and k+d:\n\n" + "\n".join(lines))
     if res.get("real"):
-        lines = ["| d | interpolated | crossfade of Σ | crossfade of log Σ | ratio to the better | target ≤ 1/3 |",
-                 "|---|---|---|---|---|---|"]
+        lines = ["| d | interpolated | crossfade of Σ | crossfade of log Σ | ratio to the better | target ≤ 1/3 "
+                 "| positions: Hermite | positions: straight line |",
+                 "|---|---|---|---|---|---|---|---|"]
         for d, r in sorted(res["real"]["by_d"].items(), key=lambda kv: int(kv[0])):
             lines.append(f"| {d} | {r['interpolated']:.4f} | {r['crossfade_sigma']:.4f} | {r['crossfade_log']:.4f} | "
-                         f"{r['ratio']:.3f} | {'met' if r['ratio'] <= 1 / 3 else 'not met'} |")
-        out["real"] = ("Mean |Δlog10 Σ| (dex) over the densest 10 % of pixels, averaged over the midpoints:"
+                         f"{r['ratio']:.3f} | {'met' if r['ratio'] <= 1 / 3 else 'not met'} | "
+                         f"{r['pos_hermite']:.3g} | {r['pos_linear']:.3g} |")
+        out["real"] = ("Mean |Δlog10 Σ| (dex) over the densest 10 % of pixels, averaged over the midpoints; and the "
+                       "mean distance of the particles (gas and DM, by ID) from their places in snapshot k, in mean "
+                       "interparticle spacings, interpolated and on the straight line between k−d and k+d:"
                        "\n\n" + "\n".join(lines))
     if res.get("speed"):
         sp = res["speed"]
