@@ -15,7 +15,8 @@
   (the mean of Σ, and the mean of log Σ, i.e. of the displayed images). Target: at most a third
   of the better crossfade's error at d = 8 and d = 16.
 * **speed**: particles per CPU second of the interpolation itself (matching, Hermite, three log
-  fields; reading and writing the files reported apart), for 2 × 128³ particles written in
+  fields; reading and writing the files reported apart), for 2 × 128³ particles (2 × 64³ with
+  --quick) written in
   each snapshot's own spatial (Morton) order as codes write them, and in random order (the
   worst case); the CPU seconds of rendering the same particles beside it. Target ≥ 1e7.
 
@@ -221,7 +222,7 @@ def bench_speed(n=128, repeat=3):
     from pipeline.synthetic import Universe
     uni = Universe(n=n, box=100000.0, seed=3)
     needs = {0: ["Velocities", "Density", "SmoothingLength", "InternalEnergy"], 1: ["Velocities"]}
-    out = {}
+    out = {"n": n}
     with tempfile.TemporaryDirectory() as tmp:
         for order in ("morton", "random"):
             paths = []
@@ -360,7 +361,8 @@ def tables(res) -> dict:
                          f"{r['read_cpu_s']:.2f} | {r['write_cpu_s']:.2f} | {r['with_io_per_cpu_s']:.3g} | "
                          f"{r['load']:.1f} |")
         out["speed"] = ("Target: ≥ 1e7 particles per CPU second for the interpolation itself (matching, Hermite "
-                        "step, three log fields, assembling the output arrays; one thread, as the `interpolate` rule runs it), on 2 × 128³ particles of the "
+                        "step, three log fields, assembling the output arrays; one thread, as the `interpolate` rule runs it), "
+                        f"on 2 × {sp.get('n', round((sp['morton']['particles'] / 2) ** (1 / 3)))}³ particles of the "
                         "synthetic universe written in each snapshot's own spatial (Morton) order as codes write "
                         "them, and in random order (the worst case: every gather a cache miss); reading and "
                         "writing the HDF5 files are counted apart. Machine: "
