@@ -61,8 +61,10 @@ def machine() -> dict:
 
 
 def grid():
-    """The 81 scale factors, evenly in ln a from z = 10 to 0."""
-    return A0 * np.exp(np.log(11.0) * np.arange(NOUT) / (NOUT - 1))
+    """The 81 scale factors, evenly in ln a from z = 10 to 0: a_k = 11^(k/80 − 1), as the GADGET-4
+    run's output list (bench/gadget4/run.sh); the last exactly 1 (A0 · 11 would be 1 + 2e-16, a
+    redshift of −2e-16 that no GADGET writer gives)."""
+    return np.exp(np.log(11.0) * (np.arange(NOUT) / (NOUT - 1) - 1))
 
 
 def periodic(d, box):
