@@ -44,7 +44,6 @@ RESULTS = ROOT / "bench" / "results"
 DOCS = ROOT / "docs"
 RUN = Path(os.environ.get("GAEPSI_SIM_RUN", "/work/sim/gadget4/run/output"))
 NOUT = 81
-A0 = 1 / 11.0
 DS = (1, 2, 4, 8, 16)
 SCENE = """name: sigma
 description: gas and dark matter surface density (bench/interpolate_bench.py)
@@ -62,7 +61,7 @@ def machine() -> dict:
 
 def grid():
     """The 81 scale factors, evenly in ln a from z = 10 to 0: a_k = 11^(k/80 − 1), as the GADGET-4
-    run's output list (bench/gadget4/run.sh); the last exactly 1 (A0 · 11 would be 1 + 2e-16, a
+    run's output list (bench/gadget4/run.sh); the last exactly 1 (11^-1 · 11 is 1 + 2e-16, a
     redshift of −2e-16 that no GADGET writer gives)."""
     return np.exp(np.log(11.0) * (np.arange(NOUT) / (NOUT - 1) - 1))
 
