@@ -4,12 +4,13 @@
 #
 #   bench/gadget4/run.sh GADGET4_SOURCE [OUT]      (OUT default: /work/sim/gadget4)
 #
-# GADGET4_SOURCE: a GADGET-4 source tree (GPL-3, not part of this repository). Needs mpicxx, GSL,
+# GADGET4_SOURCE: a GADGET-4 source tree (GPL-3, not part of this repository; run.sh writes its
+# Makefile.systype, SYSTYPE Generic-gcc, and builds out of tree). Needs mpicxx, GSL,
 # FFTW3 and serial HDF5 (Debian: libopenmpi-dev openmpi-bin libgsl-dev libfftw3-dev libhdf5-dev).
 # Writes OUT/build (the executable), OUT/run/{param.txt,outputs.txt,log.txt} and the snapshots
 # OUT/run/output/snapshot_000.hdf5 .. snapshot_080.hdf5, the folder that tests/test_interpolate.py
 # and bench/interpolate_bench.py read (GAEPSI_SIM_RUN names another). Keep OUT out of the
-# repository. One MPI rank (the machine is shared): about 10 CPU minutes for 2 x 32^3 particles.
+# repository. One MPI rank (the machine is shared): 4.7 CPU minutes for 2 x 32^3 particles here.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -19,11 +20,11 @@ ics="${GAEPSI_SHARED_DATA:-$root/../shared/data}/lcdm_gas_littleendian.dat"
 [ -f "$src/src/main/main.cc" ] || { echo "run.sh: $src: not a GADGET-4 source tree (no src/main/main.cc)" >&2; exit 2; }
 [ -f "$ics" ] || { echo "run.sh: $ics: the shared Gadget-2 ICs are absent" >&2; exit 2; }
 ics="$(cd "$(dirname "$ics")" && pwd)/$(basename "$ics")"
-case "$(cd "$(dirname "$out")" 2>/dev/null && pwd || echo "$out")/" in
+out="$(realpath -m "$out")"
+case "$out/" in
   "$root"/*) echo "run.sh: $out is inside the repository; keep simulation outputs out of it" >&2; exit 2;;
 esac
 mkdir -p "$out/build" "$out/run"
-out="$(cd "$out" && pwd)"
 
 # Build out of tree (GADGET-4's DIR=): Config.sh from here, SYSTYPE Generic-gcc, Debian's serial HDF5.
 cp "$here/Config.sh" "$out/build/Config.sh"
