@@ -19,6 +19,7 @@ import math
 import os
 import shlex
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -38,9 +39,11 @@ def snapshot_files(path) -> list[str]:
     return [str(p) for p in member_files(path)]
 
 
-def configured_snapshots(spec, without_files: bool = False) -> list[str]:
+def configured_snapshots(spec, without_files: bool = False, must_exist: bool = True) -> list[str]:
     """``config["snapshots"]`` (a list, or a glob) -> ordered snapshot paths. Refuses a glob that
-    matches nothing and a path that does not exist (unless planning ``without_files``)."""
+    matches nothing and a path that does not exist (unless planning ``without_files``, or
+    ``must_exist`` is False: a job process, where a snapshot gone since the run's start fails its
+    own frame's job, not the parse of every other job's Snakefile)."""
     from .snapshot import snapshot_of
     if isinstance(spec, str):
         if without_files:
@@ -52,7 +55,7 @@ def configured_snapshots(spec, without_files: bool = False) -> list[str]:
         paths = list(dict.fromkeys(snapshot_of(f) for f in sorted(files)))
     else:
         paths = [str(p) for p in spec]
-    if not without_files:
+    if not without_files and must_exist:
         for k, p in enumerate(paths):
             if not snapshot_files(p):
                 raise InputError("no such snapshot file (nor multi-file parts .0, .1, ...)",
@@ -351,7 +354,7 @@ class Plan:
         if self.synthetic:
             paths, files = synthetic_snapshots(self.out, config["synthetic"])
         else:
-            paths = configured_snapshots(config["snapshots"], self.without_files)
+            paths = configured_snapshots(config["snapshots"], self.without_files, must_exist=check_headers)
             files = {p: (snapshot_files(p) if not self.without_files else [p]) for p in paths}
         self.snapshots = by_name(paths)            # name -> path, in time order
         self.snapshot_files = {snapshot_name(p): f for p, f in files.items()}
@@ -369,6 +372,7 @@ class Plan:
         self.reference = reference_snapshot(self.scene, self.scene_path, self.snapshot_names)
         self.limits = f"{self.out}/limits.json"
         self._timemachine()
+        self.inputs_changed: set = set()   # record_inputs in a dry run: the snapshots changed since
 
     @property
     def kernel_option(self) -> str:
@@ -415,15 +419,105 @@ class Plan:
 
     def snapshot_input(self, name) -> list:
         """The files a frame's first job reads: its snapshot's (an interpolated frame's temp
-        snapshot even when planning without files, so that its interpolate job is planned)."""
+        snapshot even when planning without files, so that its interpolate job is planned). A
+        user's snapshot is stood for by its input record (``input_record``) where the run's start
+        wrote one: a snapshot gone meanwhile then fails its own frame's job, with the reader's
+        one-line message, instead of stopping the whole run at Snakemake's input check. (A dry
+        run writes no record: a snapshot changed since the last is its own input there, so that
+        ``-n`` lists its frame.)"""
         if self.without_files and name not in self.interpolated:
             return []
-        return self.snapshot_files[name]
+        if self.synthetic or name in self.interpolated or name in self.inputs_changed:
+            return self.snapshot_files[name]
+        record = self.input_record(name)
+        return [record] if os.path.exists(record) else self.snapshot_files[name]
 
     def interpolate_input(self, name) -> list:
-        """What frame ``name``'s interpolate job reads: both snapshots' files."""
+        """What frame ``name``'s interpolate job reads: both snapshots' files (their records)."""
         a, b = self.interpolated[name].pair
-        return [] if self.without_files else self.snapshot_files[a] + self.snapshot_files[b]
+        return [] if self.without_files else self.snapshot_input(a) + self.snapshot_input(b)
+
+    # --- the plan's inputs (docs/reliability.md, "Snapshots that change") ---------------------
+    def input_record(self, name) -> str:
+        """``OUT/inputs/NAME.json``: the files of snapshot ``name`` as this plan found them
+        (path, size, modification time in ns), rewritten only when they change, so that
+        Snakemake's time check remakes that frame, and only it, when its snapshot changes."""
+        return f"{self.out}/inputs/{name}.json"
+
+    @property
+    def inputs_summary(self) -> str:
+        """``OUT/inputs/plan.json``: the last real run's snapshots, limits' reference, frames."""
+        return f"{self.out}/inputs/plan.json"
+
+    def found_inputs(self) -> dict:
+        """name -> [[path, size, mtime_ns], ...] of every user snapshot now (a file gone: None)."""
+        now = {}
+        for name in self.snapshot_names:
+            if name in self.interpolated:
+                continue
+            files = []
+            for path in self.snapshot_files[name] or [self.snapshots[name]]:
+                try:
+                    st = os.stat(path)
+                    files.append([path, st.st_size, st.st_mtime_ns])
+                except OSError:
+                    files.append([path, None, None])
+            now[name] = files
+        return now
+
+    def record_inputs(self, err, write: bool = True) -> list[str]:
+        """Compare the snapshots with the last run's plan (``inputs_summary``) and say what
+        changed, one line each, before the run: snapshots gone (their frames leave the Time
+        Machine), added, changed (their frames are made again), a new reference frame for the
+        limits. ``write`` (the main process of a real run): record this plan's inputs; else (a
+        dry run) note the changed ones in ``inputs_changed``. Returns the lines."""
+        from .atomic import write_text
+        if self.without_files or self.synthetic:
+            return []
+        now = self.found_inputs()
+        try:
+            before = json.loads(Path(self.inputs_summary).read_text())
+        except (OSError, ValueError):
+            before = None
+        lines = []
+        if isinstance(before, dict) and isinstance(before.get("snapshots"), dict):
+            old = before["snapshots"]
+            gone = [n for n in old if n not in now]
+            added = [n for n in now if n not in old]
+            changed = [n for n in now if n in old and old[n] != now[n]]
+
+            def some(names):
+                return ", ".join(names[:8]) + (" ..." if len(names) > 8 else "")
+
+            if gone:
+                lines.append(f"snapshots: {len(gone)} of the last run's are gone ({some(gone)}): the "
+                             f"Time Machine has {len(self.names)} frames now, {before.get('frames', len(old))} before")
+            if added:
+                lines.append(f"snapshots: {len(added)} added since the last run ({some(added)}): "
+                             f"{len(self.names)} frames now")
+            if changed:
+                lines.append(f"snapshots: {len(changed)} changed since the last run ({some(changed)}): "
+                             "their frames are made again")
+            if before.get("reference") != self.reference:
+                lines.append(f"snapshots: the limits' reference frame is {self.reference} now, "
+                             f"{before.get('reference')} before: every frame's colours are made again")
+            if not write:
+                self.inputs_changed = set(changed)
+        for line in lines:
+            print(line, file=err)
+        if write:
+            for name, files in now.items():
+                record = self.input_record(name)
+                text = json.dumps({"snapshot": self.snapshots[name], "files": files}) + "\n"
+                try:
+                    same = Path(record).read_text() == text
+                except OSError:
+                    same = False
+                if not same:
+                    write_text(record, text)
+            write_text(self.inputs_summary, json.dumps({"snapshots": now, "reference": self.reference,
+                                                        "frames": len(self.names)}, indent=1) + "\n")
+        return lines
 
     def _box(self, check_headers: bool):
         """The simulation box (length unit), or None where it cannot be known yet."""
@@ -431,10 +525,11 @@ class Plan:
             return self.config["plan"]["header"].get("BoxSize")
         if self.synthetic:
             return self.config["synthetic"]["box"]  # `pipeline synth --box`
-        if not check_headers:
+        if not check_headers:   # a job process: the first snapshot still there (all share one box)
             from . import snapshot
             from .geometry import is_periodic
-            snap = snapshot.open(self.snapshots[self.snapshot_names[0]], box=self.box_override)
+            first = next((n for n in self.snapshot_names if self.snapshot_files[n]), self.snapshot_names[0])
+            snap = snapshot.open(self.snapshots[first], box=self.box_override)
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
         return common_box(self.snapshots, self.scene, self.box_override)
 

@@ -190,7 +190,12 @@ class Run:
             from . import repair
             from .lock import real_run
 
-            repair.at_start(self.plan.out, dry_run=not real_run(self.workflow), err=self.err)
+            real = real_run(self.workflow)
+            repair.at_start(self.plan.out, dry_run=not real, err=self.err)
+            # the plan's inputs recorded; what changed since the last plan said before the run
+            record = getattr(self.plan, "record_inputs", None)
+            if record is not None:
+                record(self.err, write=real)
             # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
             wf = self.workflow
             local = getattr(wf, "local_exec", True)

@@ -168,3 +168,80 @@ def test_priorities_finish_a_frame_before_starting_one_reference_first():
     m = re.search(r"scratch peak ([\d.]+) (k?B): at most 4 frame\(s\) in flight", report)
     assert m, report
     assert float(m[1]) * {"B": 1, "kB": 1e3}[m[2]] == pytest.approx(4 * per_frame, rel=5e-3)
+
+
+def test_the_plan_records_its_inputs_and_says_what_changed_before_the_run(snaps, tmp_path):
+    """docs/reliability.md, "Snapshots that change": a real run's plan records each snapshot's
+    files (OUT/inputs/NAME.json, rewritten only when they change) and the set (plan.json); the
+    next plan says, one line each, which are gone, added or changed and whether the limits'
+    reference frame moved; a dry run records nothing and takes a changed snapshot itself as input."""
+    import io
+    import os
+    import shutil
+
+    folder = tmp_path / "g2"
+    shutil.copytree(snaps / "g2", folder)
+    out = tmp_path / "out"
+
+    def plan(write=True):
+        p = Plan(_config(output=str(out), snapshots=str(folder / "snap_*"), resolution={"width": 64}))
+        err = io.StringIO()
+        assert p.record_inputs(err, write=write) == err.getvalue().splitlines()
+        return p, err.getvalue()
+
+    first, said = plan()
+    assert said == ""                                            # nothing to compare with yet
+    record = Path(first.input_record("snap_001"))
+    assert first.snapshot_input("snap_001") == [str(record)]     # the record stands for the files
+    kept = json.loads(record.read_text())
+    assert [f[0] for f in kept["files"]] == first.snapshot_files["snap_001"]
+    assert [f[1] for f in kept["files"]] == [os.path.getsize(f) for f in first.snapshot_files["snap_001"]]
+    stamp = record.stat().st_mtime_ns
+    again, said = plan()
+    assert said == "" and record.stat().st_mtime_ns == stamp     # unchanged: not rewritten
+
+    # one file of snap_001 rewritten: said; a dry run lists its files, not the record
+    member = Path(first.snapshot_files["snap_001"][1])
+    os.utime(member, ns=(member.stat().st_atime_ns, member.stat().st_mtime_ns + 10**9))
+    dry, said = plan(write=False)
+    assert said == "snapshots: 1 changed since the last run (snap_001): their frames are made again\n"
+    assert dry.snapshot_input("snap_001") == dry.snapshot_files["snap_001"]
+    assert dry.snapshot_input("snap_000") == [dry.input_record("snap_000")]
+    assert record.stat().st_mtime_ns == stamp                    # a dry run writes nothing
+    _, said = plan()
+    assert "1 changed" in said and record.stat().st_mtime_ns != stamp
+
+    # the last snapshot (the demo scene's reference) gone before planning: a shorter Time Machine,
+    # with another reference frame, said before the run; back again: said as added
+    moved = tmp_path / "away"
+    moved.mkdir()
+    for f in first.snapshot_files["snap_001"]:
+        shutil.move(f, moved)
+    shorter, said = plan()
+    assert shorter.names == ["snap_000"]
+    assert said.splitlines() == [
+        "snapshots: 1 of the last run's are gone (snap_001): the Time Machine has 1 frames now, 2 before",
+        "snapshots: the limits' reference frame is snap_000 now, snap_001 before: every frame's "
+        "colours are made again"]
+    for f in moved.iterdir():
+        shutil.move(f, folder)
+    back, said = plan()
+    assert back.names == ["snap_000", "snap_001"]
+    assert said.splitlines()[0] == "snapshots: 1 added since the last run (snap_001): 2 frames now"
+    assert "reference frame is snap_001 now, snap_000 before" in said
+
+
+def test_a_job_process_plans_without_a_snapshot_gone_since_the_start(snaps, tmp_path):
+    """A Slurm job re-reads the Snakefile: a listed snapshot gone since the run's start must not
+    fail that parse (so every other frame's job), only its own frame's job, by the reader."""
+    import shutil
+
+    shutil.copytree(snaps / "h5", tmp_path / "h5")
+    paths = [str(tmp_path / "h5" / "snap_000.hdf5"), str(tmp_path / "h5" / "snap_001.hdf5")]
+    keys = dict(output=str(tmp_path / "out"), snapshots=paths, resolution={"width": 64})
+    main = Plan(_config(**keys))
+    Path(paths[0]).unlink()
+    with pytest.raises(InputError, match=r"config: snapshots\[0\]"):
+        Plan(_config(**keys))                                    # the main process refuses it
+    job = Plan(_config(**keys), check_headers=False)             # a job process plans on
+    assert (job.names, job.box, job.shape) == (main.names, main.box, main.shape)

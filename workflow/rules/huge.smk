@@ -15,7 +15,7 @@ HUGE_OPTIONS = " ".join([
 
 rule huge:
     input:
-        snapshot=lambda wc: PLAN.snapshot_files[wc.snap],
+        snapshot=lambda wc: PLAN.snapshot_input(wc.snap),   # its input record (pipeline/plan.py)
         scene=PLAN.scene_path,
         limits=[PLAN.limits] if PLAN.reference else [],
     output:
@@ -51,7 +51,7 @@ if PLAN.reference:
 
     use rule huge as huge_reference with:
         input:
-            snapshot=PLAN.snapshot_files[PLAN.reference],
+            snapshot=PLAN.snapshot_input(PLAN.reference),
             scene=PLAN.scene_path,
         output:
             dzi=pyramid(PLAN.reference),

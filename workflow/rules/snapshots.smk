@@ -82,7 +82,14 @@ rule frame_meta:
     benchmark:
         bench("frame_meta")
     run:
+        from pipeline.errors import InputError, os_error_line
         from pipeline.plan import write_frame_meta
 
-        write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region)
+        try:
+            write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region)
+        except (InputError, OSError) as err:  # a snapshot gone since the plan: this frame fails, one line
+            line = str(err) if isinstance(err, InputError) else os_error_line(err)
+            with open(log[0], "w") as fh:
+                print(f"error: {line}", file=fh)
+            raise InputError(line) from None
         shell("echo {output} > {log:q}")
