@@ -3,9 +3,11 @@ transparency; limits rules; stripe and thread independence."""
 import numpy as np
 import pytest
 
-from pipeline import colormap, scene
-from pipeline.colormap import compute_limits, shade, table
+from pipeline import colormap, limits, scene
+from pipeline.colormap import shade, table
+from pipeline.limits import compute_limits
 from pipeline.errors import InputError
+from pipeline.formats import layers as layer_files
 
 
 def layer(**kw):
@@ -180,7 +182,7 @@ def test_limits_over_stripes_equal_the_whole_frame(maps, rule):
     mass, means = maps
     lay = layer(mode="intensity", limits=rule)
     whole = compute_limits(lay, mass, means, 2.0, 3.0)
-    acc = colormap.LayerLimits(lay, 2.0, 3.0)
+    acc = limits.LayerLimits(lay, 2.0, 3.0)
     for a, b in ((0, 1), (1, 17), (17, len(mass))):
         acc.add(mass[a:b], {k: v[a:b] for k, v in means.items()})
     assert acc.result() == whole
@@ -199,19 +201,20 @@ def test_uint16_layers_are_the_float_colours_rounded(maps):
 def test_colormap_stage_streams_stripes_into_the_whole_frame_colours(tmp_path, maps, monkeypatch):
     """pipeline colormap reads the maps in stripes (here forced to a few rows) and writes the
     same uint16 planes and limits as shading the whole frame at once."""
-    from pipeline import cli, images
+    from pipeline import cli
+    from pipeline.formats import maps as map_files
     mass, means = maps
     ny, nx = mass.shape
-    images.write_maps(tmp_path / "m.exr", {"PartType0.mass": mass},
+    map_files.write_maps(tmp_path / "m.exr", {"PartType0.mass": mass},
                       attributes={"extent": [0.0, 2.0 * nx, 0.0, 3.0 * ny], "sides": [1, 1, 5.0]},
                       tile=8)
     sc = tmp_path / "s.yaml"
     sc.write_text("name: s\nlayers:\n  - {name: g, kind: sph, species: gas, mode: intensity,"
                   " limits: {method: percentile, percentiles: [1, 99]}}\n")
-    monkeypatch.setattr(images.MapReader, "stripe_rows", lambda self, *a, **k: 8)
+    monkeypatch.setattr(map_files.MapReader, "stripe_rows", lambda self, *a, **k: 8)
     assert cli.main(["colormap", str(tmp_path / "m.exr"), "--scene", str(sc), "--out",
                      str(tmp_path / "l")]) == 0
-    planes, meta = colormap.read_layers(tmp_path / "l")
+    planes, meta = layer_files.read_layers(tmp_path / "l")
     lay = scene.load(sc).layers[0]
     m32 = mass.astype(np.float32)                           # what the EXR file holds
     lim = compute_limits(lay, m32, {}, 2.0 * 3.0, 5.0)
