@@ -338,6 +338,24 @@ def write_frame_meta(path, matrix, target, box=None, region=None, scene=None, fo
                + "\n")
 
 
+def frame_meta_job(plan, name, target, log) -> None:
+    """The workflow's ``frame_meta`` job (a local rule run in Snakemake's process): the frame's
+    metadata, ``target`` named in ``log``; a snapshot unreadable or gone since the plan is the
+    reader's one line in ``log`` and this frame's job fails with it (InputError), no traceback."""
+    from .errors import os_error_line
+    path = plan.snapshots[name]
+    try:
+        write_frame_meta(path, plan.matrix, target, box=plan.box_override, region=plan.region,
+                         scene=plan.scene, format1_blocks=plan.format1_blocks)
+        line = None
+    except (InputError, OSError) as err:
+        line = str(err) if isinstance(err, InputError) else os_error_line(err)
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    Path(log).write_text(f"{target}\n" if line is None else f"error: {line}\n")
+    if line is not None:
+        raise InputError(line)
+
+
 class Plan:
     """Everything the rules need, from the validated config, computed once.
 

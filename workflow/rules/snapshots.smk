@@ -82,15 +82,6 @@ rule frame_meta:
     benchmark:
         bench("frame_meta")
     run:
-        from pipeline.errors import InputError, os_error_line
-        from pipeline.plan import write_frame_meta
+        from pipeline.plan import frame_meta_job
 
-        try:
-            write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region,
-                             scene=PLAN.scene, format1_blocks=PLAN.format1_blocks)
-        except (InputError, OSError) as err:  # a snapshot gone since the plan: this frame fails, one line
-            line = str(err) if isinstance(err, InputError) else os_error_line(err)
-            with open(log[0], "w") as fh:
-                print(f"error: {line}", file=fh)
-            raise InputError(line) from None
-        shell("echo {output} > {log:q}")
+        frame_meta_job(PLAN, wildcards.snap, output[0], log[0])  # a snapshot gone: one line, this frame fails
