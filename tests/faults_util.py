@@ -10,6 +10,9 @@ import hashlib
 import json
 import os
 import random
+import re
+import subprocess
+import threading
 import time
 import zlib
 from pathlib import Path
@@ -55,6 +58,91 @@ def wait_gone(pids, timeout: float) -> float | None:
             return None
         time.sleep(0.01)
     return time.monotonic() - t0
+
+
+# --- a run struck at a random moment of its own progress -------------------------------------
+
+_STEPS = re.compile(r"^(\d+) of (\d+) steps")
+_TOTAL = re.compile(r"^total\s+(\d+)\s*$")
+
+
+class Progress:
+    """A Snakemake run whose output is read as it goes (``lines``): its job count (``total``,
+    from the job stats it prints before its first job) and jobs done (``done``), and every
+    process seen below it (``seen``, polled while waiting). Moments are drawn in its progress,
+    not in seconds, so that a loaded machine (a slower run) moves them with the run."""
+
+    def __init__(self, command, env=None):
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=env)
+        self.t0 = time.monotonic()
+        self.lines: list[str] = []
+        self.total: int | None = None
+        self.done = 0
+        self.eof = False
+        self.seen: set[int] = set()
+        self._changed = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            with self._changed:
+                self.lines.append(line)
+                m = _STEPS.match(line)
+                if m:
+                    self.done, self.total = int(m[1]), int(m[2])
+                elif self.total is None and (m := _TOTAL.match(line)):
+                    self.total = int(m[1])
+                self._changed.notify_all()
+        with self._changed:
+            self.eof = True
+            self._changed.notify_all()
+
+    def _wait(self, ready, timeout: float) -> bool:
+        """Poll the processes until ``ready()`` or the run's output ends; whether it was ready."""
+        from test_workflow_util import descendants
+        deadline = time.monotonic() + timeout
+        while True:
+            self.seen.update(descendants(self.proc.pid))
+            with self._changed:
+                if ready():
+                    return True
+                if self.eof or time.monotonic() > deadline:
+                    return False
+                self._changed.wait(0.05)   # (a /proc scan costs ~5 ms)
+
+    def sleep(self, seconds: float) -> bool:
+        """Wait ``seconds`` (processes polled); False if the run ended meanwhile."""
+        until = time.monotonic() + seconds
+        return self._wait(lambda: time.monotonic() >= until, seconds + 1) and self.proc.poll() is None
+
+    def strike(self, rng: random.Random, early: bool = True) -> str | None:
+        """Wait for a random moment of the run: after k of its jobs (k drawn below its job count)
+        and a further 0-0.5 s, or (``early``, one draw in eight) 0.2-2.5 s after its start,
+        before or while it plans. Returns where that moment fell; None if the run ended first."""
+        if early and rng.random() < 1 / 8:
+            delay = rng.uniform(0.2, 2.5)
+            return f"{delay:.2f} s after the start" if self.sleep(delay) else None
+        if not self._wait(lambda: self.total is not None, 300):
+            return None
+        k = rng.randrange(max(1, self.total - 1))
+        delay = rng.uniform(0.0, 0.5)
+        if not self._wait(lambda: self.done >= k, 300) or not self.sleep(delay):
+            return None
+        return f"after {k} of {self.total} jobs + {delay:.2f} s"
+
+    def finish(self, timeout: float = 300) -> str:
+        """Wait for the run's end; its output."""
+        self._wait(lambda: False, timeout)
+        self.proc.wait(timeout=10)
+        self._reader.join(timeout=10)
+        return "".join(self.lines)
+
+    @property
+    def text(self) -> str:
+        with self._changed:
+            return "".join(self.lines)
 
 
 def temp_leftovers(folder: Path) -> list[str]:

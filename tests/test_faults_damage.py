@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -66,38 +67,46 @@ CASES = {"truncated tile": damage_tile, "truncated video": damage_video,
          "garbled descriptor": damage_descriptor, "half-deleted particles folder": damage_particles}
 
 
+def _try(i: int, clean: Path, folder: Path, sums: dict) -> list[tuple]:
+    """One try: one output of every kind damaged at once (random places), verify, the same
+    command. Returns (case, where, damage, verify's list used) per case."""
+    rng = random.Random(f"{SEED}-{i}")
+    shutil.copytree(clean, folder, symlinks=True)
+    out = folder / "out"
+    done = {case: damage(out, rng) for case, damage in CASES.items()}
+    context = f"try {i} (seed {SEED}): " + "; ".join(what for what, _ in done.values())
+    # verify lists each final output (decoding them), and nothing else
+    verify = subprocess.run([PIPELINE, "verify", str(out)], capture_output=True, text=True, timeout=300)
+    assert verify.returncode == 1 and "Traceback" not in verify.stderr, context + verify.stderr
+    listed = [line.split(": ")[1] for line in verify.stdout.splitlines() if line.startswith("damaged: ")]
+    for case, (what, where) in done.items():
+        target = str(out / where)
+        assert any(target == p or target.startswith(p + "/") or
+                   (p.endswith(".dzi") and target.startswith(p[:-4] + "_files/")) for p in listed), \
+            f"{case} not listed by verify: {context}\n{verify.stdout}"
+    assert len(listed) <= len(done), verify.stdout
+    if i % 2:
+        (out / "verify.json").unlink()        # without verify's list: the run's own check finds them
+    if i == 0:
+        dry = snakemake(folder, folder / "config.yaml", "-n")
+        assert dry.stdout.count("damaged (a run makes it again): ") >= len(done) - 1, context + dry.stdout[-2000:]
+    again = snakemake(folder, folder / "config.yaml")
+    assert again.returncode == 0, context + "\n" + again.stdout[-3000:]
+    assert again.stdout.count("removed, to be made again") >= len(done) - 1, context + again.stdout[-2000:]
+    assert final_outputs(out) == sums, f"outputs differ from the clean run: {context}"
+    check = subprocess.run([PIPELINE, "verify", str(out)], capture_output=True, text=True, timeout=300)
+    assert check.returncode == 0, context + check.stdout + check.stderr
+    return [(case, where, what, i % 2 == 0) for case, (what, where) in done.items()]
+
+
 def test_the_same_command_remakes_what_is_damaged(tmp_path, clean_run):
     """Each try damages one output of every kind at once (random places), so that each case is
-    tried TRIES times at the cost of TRIES reruns."""
+    tried TRIES times at the cost of TRIES reruns; the tries run side by side (own copies)."""
     clean, sums, _ = clean_run
-    for i in range(TRIES):
-        rng = random.Random(f"{SEED}-{i}")
-        folder = tmp_path / str(i)
-        shutil.copytree(clean, folder, symlinks=True)
-        out = folder / "out"
-        done = {case: damage(out, rng) for case, damage in CASES.items()}
-        context = f"try {i} (seed {SEED}): " + "; ".join(what for what, _ in done.values())
-        # verify lists each final output (decoding them), and nothing else
-        verify = subprocess.run([PIPELINE, "verify", str(out)], capture_output=True, text=True, timeout=300)
-        assert verify.returncode == 1 and "Traceback" not in verify.stderr, context + verify.stderr
-        listed = [line.split(": ")[1] for line in verify.stdout.splitlines() if line.startswith("damaged: ")]
-        for case, (what, where) in done.items():
-            target = str(out / where)
-            assert any(target == p or target.startswith(p + "/") or
-                       (p.endswith(".dzi") and target.startswith(p[:-4] + "_files/")) for p in listed), \
-                f"{case} not listed by verify: {context}\n{verify.stdout}"
-        assert len(listed) <= len(done), verify.stdout
-        if i % 2:
-            (out / "verify.json").unlink()        # without verify's list: the run's own check finds them
-        if i == 0:
-            dry = snakemake(folder, folder / "config.yaml", "-n")
-            assert dry.stdout.count("damaged (a run makes it again): ") >= len(done) - 1, context + dry.stdout[-2000:]
-        again = snakemake(folder, folder / "config.yaml")
-        assert again.returncode == 0, context + "\n" + again.stdout[-3000:]
-        assert again.stdout.count("removed, to be made again") >= len(done) - 1, context + again.stdout[-2000:]
-        assert final_outputs(out) == sums, f"outputs differ from the clean run: {context}"
-        check = subprocess.run([PIPELINE, "verify", str(out)], capture_output=True, text=True, timeout=300)
-        assert check.returncode == 0, context + check.stdout + check.stderr
-        for case, (what, where) in done.items():
+    with ThreadPoolExecutor(TRIES) as pool:
+        tries = [pool.submit(_try, i, clean, tmp_path / str(i), sums) for i in range(TRIES)]
+        results = [t.result() for t in tries]
+    for entries in results:
+        for case, where, what, listed in entries:
             record(case, where, "listed by verify, said, removed, remade; outputs identical", damage=what,
-                   verify_list=i % 2 == 0)
+                   verify_list=listed)

@@ -87,10 +87,39 @@ CASES = [("wrapper", signal.SIGKILL), ("run", signal.SIGKILL), ("run", signal.SI
          ("run", signal.SIGINT)]
 
 
+class Strikes:
+    """The moments of a case's tries: TRIES drawn in [low, high) s; a try whose job had ended
+    before its moment (a quicker machine) is tried again at half that moment (2 x TRIES tries at
+    most), so that each case strikes a running job TRIES times. ``for i, moment in strikes``;
+    ``strikes.hit(struck)`` after each; ``strikes.check()`` at the end."""
+
+    def __init__(self, case: str, low: float, high: float):
+        self.case, self.low = case, low
+        self.drawn = moments(case, low, high, n=2 * TRIES)
+        self.struck, self.scale = 0, 1.0
+
+    def __iter__(self):
+        for i, moment in enumerate(self.drawn):
+            if self.struck >= TRIES:
+                return
+            yield i, self.low + (moment - self.low) * self.scale
+
+    def hit(self, struck: bool) -> None:
+        if struck:
+            self.struck += 1
+        else:
+            self.scale /= 2
+
+    def check(self) -> None:
+        assert self.struck >= TRIES, \
+            f"{self.case}: {self.struck} of {len(self.drawn)} tries struck a running job (seed {SEED})"
+
+
 @pytest.mark.parametrize("target,sig", CASES, ids=[f"{t}-{s.name}" for t, s in CASES])
 def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig):
     case = f"kill {target} {sig.name}"
-    for i, moment in enumerate(moments(case, 0.0, 2.0)):
+    strikes = Strikes(case, 0.0, 2.0)
+    for i, moment in strikes:
         folder = tmp_path / str(i)
         folder.mkdir()
         run, pids, out = _start(folder, particles)
@@ -98,7 +127,10 @@ def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig)
         seen = _watch(run, t0 + moment)
         victim = pids["wrapper"] if target == "wrapper" else run.pid
         running = alive(pids["wrapper"]) and not out.exists()
-        os.kill(victim, sig)
+        try:
+            os.kill(victim, sig)
+        except ProcessLookupError:      # it had ended (and was reaped) already
+            running = False
         killed, killed_at = time.monotonic(), time.time()
         command = seen - {pids["server"], run.pid} if target == "wrapper" else seen | {run.pid}
         gone = wait_gone(command, 10)
@@ -107,7 +139,7 @@ def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig)
         log = (folder / "job.log").read_text() if (folder / "job.log").exists() else ""
         where = f"try {i} at {moment:.2f} s (seed {SEED}): {log[-1500:]}"
         if not running:
-            outcome = "finished before the kill"
+            outcome = "finished before the kill (not struck)"
             assert out.exists(), where
         else:
             assert gone is not None, f"{case}: processes alive 10 s after the kill: " + where
@@ -116,32 +148,45 @@ def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig)
             assert not late, f"{case}: the output appeared after the kill, " + where
             outcome = f"all gone in {gone:.2f} s, " + ("output renamed at the kill" if out.exists()
                                                        else "no output")
+        strikes.hit(running)
         record(case, moment, outcome, gone_s=gone, after_kill_s=round(time.monotonic() - killed, 2))
+    strikes.check()
 
 
 def test_a_lost_job_server_fails_the_job_once_it_took_the_command(tmp_path, particles):
     case = "kill job server SIGKILL"
-    outcomes = []
-    for i, moment in enumerate(moments(case, 0.3, 3.0)):
+    strikes = Strikes(case, 0.3, 3.0)
+    for i, moment in strikes:
         folder = tmp_path / str(i)
         folder.mkdir()
         run, pids, out = _start(folder, particles)
         t0 = time.monotonic()
         _watch(run, t0 + moment)
         taken = bool([p for p in descendants(pids["server"])])
-        os.kill(pids["server"], signal.SIGKILL)
+        running = alive(pids["wrapper"])
+        try:
+            os.kill(pids["server"], signal.SIGKILL)
+        except ProcessLookupError:      # the job had ended and the run stopped its server
+            running = False
+        killed_at = time.time()
         _finish(run)
         log = (folder / "job.log").read_text()
         rc = int((folder / "job.rc").read_text())
         where = f"try {i} at {moment:.2f} s (seed {SEED}): rc {rc}: {log[-1500:]}"
-        if "went away while it ran this command" in log:
-            assert rc == 1 and not out.exists(), where
+        if not running:
+            assert rc == 0 and out.exists(), where
+            outcome = "finished before the kill (not struck)"
+        elif "went away while it ran this command" in log:
+            # (an output the command had renamed into place before the kill is complete; the
+            # job fails all the same, and Snakemake removes a failed job's output)
+            renamed = out.exists()
+            assert rc == 1 and (not renamed or out.stat().st_mtime <= killed_at + 0.1), where
             assert "Traceback" not in log and "raster" not in log.split("went away")[1], where
-            outcome = "failed with one line, not run again"
+            outcome = "failed with one line, not run again" + (" (its output renamed before)" if renamed else "")
         else:
             # the server died before it took the command: the client ran it itself
             assert not taken and rc == 0 and out.exists(), where
             outcome = "not taken yet: ran in the client"
-        outcomes.append(outcome)
+        strikes.hit(running)
         record(case, moment, outcome)
-    assert len(outcomes) == TRIES
+    strikes.check()

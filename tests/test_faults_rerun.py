@@ -1,22 +1,31 @@
 """Fault suite, the same command repairs the run (issue 27; docs/reliability.md, "Faults"): a
 real local Snakemake run of the small demo, killed at a random moment of its run -- Snakemake
 itself by SIGKILL, SIGTERM or SIGINT, or its job server by SIGKILL -- then the very same command
-again, from the same working directory: it must finish (rc 0) with final outputs byte for byte
-those of a clean run, no process of the killed run left, no temporary name left in the output.
-After a SIGKILL, Snakemake's own lock is left behind and the rerun says it removed it."""
+again, from the same working directory.
+
+Each try is a chain: the run killed by one case, its rerun (the same command) killed by the
+next, ... every case once in a random order, then the same command once more: it must finish
+(rc 0) with final outputs byte for byte those of a clean run and no temporary name left; after
+every kill no process of the killed run is left, and a rerun that gets past its plan says it
+removed the stale Snakemake lock a SIGKILL left. Each moment is drawn in the run's own progress
+(after k of its jobs, plus up to 0.5 s; or early, while it plans), so that a loaded machine
+moves it with the run; a chain is cheaper than a clean start per case (one run's work, five
+Snakemake starts), and the tries' chains run side by side."""
 from __future__ import annotations
 
 import os
+import random
+import shutil
 import signal
 import subprocess
-import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
-from faults_util import (SEED, alive, clean_run, fault_config, final_outputs, moments,  # noqa: F401
-                         record, temp_leftovers, wait_gone)
-from test_workflow_util import descendants, snakemake_command
+from faults_util import (SEED, TRIES, Progress, alive, clean_run, fault_config,  # noqa: F401
+                         final_outputs, record, temp_leftovers, wait_gone)
+from test_workflow_util import snakemake_command
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -24,46 +33,81 @@ CASES = [("snakemake", signal.SIGKILL), ("snakemake", signal.SIGTERM), ("snakema
          ("job server", signal.SIGKILL)]
 
 
-@pytest.mark.parametrize("target,sig", CASES, ids=[f"{t.replace(' ', '')}-{s.name}" for t, s in CASES])
-def test_the_same_command_repairs_a_killed_run(tmp_path, clean_run, target, sig):
-    _, sums, took = clean_run
-    case = f"kill {target} {sig.name}, rerun"
-    for i, moment in enumerate(moments(case, 0.5, max(1.0, 0.9 * took))):
-        folder = tmp_path / str(i)
-        configfile = fault_config(folder)
-        command = snakemake_command(folder, configfile)
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        seen: set[int] = set()
+def _locked(folder: Path) -> bool:
+    locks = folder / ".snakemake" / "locks"
+    return locks.exists() and any(locks.iterdir())
+
+
+def _chain(i: int, folder: Path, sums: dict) -> list[tuple]:
+    """One try: every case once, in a random order, each killing the rerun of the one before
+    (a case whose run ended before its moment is tried again, from a fresh start, at most twice);
+    then the same command once more. Returns (case, moment, outcome) per case struck."""
+    rng = random.Random(f"{SEED}-rerun-{i}")
+    configfile = fault_config(folder)
+    command = snakemake_command(folder, configfile)
+    pending = rng.sample(CASES, len(CASES))
+    missed = {case: 0 for case in CASES}
+    history = []
+    while pending:
+        target, sig = pending.pop(0)
+        case = f"kill {target} {sig.name}, rerun"
+        locked = _locked(folder)
+        run = Progress(command)
+        moment = run.strike(rng, early=target == "snakemake")
         victim = None
-        deadline = time.monotonic() + moment
-        while time.monotonic() < deadline and proc.poll() is None:
-            seen.update(descendants(proc.pid))
-            time.sleep(0.02)
-        if target == "snakemake":
-            victim = proc.pid
-        else:
-            victim = next((p for p in seen if alive(p) and "pipeline.jobserver" in _cmd(p)), None)
-        finished = proc.poll() is not None
-        if victim is not None and not finished:
+        if moment is not None:
+            if target == "snakemake":
+                victim = run.proc.pid
+            elif run._wait(lambda: any("pipeline.jobserver" in _cmd(p) for p in run.seen if alive(p)), 5):
+                victim = next((p for p in run.seen if alive(p) and "pipeline.jobserver" in _cmd(p)), None)
+        if victim is not None and run.proc.poll() is None:
             os.kill(victim, sig)
-        first, _ = proc.communicate(timeout=300)
-        gone = wait_gone(seen, 15)
-        where = f"try {i} at {moment:.2f} s (seed {SEED})"
-        assert gone is not None, f"{case}: processes of the killed run alive 15 s on, {where}: " + \
-            " | ".join(_cmd(p) for p in seen if alive(p))
-        locked = (folder / ".snakemake" / "locks").exists() and any((folder / ".snakemake" / "locks").iterdir())
-        again = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               timeout=300)
-        assert again.returncode == 0, f"{case}: the rerun failed, {where}:\n{first[-1500:]}\n---\n" + \
-            again.stdout[-3000:]
-        if locked:
-            assert "removed Snakemake's stale lock" in again.stdout, again.stdout[-2000:]
-        assert final_outputs(folder / "out") == sums, f"{case}: outputs differ from a clean run, {where}"
-        assert not temp_leftovers(folder / "out"), temp_leftovers(folder / "out")
-        outcome = ("finished before the kill; " if finished or victim is None else
-                   f"killed (rc {proc.returncode}); ") + \
-            ("stale Snakemake lock removed; " if locked else "") + "rerun rc 0, outputs identical"
-        record(case, moment, outcome)
+        text = run.finish()
+        where = f"try {i}, {case} {moment or 'never'} (seed {SEED}; chain so far: {history})"
+        gone = wait_gone(run.seen, 15)
+        assert gone is not None, f"processes of the killed run alive 15 s on, {where}: " + \
+            " | ".join(_cmd(p) for p in run.seen if alive(p))
+        if locked and run.total is not None:
+            assert "removed Snakemake's stale lock" in text, f"{where}\n{text[-2000:]}"
+        if victim is None or moment is None:
+            # it ended first: it must have repaired the run; the case again, from a fresh start
+            assert run.proc.returncode == 0, f"{where}: ended by itself, rc {run.proc.returncode}\n{text[-3000:]}"
+            assert final_outputs(folder / "out") == sums, f"outputs differ from a clean run, {where}"
+            shutil.rmtree(folder / "out")
+            shutil.rmtree(folder / ".snakemake")
+            history.append((case, "finished before the kill", "run rc 0, outputs identical (not struck)"))
+            missed[(target, sig)] += 1
+            if missed[(target, sig)] <= 2:
+                pending.append((target, sig))
+            continue
+        history.append((case, moment, f"killed (rc {run.proc.returncode}); "
+                        + ("stale Snakemake lock removed by the rerun; " if _locked(folder) else "")))
+    locked = _locked(folder)
+    again = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           timeout=300)
+    where = f"try {i} (seed {SEED}): {history}"
+    assert again.returncode == 0, f"the rerun failed, {where}:\n" + again.stdout[-3000:]
+    if locked:
+        assert "removed Snakemake's stale lock" in again.stdout, f"{where}\n{again.stdout[-2000:]}"
+    assert final_outputs(folder / "out") == sums, f"outputs differ from a clean run, {where}"
+    assert not temp_leftovers(folder / "out"), temp_leftovers(folder / "out")
+    return [(case, moment, outcome if "not struck" in outcome else
+             outcome + "the same command repairs: rc 0, outputs identical") for case, moment, outcome in history]
+
+
+def test_the_same_command_repairs_a_killed_run(tmp_path, clean_run):
+    """The tries' chains run side by side (each in its own folder): on a loaded machine they
+    take their share of it together, not one after another."""
+    _, sums, _ = clean_run
+    with ThreadPoolExecutor(TRIES) as pool:
+        chains = [pool.submit(_chain, i, tmp_path / str(i), sums) for i in range(TRIES)]
+        results = [chain.result() for chain in chains]
+    for entries in results:
+        for case, moment, outcome in entries:
+            record(case, moment, outcome)
+    struck = [case for entries in results for case, _, outcome in entries if "not struck" not in outcome]
+    for target, sig in CASES:
+        assert struck.count(f"kill {target} {sig.name}, rerun") >= TRIES, (target, sig, results)
 
 
 def _cmd(pid: int) -> str:
