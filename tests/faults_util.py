@@ -110,7 +110,7 @@ class Progress:
                     return True
                 if self.eof or time.monotonic() > deadline:
                     return False
-                self._changed.wait(0.05)   # (a /proc scan costs ~5 ms)
+                self._changed.wait(0.1)   # (a /proc scan costs ~5 ms of CPU)
 
     def sleep(self, seconds: float) -> bool:
         """Wait ``seconds`` (processes polled); False if the run ended meanwhile."""
