@@ -180,6 +180,7 @@ def test_stage_dies_with_its_killed_wrapper(tmp_path):
             proc.kill()
     # a bound for a loaded machine: the signals go at once, the server looks every 0.2 s
     assert gone_after is not None and gone_after < 5, f"the stage outlived its wrapper by {gone_after} s"
+    print(f"stage and its command gone {gone_after:.3f} s after the wrapper's SIGKILL (load {os.getloadavg()[0]:.1f})")
     assert ("colormap", "out/work/snap_000.layers") in failed_jobs(text), text[-3000:]
     time.sleep(2)
     assert not list((out / "work").glob("snap_000.layers*")), "the stage wrote its output after its job failed"
