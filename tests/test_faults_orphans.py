@@ -132,6 +132,10 @@ def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig)
         except ProcessLookupError:      # it had ended (and was reaped) already
             running = False
         killed, killed_at = time.monotonic(), time.time()
+        # when the victim itself died: at once for SIGKILL; a SIGTERMed or SIGINTed run unwinds
+        # first (slowly on a loaded machine), and its jobs are its own until it is gone
+        died = wait_gone([victim], 10) if running else 0.0
+        died_at = killed_at + (died or 0.0)
         command = seen - {pids["server"], run.pid} if target == "wrapper" else seen | {run.pid}
         gone = wait_gone(command, 10)
         _finish(run)
@@ -143,10 +147,12 @@ def test_no_process_outlives_its_killed_parent(tmp_path, particles, target, sig)
             assert out.exists(), where
         else:
             assert gone is not None, f"{case}: processes alive 10 s after the kill: " + where
-            # (an output renamed into place as the signal went out is no orphan's)
-            late = out.exists() and out.stat().st_mtime > killed_at + 0.1
-            assert not late, f"{case}: the output appeared after the kill, " + where
-            outcome = f"all gone in {gone:.2f} s, " + ("output renamed at the kill" if out.exists()
+            assert died is not None, f"{case}: the {target} outlived its {sig.name} by 10 s, " + where
+            # (an output renamed into place before the victim had died is no orphan's)
+            late = out.exists() and out.stat().st_mtime > died_at + 0.1
+            assert not late, f"{case}: the output appeared {out.stat().st_mtime - died_at:.2f} s after the " \
+                f"{target} died ({died:.2f} s after its {sig.name}), " + where
+            outcome = f"all gone in {gone:.2f} s, " + ("output renamed before the kill took effect" if out.exists()
                                                        else "no output")
         strikes.hit(running)
         record(case, moment, outcome, gone_s=gone, after_kill_s=round(time.monotonic() - killed, 2))
