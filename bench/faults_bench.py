@@ -33,13 +33,24 @@ def run_suite(tries: int, seed: str | None) -> dict:
         load0 = os.getloadavg()
         t0 = time.monotonic()
         proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-m", "faults", "-p", "no:cacheprovider",
+                               "--durations=0", "--durations-min=0.5",
                                *sorted(str(p) for p in (ROOT / "tests").glob("test_faults_*.py"))],
                               cwd=ROOT, env=env, capture_output=True, text=True)
         wall = time.monotonic() - t0
         entries = [json.loads(line) for line in Path(rec.name).read_text().splitlines() if line.strip()]
     summary = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    per_file: dict[str, float] = {}
+    for line in proc.stdout.splitlines():        # pytest's durations: "12.34s call     tests/x.py::t"
+        parts = line.split()
+        if len(parts) == 3 and parts[0].endswith("s") and parts[1] in ("setup", "call", "teardown"):
+            try:
+                seconds = float(parts[0][:-1])
+            except ValueError:
+                continue
+            name = parts[2].split("::")[0].rsplit("/", 1)[-1]
+            per_file[name] = round(per_file.get(name, 0.0) + seconds, 1)
     return {"tries_per_case": tries, "wall_s": round(wall, 1), "pytest": summary, "rc": proc.returncode,
-            "load_before": load0, "machine": machine(), "tries": entries,
+            "load_before": load0, "machine": machine(), "tries": entries, "per_file_s": per_file,
             "failures": proc.stdout[-4000:] if proc.returncode else ""}
 
 
@@ -62,7 +73,9 @@ def table(doc: dict) -> str:
     lines.append(f"{sum(len(v) for v in cases.values())} tries of {len(cases)} cases in {doc['wall_s']:.0f} s "
                  f"(pytest: {doc['pytest']}; load average {load[0]:.1f} at the end, "
                  f"{doc['load_before'][0]:.1f} at the start; {doc['machine']['cores']} cores; seeds "
-                 f"{', '.join(sorted({str(e['seed']) for e in doc['tries']}))}). Written by bench/faults_bench.py.")
+                 f"{', '.join(sorted({str(e['seed']) for e in doc['tries']}))}). Per file: "
+                 + ", ".join(f"{name} {sec:.0f} s" for name, sec in doc.get("per_file_s", {}).items())
+                 + ". Written by bench/faults_bench.py.")
     return "\n".join(lines)
 
 
