@@ -163,7 +163,8 @@ def region_of(config: dict):
     region = Region.parse(config.get("region"), where="config: region")
     if region is None:
         return None, ""
-    opts = [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else []
+    opts = ([f"--center {region.center}"] if region.auto else
+            [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else [])
     opts += [f"--size {','.join(repr(v) for v in region.size)}"] if region.size else []
     return region, " ".join(opts)
 
@@ -303,9 +304,10 @@ def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=N
     particles: ``geometry.snapshot_view``)."""
     from . import snapshot
     from .formats.particles import frame_meta as meta
-    from .geometry import is_periodic, make_view, snapshot_view
+    from .geometry import is_periodic, make_view, resolve_region, snapshot_view
     snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
     periodic = is_periodic(snap)
+    region = resolve_region(snap, region, where=str(path))      # center: auto (printed)
     if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
         import contextlib
         import io
@@ -359,15 +361,18 @@ def frame_meta_job(plan, name, target, log) -> None:
 class Plan:
     """Everything the rules need, from the validated config, computed once.
 
+    ``bases``: the config files' folders (relative scene paths are looked up there too).
     ``check_headers``: open every snapshot's header (one common box, the scene's fields in the
     first). The Snakemake process that builds the DAG does; a job process (Slurm re-reads the
     Snakefile in every job) reads the first header only, for the geometry — checked already."""
 
-    def __init__(self, config: dict, check_headers: bool = True):
+    def __init__(self, config: dict, check_headers: bool = True, bases=()):
         from . import scene as scene_mod
         self.config = config
         self.out = config["output"].rstrip("/")
-        self.scene_path = str(scene_mod.resolve(config["scene"]))   # a bare name as render takes it
+        # a relative scene path: from the working directory, the config file's folder (``bases``)
+        # or the checkout, whichever has it (pipeline.scene.find)
+        self.scene_path = scene_mod.find(config["scene"], bases, where="config: scene")
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from ..errors import InputError
 from ..geometry import parse_matrix
+from ..progress import Progress
 from ..remap import matrix_for_shape, parse_aspect
 from .options import add_format1_argument, format1_blocks_of
 
@@ -26,8 +27,9 @@ def add_arguments(parser) -> None:
                         help="with --shape-aspect: slab thickness L3 / box (default 1/64)")
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
-    parser.add_argument("--center", default=None, metavar="X,Y,Z",
-                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z|auto",
+                        help="a region's centre in the snapshot's coordinates, or auto: the potential "
+                             "minimum, else shrinking spheres (docs/remap.md, Regions)")
     parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R", help="instead of --size: a cube of side 2R")
@@ -71,14 +73,18 @@ def run(args) -> int:
     skipped = [l.name for l in scene.layers if l not in fr.scene.layers] if scene else []
 
     counts = {}
+    # one field of one type at a time: rate and ETA in the job's log every few seconds
+    progress = Progress(f"remap {args.out}", sum(snap.counts[t] * len(f) for t, f in needs.items()),
+                        "values", announce=True)
     with atomic_dir(args.out) as tmp:
         for ptype, fields in needs.items():
             counts[str(ptype)] = write_type(tmp, snap, view, ptype, fields, ptype not in sph,
-                                            args.threads)
+                                            args.threads, progress=progress.update)
         meta = {**frame_meta(args.snapshot, snap, view), "counts": counts,
                 "remap": remap.meta() if remap else None, "view": jsonable(view.meta()),
                 "skipped_layers": skipped, "kernel": fr.kernel}
         write_meta(tmp, meta)
+    progress.done()
     print(f"{args.out}: {sum(counts.values())} particles in the frame "
           f"{' x '.join(f'{s:.6g}' for s in fr.sides)}{'' if remap else ' (not periodic)'}")
     return 0

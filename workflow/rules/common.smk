@@ -13,9 +13,8 @@
 import os
 import re
 import shlex
-import sys
 
-from pipeline.errors import InputError
+from pipeline.errors import one_line_errors
 from pipeline.plan import Plan
 
 ENV = "../envs/pipeline.yaml"
@@ -26,10 +25,12 @@ def q(value):
     return shlex.quote(str(value))
 
 
-try:
-    PLAN = Plan(config, check_headers=workflow.is_main_process)
-except InputError as err:   # bad input: its one line (file, key, value), not a traceback through here
-    sys.exit(f"error: {err}")
+# Relative paths in a config (its scene) are found from the working directory, then the config
+# file's folder, then the checkout (pipeline.scene.find).
+CONFIG_DIRS = [os.path.dirname(os.path.abspath(f)) for f in workflow.configfiles]
+
+with one_line_errors():  # an InputError: one line "error: <where>: <message>", exit 1
+    PLAN = Plan(config, check_headers=workflow.is_main_process, bases=CONFIG_DIRS)
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work
