@@ -213,12 +213,16 @@ def watch_run(argv=(), environ=os.environ) -> int | None:
 
 # --- the server side ------------------------------------------------------------------------
 
-def _child(request: dict, fds: list[int], server: int) -> None:
-    """In the forked child: run the command on the client's descriptors; never returns."""
+def _child(request: dict, fds: list[int], server: int, unblock=()) -> None:
+    """In the forked child: run the command on the client's descriptors; never returns.
+    ``unblock``: the signals the server blocked across the fork, let through once the default
+    actions are back (a SIGTERM sent meanwhile ends this process then)."""
     status = 1
     try:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if unblock:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, unblock)
         die_with_parent(server)              # the server gone (even before the fork): the command goes too
         from .stages import run_command as main
         for target, fd in enumerate(fds):
@@ -284,6 +288,8 @@ def serve(path: str, ready=None, stats_path: str | None = None) -> None:
                                            0.2)
         except InterruptedError:
             continue
+        if stop:                             # stopping: no new command (the handler ran in select)
+            break
         for conn in readable:
             if conn is listener:
                 _accept(listener, running)
@@ -324,11 +330,17 @@ def _accept(listener: socket.socket, running: dict) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     server = os.getpid()
+    # SIGTERM/SIGINT blocked across the fork: the child would otherwise inherit the server's
+    # handler (which only notes "stop") until it resets its own, and swallow a SIGTERM sent in
+    # that window -- then run its command to the end though its run is gone (an orphan)
+    stopping = {signal.SIGTERM, signal.SIGINT}
+    signal.pthread_sigmask(signal.SIG_BLOCK, stopping)
     pid = os.fork()
     if pid == 0:
         for other in (listener, conn, *(c for c, _ in running.values())):
             other.close()                    # only the server answers clients
-        _child(request, fds, server)
+        _child(request, fds, server, unblock=stopping)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, stopping)
     for fd in fds:
         os.close(fd)
     argv = request["argv"]

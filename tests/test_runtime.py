@@ -133,7 +133,12 @@ class _Plan:
 
 
 def test_run_hooks(tmp_path, monkeypatch):
+    import tempfile
+
     monkeypatch.setenv("GAEPSI_JOBSERVER", "off")
+    # the run's start sweeps dead runs' job-server folders from the temporary directory: this
+    # test's own, not what other runs on this machine left there
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     out = tmp_path / "out"
     err = io.StringIO()
     workflow = SimpleNamespace(is_main_process=True, local_exec=True, dryrun=False)
