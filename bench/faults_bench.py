@@ -13,6 +13,7 @@ import argparse
 import collections
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -54,6 +55,19 @@ def run_suite(tries: int, seed: str | None) -> dict:
             "failures": proc.stdout[-4000:] if proc.returncode else ""}
 
 
+def _outcomes(entries) -> str:
+    """The tries' outcomes, alike ones counted once ("all gone in 0.3 s" as "all gone", with the
+    longest time)."""
+    groups: dict[str, list] = collections.OrderedDict()
+    for e in entries:
+        seconds = [float(x) for x in re.findall(r" in (\d+\.\d+) s", e["outcome"])]
+        group = groups.setdefault(re.sub(r" in \d+\.\d+ s", "", e["outcome"]), [0, []])
+        group[0] += 1
+        group[1] += seconds
+    return "; ".join(f"{n}× {what}" + (f" (at most {max(times):.2f} s)" if times else "")
+                     for what, (n, times) in groups.items())
+
+
 def table(doc: dict) -> str:
     cases = collections.OrderedDict()
     for e in doc["tries"]:
@@ -65,17 +79,18 @@ def table(doc: dict) -> str:
             struck = ", ".join(f"{m:.2f} s" for m in moments)
         else:
             struck = ", ".join(sorted({str(m) for m in moments}))[:80]
-        outcomes = collections.Counter(e["outcome"] for e in entries)
-        lines.append(f"| {case} | {len(entries)} | {struck} | "
-                     + "; ".join(f"{n}× {o}" for o, n in outcomes.items()) + " |")
+        hits = sum("not struck" not in e["outcome"] for e in entries)
+        lines.append(f"| {case} | {len(entries)} ({hits} struck) | {struck} | {_outcomes(entries)} |")
     load = doc["machine"]["load_average"]
     lines.append("")
     lines.append(f"{sum(len(v) for v in cases.values())} tries of {len(cases)} cases in {doc['wall_s']:.0f} s "
                  f"(pytest: {doc['pytest']}; load average {load[0]:.1f} at the end, "
                  f"{doc['load_before'][0]:.1f} at the start; {doc['machine']['cores']} cores; seeds "
-                 f"{', '.join(sorted({str(e['seed']) for e in doc['tries']}))}). Per file: "
-                 + ", ".join(f"{name} {sec:.0f} s" for name, sec in doc.get("per_file_s", {}).items())
-                 + ". Written by bench/faults_bench.py.")
+                 f"{', '.join(sorted({str(e['seed']) for e in doc['tries']}))}). "
+                 + ("Per file (setup and calls): " + ", ".join(f"{name} {sec:.0f} s" for name, sec
+                                                               in doc["per_file_s"].items()) + ". "
+                    if doc.get("per_file_s") else "")
+                 + "Written by bench/faults_bench.py.")
     return "\n".join(lines)
 
 
