@@ -82,8 +82,6 @@ rule frame_meta:
     benchmark:
         bench("frame_meta")
     run:
-        from pipeline.plan import write_frame_meta
+        from pipeline.plan import frame_meta_job
 
-        write_frame_meta(params.path, PLAN.matrix, output[0], box=PLAN.box_override, region=PLAN.region,
-                         scene=PLAN.scene, format1_blocks=PLAN.format1_blocks)
-        shell("echo {output} > {log:q}")
+        frame_meta_job(PLAN, wildcards.snap, output[0], log[0])  # a snapshot gone: one line, this frame fails
