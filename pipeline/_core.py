@@ -141,10 +141,12 @@ def as_int(value, where: str) -> int:
     raise InputError("must be an integer", where=where, value=value)
 
 
-def check_shape(shape, where: str = "shape", maps: int = 1, itemsize: int = 8) -> tuple:
+def check_shape(shape, where: str = "shape", maps: int = 1, itemsize: int = 8,
+                memory: bool = True) -> tuple:
     """The one size check before a core entry allocates: ``shape`` as a tuple of integers > 0
     (no float rounded silently, no bool), its ``maps`` arrays of ``itemsize``-byte values
-    computed without overflow and within the machine's memory, else an InputError."""
+    computed without overflow and (``memory``) within the machine's memory, else an InputError.
+    ``memory=False``: a plane only a window of which is allocated (the caller checks that)."""
     from .errors import InputError
     try:
         dims = tuple(shape)
@@ -165,7 +167,7 @@ def check_shape(shape, where: str = "shape", maps: int = 1, itemsize: int = 8) -
     if nbytes >= 2**62:
         raise InputError(f"{nbytes:.3g} bytes of maps: the size overflows", where=where,
                          value=tuple(out))
-    mem = physical_memory()
+    mem = physical_memory() if memory else 0
     if mem and nbytes > mem:
         raise InputError(f"needs {nbytes / 2**30:.3g} GiB of maps, more than this machine's "
                          f"{mem / 2**30:.3g} GiB", where=where, value=tuple(out))

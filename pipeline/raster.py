@@ -148,7 +148,7 @@ def _named(source, name: str) -> str:
 def _check_plane(shape, extent, rows, nmaps=1):
     if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
         raise InputError("shape must be (ny, nx)", where="shape", value=shape)
-    ny, nx = _core.check_shape(shape, where="shape", maps=nmaps)
+    ny, nx = _core.check_shape(shape, where="shape", maps=nmaps, memory=False)
     try:
         xmin, xmax, ymin, ymax = (float(v) for v in extent)
     except (TypeError, ValueError):
@@ -174,6 +174,8 @@ def _check_plane(shape, extent, rows, nmaps=1):
     if not 0 <= j0 < j1 <= ny:
         raise InputError(f"rows must satisfy 0 <= j0 < j1 <= ny = {ny}", where="rows",
                          value=(j0, j1))
+    # only the window's maps are allocated (huge mode renders frames far beyond memory)
+    _core.check_shape((j1 - j0, nx), where="shape" if rows is None else "rows", maps=nmaps)
     return ny, nx, xmin, ymin, dx, dy, j0, j1
 
 

@@ -46,6 +46,21 @@ def test_bad_shapes_are_refused_before_allocation(shape, match):
         call(shape=shape)
 
 
+def test_a_row_window_of_a_plane_beyond_memory_is_checked_by_its_own_size():
+    """Huge mode renders rows of frames far larger than memory: the window's maps are what is
+    allocated, so the window is what the memory check weighs."""
+    big = (600000, 100000)                       # 447 GiB of float64: more than any machine here
+    ny, nx = big
+    dx = 10.0 / nx
+    mass = call(x=[5.0], y=[5.0 * ny / nx], h=[3 * dx], shape=big, extent=(0, 10, 0, 10 * ny / nx),
+                rows=(ny // 2 - 4, ny // 2 + 4))[0]   # the whole kernel (3 px)
+    assert mass.shape == (8, nx)
+    assert mass.sum() == pytest.approx(1.0, rel=1e-9)
+    with pytest.raises(InputError, match="GiB") as err:
+        call(shape=big, extent=(0, 10, 0, 60), rows=(0, ny))
+    assert err.value.where == "rows"
+
+
 def test_integral_float_shape_is_accepted():
     assert call(shape=(10.0, 10.0))[0].shape == (10, 10)
 
