@@ -160,6 +160,7 @@ def main(argv=None) -> int:
               "videos": cols, "video_size": [vw, vh], "fps": args.fps, "gop": args.gop,
               "threads": 1, "load_average_before": load0, "load_average_after": os.getloadavg(),
               "cpus": os.cpu_count(), "rows": rows}
+    result["choice"] = choose(rows)
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     Path(args.out).with_suffix(".md").write_text(table(result) + "\n")
     print(table(result))
@@ -169,6 +170,29 @@ def main(argv=None) -> int:
         from raster_common import write_doc_section
         write_doc_section(ROOT / "docs" / "timemachine.md", "x264", table(result))
     return 0
+
+
+# The rule the default is chosen by (docs/timemachine.md, "Choosing the x264 settings"): the
+# quality of the old default (medium, CRF 24) within QUALITY_DB, at most BYTES_FACTOR times its
+# bytes; of those, the least encoder CPU time (the videos are most of a Time Machine's cost).
+REFERENCE = ("medium", 24)
+QUALITY_DB = 0.25
+BYTES_FACTOR = 1.5
+
+
+def choose(rows: list) -> dict | None:
+    """The setting the rule above picks from the measured ``rows`` (None without the reference);
+    ties in CPU time go to the higher PSNR."""
+    ref = next((r for r in rows if (r["preset"], r["crf"]) == REFERENCE), None)
+    if ref is None:
+        return None
+    ok = [r for r in rows if r["psnr_db"] >= ref["psnr_db"] - QUALITY_DB
+          and r["bits_per_pixel"] <= BYTES_FACTOR * ref["bits_per_pixel"]]
+    best = min(ok, key=lambda r: (r["cpu_seconds"], -r["psnr_db"]))
+    return {"preset": best["preset"], "crf": best["crf"], "reference": ref,
+            "chosen": best, "speedup": ref["cpu_seconds"] / best["cpu_seconds"],
+            "rule": f"PSNR >= {REFERENCE[0]} CRF {REFERENCE[1]}'s - {QUALITY_DB} dB, bits <= "
+                    f"{BYTES_FACTOR} x its bits, least encoder CPU"}
 
 
 def table(result: dict) -> str:
@@ -189,6 +213,14 @@ def table(result: dict) -> str:
             cells.append("" if r is None else f"{r['psnr_db']:.1f} / "
                          f"{r['px_per_cpu_second'] / 1e6:.0f} / {r['bits_per_pixel']:.3f}")
         lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    ch = result.get("choice")
+    if ch:
+        ref, best = ch["reference"], ch["chosen"]
+        lines += ["", f"The rule ({ch['rule']}) picks **{ch['preset']}, CRF {ch['crf']}**: "
+                  f"{best['psnr_db']:.2f} dB against {ref['psnr_db']:.2f}, "
+                  f"{best['bits_per_pixel']:.3f} bits per pixel against "
+                  f"{ref['bits_per_pixel']:.3f}, {ch['speedup']:.1f}x less encoder CPU than "
+                  f"{REFERENCE[0]}, CRF {REFERENCE[1]}."]
     return "\n".join(lines)
 
 
