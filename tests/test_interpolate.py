@@ -67,8 +67,9 @@ def gas(traj, a, ids=None, mass=None, **fields):
     return out
 
 
-def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP):
-    """A SWIFT snapshot (Mpc without h, peculiar velocities, cosmic time in Time) of gas."""
+def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP, cosmology=None):
+    """A SWIFT snapshot (Mpc without h, peculiar velocities, cosmic time in Time) of gas;
+    ``cosmology``: more /Cosmology attributes (Omega_r, w_0, ...)."""
     n = len(x)
     with h5py.File(path, "w") as f:
         hd = f.create_group("Header").attrs
@@ -86,6 +87,8 @@ def swift_file(path, a, x, v_pec, ids, mass, box=BOX / 1e3 / HP):
         c = f.create_group("Cosmology").attrs
         c["Cosmological run"] = np.array([1])
         c["Omega_m"], c["Omega_lambda"], c["h"] = np.array([OM]), np.array([OL]), np.array([HP])
+        for key, value in (cosmology or {}).items():
+            c[key] = np.array([value])
         u = f.create_group("Units").attrs
         u["Unit length in cgs (U_L)"] = np.array([3.08567758e24])
         u["Unit mass in cgs (U_M)"] = np.array([1.98841e43])
@@ -169,6 +172,34 @@ def test_swift_peculiar_velocities_and_units(tmp_path):
         pytest.approx(3.08567758e24, rel=1e-9)
     v = by_id(back, 0, "Velocities")
     assert np.abs(v - traj.v_pec(0.3) / math.sqrt(0.3)).max() < 1e-5 * np.abs(v).max()
+
+
+def test_written_cosmology_keeps_the_time_model(tmp_path):
+    """A SWIFT run with radiation and w0waCDM dark energy: the frame written in GADGET's
+    layout states the same cosmology (Ω_r, Ω_k, w_0, w_a in /Parameters), so its cosmic time, the
+    Time Machine's label, is the one of the run's own snapshots at that a."""
+    traj = Cubic(50)
+    mpc = 1e-3 / HP
+    ids = np.arange(1, 51, dtype=np.uint64)
+    m = np.full(50, 0.5 / HP)
+    extra = {"Omega_r": 8e-5, "Omega_k": 0.0, "w_0": -0.9, "w_a": 0.2}
+    A, B = (swift_file(tmp_path / f"{k}.hdf5", a, traj.x(a) * mpc, traj.v_pec(a), ids, m, cosmology=extra)
+            for k, a in (("a", 0.25), ("b", 0.35)))
+    sa, sb = snapshot.open(A), snapshot.open(B)
+    assert sa.cosmology.w_0 == -0.9 and sa.cosmology.Omega_r == 8e-5
+    out = snapshot.open(interpolate.write(tmp_path / "mid.hdf5", *interpolate.between(sa, sb, scale_factor=0.3))[0])
+    assert out.code == "gadget"
+    for key in ("Omega_m", "Omega_Lambda", "h", "Omega_r", "Omega_k", "w_0", "w_a"):
+        assert getattr(out.cosmology, key) == pytest.approx(getattr(sa.cosmology, key), rel=1e-12), key
+    assert out.time == pytest.approx(sa.cosmology.age_gyr(0.3), rel=1e-12)
+    # without w_0, w_a the label would be off by more than its rounding (0.001 Gyr)
+    from dataclasses import replace
+    assert abs(replace(sa.cosmology, w_0=-1.0, w_a=0.0).age_gyr(0.3) - out.time) > 2e-3
+    # B from a run with other dark energy is not the same run
+    C = swift_file(tmp_path / "c.hdf5", 0.35, traj.x(0.35) * mpc, traj.v_pec(0.35), ids, m,
+                   cosmology={**extra, "w_0": -1.0})
+    with pytest.raises(InputError, match="w_0"):
+        interpolate.between(sa, snapshot.open(C), scale_factor=0.3)
 
 
 def test_minimum_image_across_the_box_face(tmp_path):
@@ -342,9 +373,10 @@ def test_core_refuses_rows_outside_its_arrays():
             interpolate.blend(fa, fb, ia, ib, 0.5)
     x = np.zeros((2, 3))
     with pytest.raises(CoreError, match="first bad row 1"):
-        interpolate.drift(x, x, [0, 2], interpolate.Epoch(*["p", "gadget", False, 1.0, 0.0, 0, 0, 0, 1, 1, 1, 0,
-                                                               False, "cubic", 1.0, 1.0]),
-                          interpolate.Target(1.0, 1.0, 0.5, 0.5, False))
+        e = interpolate.Epoch(path="p", code="gadget", cosmological=False, a=1.0, t=0.0, cosmology=None,
+                              length_cm=1.0, velocity_cm_s=1.0, box=0.0, periodic=False, kernel="cubic",
+                              velocity_to_peculiar=1.0, dxdp=1.0)
+        interpolate.drift(x, x, [0, 2], e, interpolate.Target(1.0, 1.0, 0.5, 0.5, False))
 
 
 # -- bad input ---------------------------------------------------------------------------------------
@@ -407,20 +439,66 @@ def test_command_line_one_line_errors_and_output(tmp_path):
 
 
 # -- real files ---------------------------------------------------------------------------------------
+def test_command_line_writes_the_scenes_fields_only(tmp_path):
+    """`--scene demo` (gas Σ from SmoothingLength and Masses, stars and black holes as points):
+    the frame has the scene's types and fields (with Coordinates, Velocities, ParticleIDs and
+    Masses), not the dark matter nor the gas's other fields; without a scene, every field."""
+    traj, dm = Cubic(20), Cubic(30)
+    extra = lambda a: {"SmoothingLength": np.full(20, 5.0 * a), "Density": np.full(20, 1e-3 / a**3),  # noqa: E731
+                       "InternalEnergy": np.full(20, 100.0 / a), "Potential": np.full(20, -1.0)}
+    dm_parts = lambda a: {**gas(dm, a, ids=np.arange(101, 131, dtype=np.uint64))}  # noqa: E731
+    A, B = (gadget_file(tmp_path / f"{k}.hdf5", a, {0: gas(traj, a, **extra(a)), 1: dm_parts(a)})
+            for k, a in (("a", 0.25), ("b", 0.35)))
+    for scene, types, gas_fields in (("demo", [0], {"SmoothingLength"}),
+                                     (None, [0, 1], {"SmoothingLength", "Density", "InternalEnergy", "Potential"})):
+        out = tmp_path / f"mid_{scene}.hdf5"
+        args = ["--scene", scene] if scene else []
+        run = subprocess.run([sys.executable, "-m", "pipeline", "interpolate", str(A), str(B), "--fraction", "0.5",
+                              *args, "--out", str(out)], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        with h5py.File(out) as f:
+            assert sorted(int(g[8:]) for g in f if g.startswith("PartType")) == types
+            # equal masses go to the header's mass table, as GADGET writes them
+            assert set(f["PartType0"]) - {"Masses"} == gas_fields | set(interpolate.ALWAYS) - {"Masses"}
+        back = snapshot.open(out)
+        assert (back.read(0, "Masses") == 0.5).all()
+        assert np.allclose(by_id(back, 0, "SmoothingLength"), 5.0 * math.sqrt(0.25 * 0.35), rtol=1e-6)
+
+
 def test_real_swift_evrard_sphere_non_cosmological(shared_data, tmp_path):
     """SWIFT's non-cosmological Evrard collapse (t = 0, 0.4, 0.8): time is the parameter, and
     the interpolated midpoint is closer to the real t = 0.4 snapshot than straight lines are."""
-    if not hasattr(snapshot.Snapshot, "scale_factor"):
-        pytest.skip("the SWIFT 2026 files need issue 21's reader (byte-string /Parameters), not landed yet")
     sa, sb = snapshot.open(shared_data / "swift_evrard_0000.hdf5"), snapshot.open(shared_data / "swift_evrard_0008.hdf5")
     real = snapshot.open(shared_data / "swift_evrard_0004.hdf5")
-    parts, head = interpolate.between(sa, sb, time=0.4)
+    parts, head = interpolate.between(sa, sb, time=real.time)      # the time model's Gyr
     assert head["Time"] == pytest.approx(0.4) and not sa.periodic
+    out = interpolate.write(tmp_path / "t04.hdf5", parts, head)[0]
+    back = snapshot.open(out)
+    assert back.time == pytest.approx(real.time, rel=1e-9) and not back.periodic and not back.cosmological
     x = parts[0]["Coordinates"][np.argsort(parts[0]["ParticleIDs"])]
     xr, xa, xb = by_id(real, 0, "Coordinates"), by_id(sa, 0, "Coordinates"), by_id(sb, 0, "Coordinates")
     err = np.linalg.norm(x - xr, axis=1).mean()
     line = np.linalg.norm(0.5 * (xa + xb) - xr, axis=1).mean()
     assert err < 0.5 * line, (err, line)
+
+
+def test_real_swift_cosmological_internal_energy_and_temperature(shared_data, tmp_path):
+    """SWIFT's uniform cosmological box (z = 100, 8.98, 0): its comoving internal energy is made
+    physical before the log step, so the adiabatic T ∝ a⁻² comes out exact at the middle file's a,
+    and the written GADGET-layout file derives the same Temperature as the real middle file."""
+    sa, sm, sb = (snapshot.open(shared_data / f"swift_cosmo_uniform_{k}.hdf5") for k in ("0000", "0060", "0119"))
+    ea = interpolate.epoch(sa)
+    assert ea.velocity_to_peculiar == 1.0 and ea.cosmological
+    parts, head = interpolate.between(sa, sb, scale_factor=sm.scale_factor, needs={0: ["Temperature"]})
+    out = snapshot.open(interpolate.write(tmp_path / "mid.hdf5", parts, head)[0])
+    assert out.scale_factor == pytest.approx(sm.scale_factor, rel=1e-12)
+    t_mid, t_real = by_id(out, 0, "Temperature"), by_id(sm, 0, "Temperature")
+    # within 0.5 % (the run's own departures from adiabatic between z = 100 and 0); a comoving u
+    # taken as physical would be ~100x off
+    assert np.allclose(t_mid, t_real, rtol=5e-3), (t_mid[:3], t_real[:3])
+    box = sm.header["BoxSize"]
+    x, xr = by_id(out, 0, "Coordinates"), by_id(sm, 0, "Coordinates")
+    assert periodic_error(x, xr, box).max() < 1e-3 * box / 16
 
 
 def _sim(k):

@@ -74,7 +74,7 @@ def reference_deposits(view, pos, h, index=None, total=None, kernel="cubic"):
         src, shift_n, position = np.arange(n), np.zeros((n, 3), np.int64), pos
     hs, gs = h[src], good[src]
     slot = reference_slots(src, np.any(shift_n != 0, axis=1)) if len(src) else src
-    (x0, x1), (y0, y1), (z0, z1) = view.frame
+    (x0, x1), (y0, y1), (z0, z1) = view.frame_box
     if view.column:
         z_shift = shift_n @ view._qr_lattice[view.remap.perm[2], :]
         keep = ~gs | (np.abs(z_shift) <= 1e-12 * view.remap.box)
