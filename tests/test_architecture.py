@@ -22,6 +22,7 @@ LAYERS = [
     ("interpolate", ["interpolate"]),
     ("remap", ["remap"]),
     ("view", ["view"]),
+    ("center", ["center"]),          # center: auto (shrinking spheres, the potential minimum)
     ("geometry", ["geometry"]),
     ("raster", ["raster"]),
     ("limits", ["limits"]),
@@ -32,11 +33,11 @@ LAYERS = [
     ("timemachine", ["timemachine"]),
     ("serve", ["serve"]),
     ("frame", ["frame"]),
+    ("project", ["project"]),        # pipeline.project: one field's map with units (the face's)
     ("render", ["render"]),
     ("huge", ["huge", "huge.*"]),
     ("plan", ["plan"]),
     ("repair", ["repair"]),          # the workflow's start and `pipeline verify`: what is damaged
-    ("project", ["project"]),
     ("stages", ["stages", "stages.*"]),
     ("jobserver", ["jobserver"]),
     ("lock", ["lock"]),              # one run per output folder; sweeps the job servers' leftovers
