@@ -34,7 +34,7 @@ from .errors import InputError
 from .pyramid import DeepZoom
 
 DEFAULTS = {"video_width": 1424, "video_height": 800, "tile_stride": 4, "fps": 10.0, "crf": 24,
-            "gop": 10, "preset": "medium"}
+            "gop": 10, "preset": "superfast"}  # crf, preset: bench/x264_bench.py's choice (docs/timemachine.md)
 
 
 class Layout:

@@ -132,3 +132,16 @@ def test_cli_video_reads_a_frame_list_file(tmp_path, capsys):
     assert cli.main(["video", *map(str, frames), "--level", "0", "--row", "0", "--out", str(out),
                      "--video-size", "64x47"]) == 2
     assert "even" in capsys.readouterr().err
+
+
+def test_the_workflow_config_defaults_are_the_video_stage_defaults():
+    """One decision in one place: the config schema's timemachine defaults (the workflow's) are
+    the `pipeline video` command's (pipeline.video.DEFAULTS), the x264 preset and CRF included."""
+    from pathlib import Path
+    import yaml
+    schema = yaml.safe_load((Path(__file__).resolve().parent.parent / "workflow" / "schemas"
+                             / "config.schema.yaml").read_text())
+    tm = schema["properties"]["timemachine"]["properties"]
+    for key in ("video_width", "video_height", "tile_stride", "fps", "crf", "gop", "preset"):
+        assert tm[key]["default"] == video.DEFAULTS[key], key
+    assert video.DEFAULTS["preset"] in tm["preset"]["enum"]

@@ -36,6 +36,7 @@ rule video:
         fps=PLAN.tm["fps"],
         crf=PLAN.tm["crf"],
         gop=PLAN.tm["gop"],
+        preset=PLAN.tm["preset"],
     threads: PLAN.tm["encoders"]
     conda:
         ENV
@@ -48,5 +49,6 @@ rule video:
     shell:
         "pipeline video @{input:q} --level {wildcards.level} --row {wildcards.row}"
         " --out {output:q} --video-size {params.video_size} --tile-stride {params.stride}"
-        " --fps {params.fps} --crf {params.crf} --gop {params.gop} --encoders {threads}"
+        " --fps {params.fps} --crf {params.crf} --gop {params.gop} --preset {params.preset}"
+        " --encoders {threads}"
         " > {log:q} 2>&1"

@@ -165,7 +165,8 @@ properties:
       video_height: {type: integer, minimum: 16, default: 800}
       tile_stride: {type: integer, minimum: 1, default: 4, description: the video size must be divisible by it}
       fps: {type: number, exclusiveMinimum: 0, default: 10}
-      crf: {type: integer, minimum: 0, maximum: 51, default: 24, description: H.264 quality (lower is better)}
+      crf: {type: integer, minimum: 0, maximum: 51, default: 24, description: H.264 quality (lower is better; default chosen by bench/x264_bench.py)}
+      preset: {type: string, enum: [ultrafast, superfast, veryfast, faster, fast, medium, slow, slower, veryslow], default: superfast, description: x264 preset (encoder CPU against bytes; docs/timemachine.md)}
       gop: {type: integer, minimum: 1, default: 10, description: frames between keyframes (seek cost)}
       encoders: {type: integer, minimum: 1, default: 2, description: parallel encoders (threads) of a video job}
       label: {type: string, enum: [redshift, time], default: redshift, description: capture-time labels}
