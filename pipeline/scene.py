@@ -304,6 +304,17 @@ def _schema_error(err, path) -> InputError:
     return InputError(err.message, where=where)
 
 
+def _names_hint(path) -> str:
+    """For a bare name that names no scene: the nearest scene names of config/scenes/."""
+    p = Path(str(path))
+    if p.suffix or len(p.parts) != 1:
+        return ""
+    import difflib
+    names = sorted(f.stem for f in SCENES.glob("*.yaml"))
+    near = difflib.get_close_matches(p.name, names, n=1)
+    return (f"; did you mean {near[0]!r}?" if near else "") + f" (scene names: {', '.join(names)})"
+
+
 def find(path, bases=(), where: str = "scene") -> str:
     """The scene file a config's ``scene`` names: a bare name (``e5``) is config/scenes/e5.yaml;
     an absolute path is itself; a relative one is taken from the working directory if it is
@@ -321,8 +332,8 @@ def find(path, bases=(), where: str = "scene") -> str:
         for base in looked[1:]:
             if (base / p).is_file():
                 return str(base / p)
-    raise InputError(f"no such scene file (looked in {', '.join(map(str, dict.fromkeys(looked)))})",
-                     where=where, value=str(path))
+    raise InputError(f"no such scene file (looked in {', '.join(map(str, dict.fromkeys(looked)))})"
+                     + _names_hint(path), where=where, value=str(path))
 
 
 def resolve(path) -> Path:
@@ -344,7 +355,7 @@ def load(path) -> Scene:
         check_text(text, str(path))
         doc = yaml.load(text, Loader=_Loader)
     except FileNotFoundError:
-        raise InputError("no such scene file", where=str(path)) from None
+        raise InputError("no such scene file" + _names_hint(path), where=str(path)) from None
     except IsADirectoryError:
         raise InputError("a folder, not a scene file", where=str(path)) from None
     except UnicodeDecodeError as err:

@@ -79,6 +79,14 @@ def test_every_error_is_one_line(snap, tmp_path, args, expect):
     assert one_error_line(res.stderr).startswith(expect), res.stderr
 
 
+def test_a_mistyped_scene_name_gets_the_nearest(snap, tmp_path):
+    res = run("render", snap, "--scene", "massivebalck", "--shape", "9x9", "--out", tmp_path / "x.png")
+    assert res.returncode == 2
+    line = one_error_line(res.stderr)
+    assert line.startswith("error: massivebalck: no such scene file; did you mean 'massiveblack'?")
+    assert "(scene names: " in line and "e5" in line.split("scene names: ")[1]
+
+
 def test_unknown_command_and_missing_file_are_one_line(tmp_path):
     res = run("rendr")
     assert res.returncode == 2 and "did you mean 'render'" in one_error_line(res.stderr)
