@@ -134,7 +134,6 @@ class _Plan:
 
 
 def test_run_hooks(tmp_path, monkeypatch):
-
     monkeypatch.setenv("GAEPSI_JOBSERVER", "off")
     # the start's sweep of dead job servers' folders looks in a temporary directory of its own:
     # on a shared machine /tmp holds other runs' leftovers (whose removal is tested in the fault suite)
