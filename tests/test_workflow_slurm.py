@@ -15,6 +15,9 @@ import pytest
 from test_workflow_util import ROOT, job_stats, small_config, snakemake
 
 STATE = Path(os.environ.get("GAEPSI_SLURM_STATE", "/tmp/gaepsi-slurm-test"))
+# This cluster keeps no accounting (no slurmdbd): the plugin asks squeue for job states
+# (MinJobAge=600 in tests/slurm/start.sh keeps finished jobs there).
+NO_ACCOUNTING = ("--slurm-status-command", "squeue")
 
 
 def _why_not() -> str | None:
@@ -66,7 +69,7 @@ def test_demo_through_the_slurm_profile(slurm_cluster, tmp_path):
 
     configfile = small_config(tmp_path, snapshots=2, width=256, video=(256, 144))
     proc = snakemake(tmp_path, configfile, "--slurm-init-seconds-before-status-checks", "2",
-                     "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "4",
+                     *NO_ACCOUNTING, "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "4",
                      profile="slurm", timeout=600, env=env)
     assert proc.returncode == 0, proc.stdout[-5000:]
     assert "Falling back to 'sacct'" not in proc.stdout  # squeue: MinJobAge is high enough
@@ -98,7 +101,7 @@ def test_huge_mode_launches_its_ranks_with_srun(slurm_cluster, tmp_path):
                               huge={"enabled": True, "ranks": 2, "mem_mb_per_rank": 500})
     # The frame's pyramid only: huge mode's Time Machine is tested locally (test_workflow.py).
     proc = snakemake(tmp_path, configfile, "out/pyramids/snap_000.dzi",
-                     "--slurm-init-seconds-before-status-checks", "2",
+                     "--slurm-init-seconds-before-status-checks", "2", *NO_ACCOUNTING,
                      "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "2",
                      profile="slurm", timeout=600, env=env)
     assert proc.returncode == 0, proc.stdout[-5000:]

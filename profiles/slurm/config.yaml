@@ -8,9 +8,15 @@ printshellcmds: true
 rerun-incomplete: true
 keep-going: true
 latency-wait: 30
-# No accounting database (slurmdbd) on small or test clusters: query job states with squeue
-# (needs MinJobAge in slurm.conf above 3x the status-check interval) and submit without -A.
-slurm-status-command: squeue
+# A job lost with its node (NODE_FAIL), or killed at its time limit: Snakemake deletes what it
+# may have left and submits it again, up to twice (attempt 2, 3), on the nodes Slurm still has
+# (the plugin also excludes the failed node). Slurm must not requeue the job itself as well:
+# both copies would run at once and write the same outputs.
+retries: 2
+slurm-no-requeue: true
+# Job states: the plugin asks sacct where the cluster keeps accounting (slurmdbd), as most do.
+# On a cluster without it (tests/slurm), add `slurm-status-command: squeue` and raise MinJobAge
+# above 3x the status-check interval. Jobs go to the user's default account.
 slurm-no-account: true
 slurm-keep-successful-logs: true
 # Fewer, longer sbatch jobs: per frame, remap+raster run as one job and colormap+composite+
@@ -21,31 +27,35 @@ groups:
   colormap: frame_image
   composite: frame_image
   pyramid: frame_image
+# runtime: minutes of Slurm time limit per rule, times the attempt: a job killed at its limit
+# (TIMEOUT) is retried with twice, then three times the time.
 default-resources:
-  runtime: 30
-  mem_mb: 1000
+  runtime: 30 * attempt
+  mem_mb: 300   # rules without their own (timemachine): pipeline/budget.py BASE_MB
 set-resources:
   synth:
-    runtime: 20
+    runtime: 20 * attempt
   remap:
-    runtime: 30
+    runtime: 30 * attempt
   raster:
-    runtime: 120
+    runtime: 120 * attempt
   colormap:
-    runtime: 30
+    runtime: 30 * attempt
   composite:
-    runtime: 30
+    runtime: 30 * attempt
   pyramid:
-    runtime: 60
+    runtime: 60 * attempt
   video:
-    runtime: 120
+    runtime: 120 * attempt
   timemachine:
-    runtime: 10
+    runtime: 10 * attempt
   # MPI: srun starts the ranks inside the job's allocation (--ntasks = huge.ranks); MPICH
-  # (the mpich wheel) talks PMI-2 to Slurm.
+  # (the mpich wheel) talks PMI-2 to Slurm. A rank lost (killed, out of memory, its node gone)
+  # ends the whole step at once (--kill-on-bad-exit): the job fails and is retried, no rank
+  # is left waiting for it.
   huge:
-    mpi: "srun --mpi=pmi2"
-    runtime: 240
+    mpi: "srun --mpi=pmi2 --kill-on-bad-exit=1"
+    runtime: 240 * attempt
   huge_reference:
-    mpi: "srun --mpi=pmi2"
-    runtime: 240
+    mpi: "srun --mpi=pmi2 --kill-on-bad-exit=1"
+    runtime: 240 * attempt
