@@ -18,7 +18,11 @@ import math
 from dataclasses import dataclass
 
 MIB = 2**20
-BASE_MB = 500                 # a job's interpreter, numpy, OpenImageIO and the C core
+# A job's own: the stage command's interpreter, numpy, OpenImageIO and the C core, and on a
+# cluster Snakemake's job step around it (sacct MaxRSS of the small sequence's jobs on
+# tests/cluster: 155-250 MiB, so 300 is within 2x of each; bench/results/cluster.md,
+# docs/scaling.md "Across Slurm nodes")
+BASE_MB = 300
 STRIPE_MB = 64                # colormap/composite stripe (formats.maps.RasterMaps, stages/composite.STRIPE_BYTES)
 RASTER_BAND_MB = 1024         # stages/raster.BAND_BYTES
 FRAME_PNG_B = 0.65            # per frame pixel: core/png.c's encoder (bench/results/scene_bench.json)
@@ -41,6 +45,12 @@ class Budget:
     @property
     def pixels(self) -> int:
         return self.height * self.width
+
+    @property
+    def stripe_mb(self) -> float:
+        """A colormap/composite stripe: STRIPE_MB, or the whole frame's float RGB and layer rows
+        where the frame is smaller (stages/composite: rows = STRIPE_BYTES // row bytes)."""
+        return min(STRIPE_MB, self.pixels * (16 + 8 * self.layers) / MIB)
 
     # -- disk (bytes) -----------------------------------------------------------------------
     def disk(self) -> dict:
@@ -75,12 +85,12 @@ class Budget:
             band = min(RASTER_BAND_MB * 1.5, 12 * nch * px / MIB)   # float64 maps + float32 copy
             return math.ceil(BASE_MB + 2 * input_mb + band)
         if stage in ("colormap", "limits"):
-            return math.ceil(BASE_MB + 4 * STRIPE_MB + 16 * px * self.percentile_layers / MIB)
+            return math.ceil(BASE_MB + 4 * self.stripe_mb + 16 * px * self.percentile_layers / MIB)
         if stage == "composite":
-            return math.ceil(BASE_MB + 4 * STRIPE_MB + input_mb)
+            return math.ceil(BASE_MB + 4 * self.stripe_mb + input_mb)
         if stage == "pyramid":
             return math.ceil(BASE_MB + self.width * 4 * 3 * 2 * (self.tile_size + 2) / MIB
-                             + 4 * STRIPE_MB)
+                             + 4 * self.stripe_mb)
         raise KeyError(stage)
 
     def report(self, frames: int, in_flight: int | None = None) -> str:

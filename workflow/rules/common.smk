@@ -14,6 +14,7 @@ import os
 import re
 import shlex
 
+from pipeline.budget import BASE_MB   # a job's own memory, for the rules outside the plan's budget
 from pipeline.plan import Plan
 
 ENV = "../envs/pipeline.yaml"

@@ -22,7 +22,7 @@ if PLAN.synthetic:
         benchmark:
             bench("synth", "synth")
         resources:
-            mem_mb=lambda wc: 500 + config["synthetic"]["n"] ** 3 // 2000,
+            mem_mb=lambda wc: BASE_MB + config["synthetic"]["n"] ** 3 // 2000,
         shell:
             "pipeline synth --out {params.out:q} --scene {input.scene:q} --n {params.syn[n]}"
             " --snapshots {params.syn[snapshots]} --format {params.syn[format]}"

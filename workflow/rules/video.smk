@@ -44,7 +44,9 @@ rule video:
     benchmark:
         bench("video", "L{level}_R{row}")
     resources:
-        mem_mb=1000 + 4 * len(PLAN.names),
+        # the job step, `pipeline video` and its encoders (sacct MaxRSS 156-289 MiB at 2 frames,
+        # docs/scaling.md "Across Slurm nodes"): pipeline/budget.py's BASE_MB, ~4 MB a frame
+        mem_mb=BASE_MB + 4 * len(PLAN.names),
     shell:
         "pipeline video @{input:q} --level {wildcards.level} --row {wildcards.row}"
         " --out {output:q} --video-size {params.video_size} --tile-stride {params.stride}"
