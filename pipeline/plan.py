@@ -85,19 +85,21 @@ def by_name(paths) -> dict:
     return out
 
 
-def common_box(snapshots: dict, scene, box=None, open_snapshot=None) -> float:
+def common_box(snapshots: dict, scene, box=None, open_snapshot=None, format1_blocks=None) -> float:
     """Open every snapshot (header only): their one common box side (0: none is periodic, an
     isolated run; ``pipeline.geometry.is_periodic``), and the scene's fields checked against the
-    first. ``box``: config ``box`` (headers without a usable BoxSize). ``open_snapshot(path)``:
-    how to open one (default ``pipeline.snapshot.open(path, box=box)``; the Plan's, which opens
-    each once)."""
+    first. ``box``: config ``box`` (headers without a usable BoxSize); ``format1_blocks``: config
+    ``format1_blocks`` (the block order of GADGET format-1 files). ``open_snapshot(path)``: how to
+    open one (default ``pipeline.snapshot.open(path, box=box, format1_blocks=format1_blocks)``;
+    the Plan's, which opens each once)."""
     from . import snapshot
     from .geometry import check_true_box, is_periodic
     boxes = {}
     first = next(iter(snapshots))
     for name, path in snapshots.items():
         try:
-            snap = open_snapshot(path) if open_snapshot else snapshot.open(path, box=box)
+            snap = (open_snapshot(path) if open_snapshot else
+                    snapshot.open(path, box=box, format1_blocks=format1_blocks))
         except InputError:
             raise
         except Exception as err:  # an unreadable file that the reader did not foresee
@@ -158,7 +160,8 @@ def region_of(config: dict):
     region = Region.parse(config.get("region"), where="config: region")
     if region is None:
         return None, ""
-    opts = [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else []
+    opts = ([f"--center {region.center}"] if region.auto else
+            [f"--center {','.join(repr(v) for v in region.center)}"] if region.center else [])
     opts += [f"--size {','.join(repr(v) for v in region.size)}"] if region.size else []
     return region, " ".join(opts)
 
@@ -291,15 +294,28 @@ def reference_snapshot(scene, scene_path, names: list):
     return ref
 
 
-def frame_meta(path, matrix, box=None, region=None) -> dict:
+def frame_meta(path, matrix, box=None, region=None, scene=None, format1_blocks=None) -> dict:
     """The keys of remap's meta.json that the Time Machine reads (``formats.particles.frame_meta``),
-    from the header alone, and ``length_unit_mpc_h``."""
+    from the header alone, and ``length_unit_mpc_h``; for a non-periodic snapshot whose ``region``
+    leaves the centre or size open, the frame remap makes (around the kernels of the ``scene``'s
+    particles: ``geometry.snapshot_view``)."""
     from . import snapshot
     from .formats.particles import frame_meta as meta
-    from .geometry import is_periodic, make_view
-    snap = snapshot.open(path, box=box)
-    view = make_view(snap.header["BoxSize"], periodic=is_periodic(snap), matrix=matrix,
-                     region=region, where=str(path))
+    from .geometry import is_periodic, make_view, resolve_region, snapshot_view
+    snap = snapshot.open(path, box=box, format1_blocks=format1_blocks)
+    periodic = is_periodic(snap)
+    region = resolve_region(snap, region, where=str(path))      # center: auto (printed)
+    if not periodic and scene is not None and (region is None or region.center is None or region.size is None):
+        import contextlib
+        import io
+        with contextlib.redirect_stderr(io.StringIO()):     # the remap job's log has the notes
+            needs = scene.served(snap, where=str(path)).needs()
+        needs = {int(t): ["Coordinates"] + [f for f in fields if f != "Coordinates"] for t, fields in needs.items()}
+        sph = {t for t, fields in needs.items() if "SmoothingLength" in fields}
+        view = snapshot_view(snap, needs, sph, None, matrix, region, where=str(path))
+    else:
+        view = make_view(snap.header["BoxSize"], periodic=periodic, matrix=matrix,
+                         region=region, where=str(path))
     return {**meta(path, snap, view), "length_unit_mpc_h": length_unit_mpc_h(snap)}
 
 
@@ -313,29 +329,39 @@ def length_unit_mpc_h(snap) -> float:
     return unit if snap.units.get("little_h") or not h > 0 else unit * h
 
 
-def write_frame_meta(path, matrix, target, box=None, region=None) -> None:
+def write_frame_meta(path, matrix, target, box=None, region=None, scene=None, format1_blocks=None) -> None:
     """``frame_meta`` of the snapshot at ``path`` into ``target`` (atomically)."""
     from .atomic import write_text
-    write_text(target, json.dumps(frame_meta(path, matrix, box, region), indent=1, default=str)
+    write_text(target, json.dumps(frame_meta(path, matrix, box, region, scene, format1_blocks), indent=1,
+                                  default=str)
                + "\n")
 
 
 class Plan:
     """Everything the rules need, from the validated config, computed once.
 
+    ``bases``: the config files' folders (relative scene paths are looked up there too).
     ``check_headers``: open every snapshot's header (one common box, the scene's fields in the
     first). The Snakemake process that builds the DAG does; a job process (Slurm re-reads the
     Snakefile in every job) reads the first header only, for the geometry — checked already."""
 
-    def __init__(self, config: dict, check_headers: bool = True):
+    def __init__(self, config: dict, check_headers: bool = True, bases=()):
         from . import scene as scene_mod
         self.config = config
         self.out = config["output"].rstrip("/")
-        self.scene_path = config["scene"]
+        # a relative scene path: from the working directory, the config file's folder (``bases``)
+        # or the checkout, whichever has it (pipeline.scene.find)
+        self.scene_path = scene_mod.find(config["scene"], bases, where="config: scene")
         self.scene = scene_mod.load(self.scene_path)
         self.without_files = config["plan"]["without_files"]
         self.box_override = config.get("box")  # headers without a usable BoxSize (real ICs)
         self._opened = {}                       # path -> Snapshot (open_snapshot)
+        from .snapshot.blocks import parse_order   # the block order of GADGET format-1 files
+        self.format1_blocks = parse_order(config.get("format1_blocks"), where="config: format1_blocks")
+        #: what every command that opens a user's snapshot is told of it: --box, --format1-blocks
+        self.open_options = " ".join(
+            ([f"--box {self.box_override}"] if self.box_override else [])
+            + ([f"--format1-blocks {','.join(self.format1_blocks)}"] if self.format1_blocks else []))
         self.huge = config["huge"]["enabled"]
         self.huge_config = config["huge"]               # ranks, balance, mem_mb_per_rank
         self.accuracy = config["accuracy"]              # the raster's preset (pipeline.raster.PRESETS)
@@ -395,16 +421,16 @@ class Plan:
         """Each snapshot's ``pipeline.interpolate.Epoch`` (headers only); the synthetic
         universe's from its config (uniform in a from z_start to z_end)."""
         from . import interpolate
-        if self.synthetic:
-            from .synthetic import Cosmology
-            syn, cosmo = self.config["synthetic"], Cosmology()
+        if self.synthetic:     # the files do not exist yet: their times from the config
+            from .snapshot.cosmology import Cosmology
+            from .synthetic import Cosmology as Synthetic
+            syn, c = self.config["synthetic"], Synthetic()
+            cosmo = Cosmology(Omega_m=c.Omega0, Omega_Lambda=c.OmegaLambda, h=c.HubbleParam, source="synthetic")
             n = syn["snapshots"]
             scale = np.linspace(1 / (1 + syn["z_start"]), 1 / (1 + syn["z_end"]), n) if n > 1 else \
                 np.array([1 / (1 + syn["z_end"])])
-            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a),
-                                      t=interpolate.cosmic_time(a, cosmo.Omega0, cosmo.OmegaLambda, cosmo.HubbleParam),
-                                      omega_m=cosmo.Omega0, omega_l=cosmo.OmegaLambda, h=cosmo.HubbleParam,
-                                      length_cm=0, velocity_cm_s=0, time_s=0, box=0, periodic=True,
+            return [interpolate.Epoch(path=p, code="gadget", cosmological=True, a=float(a), t=cosmo.age_gyr(a),
+                                      cosmology=cosmo, length_cm=0, velocity_cm_s=0, box=0, periodic=True,
                                       kernel="cubic", velocity_to_peculiar=1, dxdp=0)
                     for p, a in zip(self.snapshots.values(), scale)]
         return [interpolate.epoch(self.open_snapshot(p)) for p in self.snapshots.values()]
@@ -414,7 +440,8 @@ class Plan:
         in this process however many of the plan's steps read its header."""
         if path not in self._opened:
             from . import snapshot
-            self._opened[path] = snapshot.open(path, box=self.box_override)
+            self._opened[path] = snapshot.open(path, box=self.box_override,
+                                                  format1_blocks=self.format1_blocks)
         return self._opened[path]
 
     def snapshot_input(self, name) -> list:
@@ -439,7 +466,8 @@ class Plan:
             from .geometry import is_periodic
             snap = self.open_snapshot(self.snapshots[self.snapshot_names[0]])
             return float(snap.header["BoxSize"]) if is_periodic(snap) else 0.0
-        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot)
+        return common_box(self.snapshots, self.scene, self.box_override, self.open_snapshot,
+                          self.format1_blocks)
 
     def _timemachine(self) -> None:
         """The Time Machine's levels and video-tile rows (pipeline.video.Layout)."""

@@ -299,7 +299,7 @@ class Deposited:
 
 
 def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", threads=None,
-         rows=None, progress=None, view=None, kernel="cubic", source=None) -> dict:
+         rows=None, progress=None, view=None, kernel="cubic", source=None, meter=None) -> dict:
     """ptype -> (mass map, {field: mean map}) of rows ``rows`` (default all) for each
     ``quantities`` ptype -> fields whose means are shown (``Scene.raster_quantities()``):
     the one raster loop of a frame, for the raster stage and ``pipeline.frame`` alike.
@@ -310,7 +310,10 @@ def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", t
     fields dict deposits what ``Deposited.of`` says; without one (huge mode, whose records hold
     the deposits) the particles as they are. ``kernel``: a name of pipeline.kernel.NAMES;
     ``source``: the folder named in error messages (``<source>/PartType<p>``);
-    ``progress(line)``: one line per type."""
+    ``progress(line)``: one line per type. ``meter``: a ``pipeline.progress.Progress`` over the
+    rows' pixels of every type: each type's rows then go in bands (``pipeline.progress.Bands``,
+    bit-identical to one call) and the meter is updated after each band, so a long raster shows
+    its rate and ETA within seconds."""
     ny, nx = shape
     j0, j1 = rows or (0, ny)
     out = {}
@@ -320,11 +323,27 @@ def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", t
             dep = Deposited.of(dep, names, view, kernel) if len(dep.get("Coordinates", ())) else None
         if dep is None or len(dep.pos) == 0:
             out[ptype] = (np.zeros((j1 - j0, nx)), {n: np.full((j1 - j0, nx), np.nan) for n in names})
+            if meter is not None:
+                meter.update((j1 - j0) * nx)
             continue
         label = f"PartType{ptype}" if source is None else str(Path(source) / f"PartType{ptype}")
-        mass, means = rasterize(dep.pos[:, 0], dep.pos[:, 1], dep.h, dep.m, shape, extent,
-                                fields=dep.values or None, accuracy=accuracy, threads=threads,
-                                rows=rows, kernel=kernel, source=label)
+
+        def draw(b0, b1, dep=dep, label=label):
+            return rasterize(dep.pos[:, 0], dep.pos[:, 1], dep.h, dep.m, shape, extent,
+                             fields=dep.values or None, accuracy=accuracy, threads=threads,
+                             rows=(b0, b1), kernel=kernel, source=label)
+        if meter is None:
+            mass, means = draw(j0, j1)
+        else:
+            from .progress import Bands, band_seconds
+            mass = np.empty((j1 - j0, nx))
+            means = {n: np.empty((j1 - j0, nx)) for n in dep.values}
+            for b0, b1 in Bands(j1 - j0, j1 - j0, seconds=band_seconds(len(dep.pos))):
+                mb, mm = draw(j0 + b0, j0 + b1)
+                mass[b0:b1] = mb
+                for n in dep.values:
+                    means[n][b0:b1] = mm[n]
+                meter.update((b1 - b0) * nx)
         out[ptype] = (mass, dict(means or {}))
         if progress:
             progress(f"rasterised {len(dep.pos)} particles of type {ptype}"

@@ -5,7 +5,8 @@ only the plan and the rules' input functions). Nothing here runs in a job.
 * ``DiskWatch``: the intermediates' peak size under ``OUT/work``, sampled every 2 s, printed at
   the end per frame pixel (docs/workflow.md, "Disk and memory").
 * ``JobServer``: the warm fork server of local runs (pipeline/jobserver.py; docs/workflow.md,
-  "Job start"), started in onstart and stopped at the end with its counts.
+  "Job start"), started in onstart and stopped at the end with its counts. Local jobs get this
+  process's pid in GAEPSI_RUN and stop when it ends (``jobserver.watch_run``: no orphans).
 * ``one_pending_reevaluation``: Snakemake 9's scheduler keeps one pending re-evaluation timer
   instead of one more chain per finished job (snakemake/snakemake#3804).
 * ``Run``: the three bound to one workflow and its ``pipeline.plan.Plan``.
@@ -163,9 +164,10 @@ def one_pending_reevaluation(scheduler_class=None) -> bool:
 class Run:
     """One workflow run's hooks, bound to Snakemake's ``workflow`` object and the ``Plan``.
 
-    ``parsed()`` when the Snakefile is read (the main process prints the disk and memory
-    estimate and patches the scheduler), ``start()`` in onstart (the output lock, the disk
-    watch, the job server), ``finish()`` in onsuccess and onerror."""
+    ``parsed()`` when the Snakefile is read (the main process of a real run takes the output
+    lock and removes a killed run's stale Snakemake lock: pipeline/lock.py; it prints the disk
+    and memory estimate and patches the scheduler), ``start()`` in onstart (the output lock
+    again, the disk watch, the job server), ``finish()`` in onsuccess and onerror."""
 
     def __init__(self, workflow, plan, err=sys.stderr):
         self.workflow = workflow
@@ -179,7 +181,16 @@ class Run:
         return getattr(self.workflow, "is_main_process", True)
 
     def parsed(self) -> None:
+        from .lock import hold_for_workflow
+
+        hold_for_workflow(self.workflow, self.plan.out, err=self.err)
         if self.main_process:
+            # incomplete intermediates, damaged final outputs, what `pipeline verify` flagged:
+            # removed (said in a dry run), so that Snakemake makes them again (pipeline/repair.py)
+            from . import repair
+            from .lock import real_run
+
+            repair.at_start(self.plan.out, dry_run=not real_run(self.workflow), err=self.err)
             # the job slots: --cores / threads here, --jobs on a cluster (profiles/slurm)
             wf = self.workflow
             local = getattr(wf, "local_exec", True)
@@ -190,13 +201,22 @@ class Run:
             one_pending_reevaluation()
 
     def start(self) -> None:
+        from .jobserver import RUN_ENV
         from .lock import hold_for_workflow
 
         hold_for_workflow(self.workflow, self.plan.out)
+        local = getattr(self.workflow, "local_exec", False)
+        if local and self.main_process:
+            # no orphans: every local job (and the job server) stops when this process ends
+            os.environ[RUN_ENV] = str(os.getpid())
         self.disk.start()
-        self.jobs.start(getattr(self.workflow, "local_exec", False))
+        self.jobs.start(local)
 
     def finish(self) -> None:
+        from .jobserver import RUN_ENV
+
+        if os.environ.get(RUN_ENV) == str(os.getpid()):
+            del os.environ[RUN_ENV]
         line = self.jobs.stop(self.plan.bench("jobserver", "jobserver").replace(".tsv", ".json"))
         if line:
             print(line, file=self.err)

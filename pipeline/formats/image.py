@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..errors import InputError
+from ..atomic import atomic_path, naming
+from ..errors import InputError, io_error
 from ..quantize import quantize
 from .oiio import RowsOut, encode, openimageio, read_region, spec_of, straight_alpha
 from .png import PngOut, group_stripes, png_bytes
@@ -69,7 +69,7 @@ class FrameWriter(RowsOut):
             self._out = oiio.ImageOutput.create(str(self._tmp))
             if self._out is None or not self._out.open(str(self._tmp), spec):
                 self._ctx.__exit__(OSError, OSError(), None)
-                raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+                raise io_error(path, f"cannot write: {oiio.geterror()}")
         elif self.path.suffix.lower() == ".png":
             try:
                 self._out = PngOut(self._tmp, height, width, channels, bits, threads)
@@ -88,8 +88,10 @@ class FrameWriter(RowsOut):
                              where=f"{self.path}: row {self.rows}")
         if pixels.dtype.kind == "f":
             pixels = quantize(pixels, self.bits, row0=self.rows, threads=self.threads)
-        if not self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels)):
-            raise OSError(f"{self.path}: write failed: {self._out.geterror()}")
+        with naming(self.path):            # (the PNG stream's own writes: ENOSPC names the frame)
+            ok = self._out.write_scanlines(self.rows, self.rows + n, 0, np.ascontiguousarray(pixels))
+        if not ok:
+            raise io_error(self.path, f"write failed: {self._out.geterror()}")
         self.rows += n
 
 

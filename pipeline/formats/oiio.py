@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from ..atomic import naming
+from ..errors import InputError, io_error
 
 
 def openimageio():
@@ -33,11 +34,11 @@ def encode(path, spec, pixels, name=None) -> None:
     oiio = openimageio()
     out = oiio.ImageOutput.create(str(path))
     if out is None or not out.open(str(path), spec):
-        raise OSError(f"{name or path}: cannot write: {oiio.geterror()}")
+        raise io_error(name or path, f"cannot write: {oiio.geterror()}")
     ok = out.write_image(np.ascontiguousarray(pixels))
     out.close()
     if not ok:
-        raise OSError(f"{name or path}: write failed: {oiio.geterror()}")
+        raise io_error(name or path, f"write failed: {oiio.geterror()}")
 
 
 class RowsOut:
@@ -49,14 +50,22 @@ class RowsOut:
             self.abort()
             raise InputError(f"only {self.rows} of {self.height} rows were written",
                              where=str(self.path))
-        if not self._out.close():
+        try:
+            with naming(self.path):
+                ok = self._out.close()
+        except OSError:
             self.abort()
-            raise OSError(f"{self.path}: write failed")
+            raise
+        if not ok:
+            self.abort()
+            raise io_error(self.path, "write failed")
         self._ctx.__exit__(None, None, None)
 
     def abort(self) -> None:
         try:
             self._out.close()
+        except OSError:
+            pass                    # (a full disk again, flushing what is discarded anyway)
         finally:
             self._ctx.__exit__(OSError, OSError(), None)
 

@@ -14,11 +14,14 @@ composite stage (``read_points``).
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import check_complete
 from ..errors import InputError
 
 
@@ -81,16 +84,21 @@ def load(directory, ptype: int, name: str, why: str = "the remap stage writes wh
     return np.load(path, mmap_mode="r")
 
 
-def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=None) -> int:
+def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=None,
+               progress=None) -> int:
     """Type ``ptype``'s ``fields`` (Coordinates first) of the opened snapshot into
     ``folder/PartType<p>/``: positions in the frame's coordinates (``view.apply``, file by file
     into a memory-mapped .npy: memory is one file's particles), the other fields as the
     snapshot gives them; ``points``: keep only the particles inside the frame box
-    (``view.inside``). Returns the count written."""
+    (``view.inside``); ``progress(n)``, if given, after each field (n: the type's particles).
+    Returns the count written."""
     folder = Path(folder) / f"PartType{ptype}"
     folder.mkdir()
     coords = folder / "Coordinates.npy"
     n = _remap_coordinates(snap, ptype, view, coords, threads)
+    total = n
+    if progress is not None:
+        progress(total)
     keep = None
     if points and n:
         pos = np.load(coords)
@@ -104,6 +112,8 @@ def write_type(folder, snap, view, ptype: int, fields, points: bool, threads=Non
     for name in fields[1:]:
         values = np.asarray(snap.read(ptype, name))
         np.save(folder / f"{name}.npy", values if keep is None else values[keep])
+        if progress is not None:
+            progress(total)
     return n
 
 
@@ -120,6 +130,16 @@ def _remap_coordinates(snap, ptype, remap, path, threads) -> int:
     per_file = [int(h["NumPart_ThisFile"][ptype]) for h in snap.file_headers]
     total = sum(per_file)
     out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(total, 3))
+    # the map's blocks reserved now: a full disk is an ENOSPC here (one line naming the output),
+    # not a SIGBUS when a page of the sparse file is first written
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):     # (a file system without it)
+            raise
+    finally:
+        os.close(fd)
     start = 0
     for i, n in enumerate(per_file):
         if not n:
@@ -142,6 +162,7 @@ def read_points(directory, scene) -> tuple[dict, dict]:
     """The particles of the scene's point layers (points, circles) in a particles folder ->
     (ptype -> {field: array (memory-mapped)}; {} for a type it holds none of, meta)."""
     directory = Path(directory)
+    check_complete(directory, "particles folder")
     meta = read_meta(directory)
     needs = scene.needs()
     out = {}

@@ -13,14 +13,30 @@ def add_frame_arguments(parser, example_shape: str = "1080x1920") -> None:
     parser.add_argument("--box", type=float, default=None,
                         help="periodic box side (default: the header's BoxSize)")
     parser.add_argument("--accuracy", default="default", help="raster accuracy (docs/accuracy.md)")
-    parser.add_argument("--center", default=None, metavar="X,Y,Z",
-                        help="a region's centre in the snapshot's coordinates (docs/remap.md, Regions)")
+    parser.add_argument("--center", default=None, metavar="X,Y,Z|auto",
+                        help="a region's centre in the snapshot's coordinates, or auto: the potential "
+                             "minimum, else shrinking spheres (docs/remap.md, Regions)")
     parser.add_argument("--size", default=None, metavar="LX,LY,LZ",
                         help="the region's sides along the frame's axes (one length: a cube)")
     parser.add_argument("--radius", default=None, metavar="R",
                         help="instead of --size: a cube of side 2R")
     parser.add_argument("--kernel", default=None,
                         help="SPH kernel (pipeline.kernel.NAMES; default: the snapshot's, else cubic)")
+    add_format1_argument(parser)
+
+
+def add_format1_argument(parser) -> None:
+    """``--format1-blocks``: the block order of GADGET format-1 files (they name no blocks)."""
+    parser.add_argument("--format1-blocks", default=None, metavar="POS,VEL,ID,...",
+                        help="block order of GADGET format-1 files, comma separated, every block taken as "
+                             "positional (default: GADGET-2's POS,VEL,ID,MASS,U,RHO,HSML, then NE,NH,SFR,"
+                             "AGE,Z,BHMA only where their values fit; docs/formats.md)")
+
+
+def format1_blocks_of(args):
+    """The ``--format1-blocks`` list (``pipeline.snapshot.open``'s ``format1_blocks``), or None."""
+    from ..snapshot.blocks import parse_order
+    return parse_order(getattr(args, "format1_blocks", None), where="--format1-blocks")
 
 
 def region_of(args):

@@ -15,6 +15,7 @@ import re
 import shlex
 
 from pipeline.budget import BASE_MB   # a job's own memory, for the rules outside the plan's budget
+from pipeline.errors import one_line_errors
 from pipeline.plan import Plan
 
 ENV = "../envs/pipeline.yaml"
@@ -25,7 +26,12 @@ def q(value):
     return shlex.quote(str(value))
 
 
-PLAN = Plan(config, check_headers=workflow.is_main_process)
+# Relative paths in a config (its scene) are found from the working directory, then the config
+# file's folder, then the checkout (pipeline.scene.find).
+CONFIG_DIRS = [os.path.dirname(os.path.abspath(f)) for f in workflow.configfiles]
+
+with one_line_errors():  # an InputError: one line "error: <where>: <message>", exit 1
+    PLAN = Plan(config, check_headers=workflow.is_main_process, bases=CONFIG_DIRS)
 
 # the paths of the files between stages (docs/stages.md)
 work = PLAN.work
