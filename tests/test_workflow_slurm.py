@@ -105,7 +105,8 @@ def test_huge_mode_launches_its_ranks_with_srun(slurm_cluster, tmp_path):
                      "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "2",
                      profile="slurm", timeout=600, env=env)
     assert proc.returncode == 0, proc.stdout[-5000:]
-    assert "srun --mpi=pmi2 -n 2 pipeline huge" in proc.stdout
+    # the profile's launcher (a lost rank ends the step: --kill-on-bad-exit)
+    assert "srun --mpi=pmi2 --kill-on-bad-exit=1 -n 2 pipeline huge" in proc.stdout
     report = json.loads((tmp_path / "out" / "pyramids" / "snap_000.huge.json").read_text())
     assert report["ranks"] == 2 and len(report["stripes"]) == 2
     ours = [job for job in _squeue(env) if job["id"] not in known]
