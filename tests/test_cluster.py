@@ -251,10 +251,17 @@ def reference(cluster):
     return outputs
 
 
-def _profile_run(cluster, name: str, *args) -> tuple[Path, list[str], subprocess.Popen]:
-    """Start `snakemake --profile profiles/slurm` on the small sequence from the head node."""
+def _profile_run(cluster, name: str, *args, start_from: Path | None = None,
+                 drop: tuple[str, ...] = ()) -> tuple[Path, list[str], subprocess.Popen]:
+    """Start `snakemake --profile profiles/slurm` on the small sequence from the head node; in a
+    copy of the finished run ``start_from`` (files' times kept) less its paths ``drop``, where
+    given: Snakemake then runs only the jobs of what is missing."""
     from test_workflow_util import small_config, snakemake_command
     work = cluster.work(name)
+    if start_from is not None:
+        shutil.copytree(start_from, work, symlinks=True, dirs_exist_ok=True)
+        for rel in drop:
+            shutil.rmtree(work / rel)
     cmd = snakemake_command(work, small_config(work, **CONFIG), "--jobs", "8",
                             "--slurm-init-seconds-before-status-checks", "2", *args,
                             profile="slurm")
@@ -311,12 +318,21 @@ def _wait(predicate, timeout: float, what: str, every=0.5):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, reference):
+def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, reference,
+                                                                     profile_run):
     """node2 powered off while its job's command runs: Slurm marks node2 down and the job
     NODE_FAIL; Snakemake (retries: 2, the profile) deletes what the job left and submits it
-    again, on node1; the run completes with every output byte for byte the reference's."""
+    again, on node1; the run completes with every output byte for byte the reference's. (The
+    run is the profile run's less its Time Machine, so its jobs are video and timemachine;
+    node1 is held by another user's job until node2 is off, so that the video job starts
+    there.)"""
     cluster.wait_idle()
-    work, _, proc = _profile_run(cluster, "node_lost")
+    blocker = cluster.run("sbatch", "--parsable", "-w", "node1", "-c", "4", "-J", "other-user",
+                          "-o", "/dev/null", "--wrap", "sleep 600").stdout.strip().split(";")[0]
+    _wait(lambda: cluster.run("squeue", "-h", "-j", blocker, "-o", "%T").stdout.strip()
+          == "RUNNING", 60, "the other user's job to hold node1")
+    work, _, proc = _profile_run(cluster, "node_lost", start_from=profile_run[0],
+                                 drop=("out/timemachine",))
     try:
         def running_on_node2():   # a job step of the workflow's command (N.0) running on node2
             out = cluster.run("squeue", "-s", "-h", "-w", "node2", "-o", "%i", check=False).stdout
@@ -325,6 +341,7 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
         time.sleep(1.0)   # inside the stage command
         cluster.node("kill", 2)
         killed_at = time.time()
+        cluster.run("scancel", blocker)
         _wait(lambda: cluster.node_states().get("node2", "").startswith("down"), 90,
               "Slurm to mark node2 down")
         down_after = time.time() - killed_at
@@ -332,6 +349,7 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
     finally:
         if proc.poll() is None:
             proc.kill()
+        cluster.run("scancel", blocker, check=False)
         cluster.wait_idle()
     assert proc.returncode == 0, text[-5000:]
     jobs = _jobs(text)
@@ -370,15 +388,18 @@ def _stage_process(cluster, command: str) -> tuple[int, int, int, list[str]] | N
     return None
 
 
-def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(cluster, reference):
+def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(cluster, reference,
+                                                                             profile_run):
     """A `video` job given 1 minute on its first attempt (the profile's runtimes are per rule,
     `N * attempt`) whose encoder hangs (SIGSTOP, as on a stuck filesystem): Slurm ends it at the
     limit (SIGTERM, then SIGKILL after KillWait), sacct says TIMEOUT; at that moment its output
     does not exist (the stage renames its folder into place only when complete); Snakemake
-    submits it again with a longer limit and the run's outputs are the reference's."""
+    submits it again with a longer limit and the run's outputs are the reference's. (The run
+    is the profile run's with its Time Machine removed: only video and timemachine jobs.)"""
     cluster.wait_idle()
     work, _, proc = _profile_run(cluster, "time_limit", "--set-resources",
-                                 "video:runtime=1 if attempt == 1 else 10")
+                                 "video:runtime=1 if attempt == 1 else 10",
+                                 start_from=profile_run[0], drop=("out/timemachine",))
     try:
         k, pid, victim, argv = _wait(lambda: _stage_process(cluster, "video"), 600,
                                      "a video job running on a node", every=0.1)
