@@ -3,8 +3,9 @@ Snakemake makes it again (docs/reliability.md, "Repair"). Used by the workflow's
 (pipeline/runtime.py, with the output lock held) and by ``pipeline verify OUT``.
 
 * **Intermediates** (``OUT/work/*.particles``, ``*.layers``): a folder whose completion marker
-  (pipeline/atomic.py) is missing or lists a file that is gone -- a job killed before its rename
-  never leaves one, but Snakemake killed while it deleted a temp() folder does. Removed at the
+  (pipeline/atomic.py) is missing or lists a file that is gone, or whose ``.snakemake_timestamp``
+  is gone -- a job killed before its rename never leaves one, but Snakemake killed while it
+  deleted a temp() folder does. Removed at the
   start: Snakemake makes it again where a later stage still needs it, never trusts it.
 * **Final outputs**: every frame's pyramid (``pyramids/NAME.dzi`` + ``NAME_files/``, whose
   ``.complete.json`` is the frame's checksum manifest: each tile's size and sha256), every
@@ -33,6 +34,7 @@ from .atomic import MARKER, incomplete
 
 VERIFY_NAME = "verify.json"
 INTERMEDIATE_FOLDERS = (".particles", ".layers")
+SNAKEMAKE_TIMESTAMP = ".snakemake_timestamp"   # what Snakemake writes in a finished directory() output
 
 
 @dataclass
@@ -60,6 +62,10 @@ def incomplete_intermediates(out) -> list[Damage]:
             found.append(Damage(entry.path, "not a folder"))
             continue
         reason = incomplete(entry.path, sizes=False)
+        if reason is None and not os.path.exists(os.path.join(entry.path, SNAKEMAKE_TIMESTAMP)):
+            # Snakemake touches it in a directory() output once the job is done: gone, the folder
+            # was being deleted (its files may still all be there; its mtime is not the job's)
+            reason = f"Snakemake's {SNAKEMAKE_TIMESTAMP} is gone: it was partly deleted"
         if reason is not None:
             found.append(Damage(entry.path, f"incomplete intermediate: {reason}"))
     return found

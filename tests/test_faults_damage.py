@@ -110,3 +110,22 @@ def test_the_same_command_remakes_what_is_damaged(tmp_path, clean_run):
         for case, where, what, listed in entries:
             record(case, where, "listed by verify, said, removed, remade; outputs identical", damage=what,
                    verify_list=listed)
+
+
+def test_a_particles_folder_without_only_snakemakes_timestamp_is_remade(tmp_path, clean_run):
+    """The one part of a half-deleted folder a random try rarely draws alone: Snakemake's own
+    .snakemake_timestamp (its files all there, its time newer): listed by verify, remade."""
+    clean, sums, _ = clean_run
+    folder = tmp_path / "copy"
+    shutil.copytree(clean, folder, symlinks=True)
+    out = folder / "out"
+    particles = sorted((out / "work").glob("*.particles"))[0]
+    (particles / ".snakemake_timestamp").unlink()
+    now = time.time()
+    os.utime(particles, (now, now))
+    verify = subprocess.run([PIPELINE, "verify", str(out)], capture_output=True, text=True, timeout=300)
+    assert verify.returncode == 1, verify.stdout + verify.stderr
+    assert f"damaged: {particles}: incomplete intermediate" in verify.stdout, verify.stdout
+    again = snakemake(folder, folder / "config.yaml")
+    assert again.returncode == 0, again.stdout[-3000:]
+    assert final_outputs(out) == sums
