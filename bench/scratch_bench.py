@@ -30,13 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def sample(work: Path) -> tuple[int, set]:
     """(bytes under work/, the snapshots with an intermediate there)."""
-    total, frames = 0, set()
-    for root, _, files in os.walk(work):
-        for name in files:
-            try:
-                total += os.stat(os.path.join(root, name)).st_size
-            except FileNotFoundError:
-                pass
+    from pipeline.runtime import tree_bytes
+
+    total, frames = tree_bytes(work), set()
     try:
         for entry in os.listdir(work):
             m = re.match(r"^(.+)\.(particles|maps\.exr|layers)$", entry)
