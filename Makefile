@@ -29,7 +29,7 @@ demo: venv core
 test-setup:
 	bash tests/setup.sh
 test: venv core sanitize test-setup
-	$(VENV)/bin/pytest -q -ra
+	$(VENV)/bin/pytest -q -ra --durations=30
 	$(MAKE) test-asan
 test-fast: venv core
 	$(VENV)/bin/pytest -q -ra -m "not slow and not slurm and not browser"

@@ -26,6 +26,7 @@ BENCHES = [
     ("pyramid_bench.py", [], False),
     ("dryrun_bench.py", [], False),
     ("huge_scaling.py", [], False),
+    ("runtime_bench.py", [], False),   # the time limits' table, pipeline/data/runtime_rates.json
 ]
 
 

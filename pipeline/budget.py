@@ -1,5 +1,7 @@
 """What a workflow plan needs: disk and memory per frame and in total (docs/workflow.md,
-"Disk and memory"), from the frame shape and the scene alone, so it is known before any job.
+"Disk and memory"), from the frame shape and the scene alone, so it is known before any job;
+and how long each job runs (``seconds``, ``runtime_minutes``: the Slurm time limit a job asks
+for, docs/scaling.md "Time limits").
 
 One place for these numbers: the rules' ``mem_mb`` resources and the estimate the workflow
 prints at planning (``snakemake -n``) both come from ``Budget``. Byte counts per frame pixel:
@@ -14,7 +16,10 @@ prints at planning (``snakemake -n``) both come from ``Budget``. Byte counts per
 """
 from __future__ import annotations
 
+import functools
+import json
 import math
+import os
 from dataclasses import dataclass
 
 MIB = 2**20
@@ -126,6 +131,56 @@ class Budget:
               if in_flight else []),
             f"plan: memory per job (MiB, + particles where they are read): {mem}",
         ])
+
+
+# --- time per job (the Slurm time limit: resources.runtime) -------------------------------------
+# pipeline/data/runtime_rates.json, written by bench/runtime_bench.py (which also writes
+# bench/results/runtime.md): per stage, the seconds of its command as start_s plus seconds per
+# unit of the plan's sizes (Plan.stage_units: pixels, map or layer pixels, snapshot MB,
+# particles, video pixels), fitted to Snakemake's benchmark files of local runs at three sizes
+# on one thread; and job_start_s, what a Slurm job spends outside its commands (Snakemake in
+# the job reading the workflow and its plan again).
+RATES_PATH = os.path.join(os.path.dirname(__file__), "data", "runtime_rates.json")
+# A job asks for RUNTIME_MARGIN times its estimate, rounded up to whole minutes (Slurm's
+# time limits are minutes; Snakemake's runtime resource is minutes too), at least one, times
+# the attempt (a job killed at its limit is retried with twice, then three times the time).
+RUNTIME_MARGIN = 1.5
+
+
+@functools.lru_cache(maxsize=None)
+def rates(path: str = RATES_PATH) -> dict:
+    """The runtime table (one line naming the file where it cannot be read)."""
+    from .errors import InputError
+    try:
+        with open(path) as f:
+            table = json.load(f)
+        table["job_start_s"], table["stages"]   # noqa: B018 (the keys every estimate reads)
+    except (OSError, ValueError, KeyError) as err:
+        raise InputError(f"cannot read the runtime table ({err}); bench/runtime_bench.py writes it",
+                         where=path) from None
+    return table
+
+
+def seconds(stage: str, units: dict, table: dict | None = None) -> float:
+    """Estimated seconds of ``stage``'s command for the plan's ``units`` of that job
+    (``Plan.stage_units``): the table's start_s plus its seconds per unit times each unit."""
+    from .errors import InputError
+    table = table or rates()
+    try:
+        rate = table["stages"][stage]
+    except KeyError:
+        raise InputError(f"no runtime rates for stage {stage!r}; bench/runtime_bench.py writes them",
+                         where=RATES_PATH) from None
+    return rate["start_s"] + sum(rate["s_per"].get(k, 0.0) * v for k, v in units.items())
+
+
+def runtime_minutes(command_seconds: float, attempt: int = 1, table: dict | None = None) -> int:
+    """Minutes of time limit for a Slurm job whose commands take ``command_seconds`` by the
+    estimate: RUNTIME_MARGIN times that plus the job's own start, in whole minutes (at least
+    one), times ``attempt``."""
+    table = table or rates()
+    estimate = RUNTIME_MARGIN * (table["job_start_s"] + command_seconds)
+    return max(1, math.ceil(estimate / 60)) * max(1, int(attempt))
 
 
 # --- one frame in one process (pipeline render, pipeline.project) -----------------------------

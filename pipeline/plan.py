@@ -17,6 +17,7 @@ import glob
 import json
 import math
 import os
+import re
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
@@ -597,6 +598,7 @@ class Plan:
                              value=f"{tm['video_width']}x{tm['video_height']}, stride {tm['tile_stride']}") from None
         self.video_rows = [(level, row) for level in range(lay.nlevels)
                            for row in range(lay.level_info[level]["rows"])]
+        self.video_cols = [lay.level_info[level]["cols"] for level in range(lay.nlevels)]
         self.dataset = dataset_id(tm["video_width"], tm["video_height"], tm["fps"], tm["crf"])
         self.video_size = f"{tm['video_width']}x{tm['video_height']}"
         self.tm_dir = f"{self.out}/timemachine"
@@ -663,6 +665,69 @@ class Plan:
         return Budget(self.height, self.width, self.map_channels, self.layers, percentile,
                       particles=particles, tile_size=self.pyramid_config["tile_size"],
                       keep=self.keep)
+
+    # -- time per job (pipeline.budget: seconds, runtime_minutes) ------------------------------
+    def snapshot_mb(self, snap: str) -> float:
+        """MiB of frame ``snap``'s snapshot files (those there now; an interpolated frame's
+        temp snapshot, before it is written, as its earlier snapshot; the synthetic universe's,
+        before synth has written them, n^3 particles at the table's bytes per particle)."""
+        from .budget import rates
+        files = self.snapshot_files.get(snap) or []
+        total = sum(os.stat(p).st_size for p in files if os.path.exists(p))
+        if total == 0 and snap in self.interpolated:
+            return self.snapshot_mb(self.interpolated[snap].pair[0])
+        if total == 0 and self.synthetic:
+            return self.config["synthetic"]["n"] ** 3 * rates()["synthetic_bytes_per_particle"] / 2**20
+        return total / 2**20
+
+    def stage_units(self, stage: str, key: str | None = None) -> dict:
+        """The sizes that a ``stage`` job's time grows with, for its wildcard ``key`` (a frame's
+        name; a video job's "L{level}_R{row}"): pixels of the frame, map pixels (x channels),
+        layer pixels (x sph layers), MiB of the frame's snapshot, particles written, pixels
+        encoded, videos; the rates per unit are the runtime table's (pipeline/budget.py)."""
+        px = self.height * self.width
+        if stage == "synth":
+            syn = self.config["synthetic"]
+            return {"particles": syn["n"] ** 3 * syn["snapshots"]}
+        if stage == "interpolate":
+            return {"snapshot_mb": sum(self.snapshot_mb(s) for s in self.interpolated[key].pair)}
+        if stage == "remap":
+            return {"snapshot_mb": self.snapshot_mb(key)}
+        if stage == "raster":
+            return {"snapshot_mb": self.snapshot_mb(key), "map_px": px * self.map_channels}
+        if stage in ("limits", "pyramid"):
+            return {"pixels": px}
+        if stage == "colormap":
+            return {"layer_px": px * self.layers}
+        if stage == "composite":
+            return {"layer_px": px * self.layers, "snapshot_mb": self.snapshot_mb(key)}
+        if stage == "video":
+            level = int(re.match(r"L(\d+)_R\d+$", key)[1])
+            w, h = self.tm["video_width"], self.tm["video_height"]
+            return {"video_px": len(self.names) * self.video_cols[level] * w * h}
+        if stage == "timemachine":
+            return {"videos": sum(self.video_cols[level] for level, _ in self.video_rows)}
+        raise KeyError(stage)
+
+    def stage_seconds(self, stage: str, key: str | None = None) -> float:
+        """Estimated seconds of one ``stage`` job's command (huge: the staged chain remap ...
+        pyramid shared by its ranks, each rank paying every stage's start)."""
+        from .budget import rates, seconds
+        if stage in ("huge", "huge_reference"):   # each rank starts every stage, and does 1/ranks
+            ranks = max(1, int(self.huge_config["ranks"]))
+            starts = sum(rates()["stages"][s]["start_s"] for s in self.FRAME_CHAIN)
+            work = sum(seconds(s, self.stage_units(s, key)) for s in self.FRAME_CHAIN) - starts
+            return starts + work / ranks
+        return seconds(stage, self.stage_units(stage, key))
+
+    #: a frame's chain of per-frame jobs, in order (a group job runs a stretch of it)
+    FRAME_CHAIN = ("remap", "raster", "colormap", "composite", "pyramid")
+
+    def runtime(self, stages, key: str | None = None, attempt: int = 1) -> int:
+        """Minutes of Slurm time limit for one job running ``stages`` (several: a group job)
+        for ``key``, on its ``attempt`` (pipeline.budget.runtime_minutes)."""
+        from .budget import runtime_minutes
+        return runtime_minutes(sum(self.stage_seconds(s, key) for s in stages), attempt)
 
     # -- the order jobs run in (docs/workflow.md, "Frames in flight") --------------------------
     CHAIN = ("remap", "pyramid", "raster", "colormap", "composite", "limits")

@@ -238,19 +238,6 @@ def _temporaries(out: Path) -> list[str]:
     return sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if TEMP.match(p.name))
 
 
-@pytest.fixture(scope="module")
-def reference(cluster):
-    """The small sequence run locally (profiles/default) on the head node: the reference."""
-    from test_workflow_util import small_config, snakemake
-    work = cluster.work("reference")
-    proc = snakemake(work, small_config(work, **CONFIG), "--cores", "2", timeout=600,
-                     env=cluster.env)
-    assert proc.returncode == 0, proc.stdout[-4000:]
-    outputs = _outputs(work / "out")
-    assert any(name.endswith(".mp4") for name in outputs) and len(outputs) > 50
-    return outputs
-
-
 def _profile_run(cluster, name: str, *args, start_from: Path | None = None,
                  drop: tuple[str, ...] = ()) -> tuple[Path, list[str], subprocess.Popen]:
     """Start `snakemake --profile profiles/slurm` on the small sequence from the head node; in a
@@ -282,13 +269,38 @@ def _jobs(text: str) -> dict[int, tuple[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def profile_run(cluster, reference):
-    """The same sequence through `--profile profiles/slurm` on the cluster."""
+def runs(cluster):
+    """The small sequence through `--profile profiles/slurm` on the cluster and, meanwhile (the
+    Slurm run mostly waits on the scheduler and its status checks), locally (profiles/default)
+    on the head node: the reference. (the profile run's folder and log, the reference's outputs)"""
+    from test_workflow_util import small_config, snakemake
     cluster.wait_idle()
     work, _, proc = _profile_run(cluster, "profile_run")
-    text = _finish(work, proc)
+    try:
+        local = cluster.work("reference")
+        ref = snakemake(local, small_config(local, **CONFIG), "--cores", "2", timeout=600,
+                        env=cluster.env)
+        text = _finish(work, proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert ref.returncode == 0, ref.stdout[-4000:]
     assert proc.returncode == 0, text[-5000:]
-    return work, text
+    outputs = _outputs(local / "out")
+    assert any(name.endswith(".mp4") for name in outputs) and len(outputs) > 50
+    return (work, text), outputs
+
+
+@pytest.fixture(scope="module")
+def reference(runs):
+    """Every output of the local run, by path."""
+    return runs[1]
+
+
+@pytest.fixture(scope="module")
+def profile_run(runs):
+    """The profile run's folder and Snakemake's log."""
+    return runs[0]
 
 
 def test_workflow_runs_on_every_node_byte_identical(cluster, reference, profile_run):
@@ -308,6 +320,15 @@ def test_workflow_runs_on_every_node_byte_identical(cluster, reference, profile_
     assert [name for name in reference if got[name] != reference[name]] == []
 
 
+def _video_row(work: Path) -> str:
+    """The first row of videos of the finest level of a finished run's Time Machine (the most
+    frames' tiles to encode), relative to ``work``: out/timemachine/DATASET/LEVEL/ROW."""
+    dataset = next(p for p in (work / "out" / "timemachine").iterdir() if (p / "r.json").exists())
+    levels = [p for p in dataset.iterdir() if p.name.isdigit()]
+    finest = max(levels, key=lambda p: int(p.name))
+    return min(finest.iterdir(), key=lambda p: int(p.name)).relative_to(work).as_posix()
+
+
 def _wait(predicate, timeout: float, what: str, every=0.5):
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -323,16 +344,17 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
     """node2 powered off while its job's command runs: Slurm marks node2 down and the job
     NODE_FAIL; Snakemake (retries: 2, the profile) deletes what the job left and submits it
     again, on node1; the run completes with every output byte for byte the reference's. (The
-    run is the profile run's less its Time Machine, so its jobs are video and timemachine;
-    node1 is held by another user's job until node2 is off, so that the video job starts
-    there.)"""
+    run is the profile run's less one row of its Time Machine's videos, and asks for that row
+    alone: its one job is that row's video job; node1 is held by another user's job until
+    node2 is off, so that the video job starts there.)"""
     cluster.wait_idle()
     blocker = cluster.run("sbatch", "--parsable", "-w", "node1", "-c", "4", "-J", "other-user",
                           "-o", "/dev/null", "--wrap", "sleep 600").stdout.strip().split(";")[0]
     _wait(lambda: cluster.run("squeue", "-h", "-j", blocker, "-o", "%T").stdout.strip()
           == "RUNNING", 60, "the other user's job to hold node1")
-    work, _, proc = _profile_run(cluster, "node_lost", start_from=profile_run[0],
-                                 drop=("out/timemachine",))
+    row = _video_row(profile_run[0])
+    work, _, proc = _profile_run(cluster, "node_lost", row, start_from=profile_run[0],
+                                 drop=(row,))
     try:
         def running_on_node2():   # a job step of the workflow's command (N.0) running on node2
             out = cluster.run("squeue", "-s", "-h", "-w", "node2", "-o", "%i", check=False).stdout
@@ -390,16 +412,17 @@ def _stage_process(cluster, command: str) -> tuple[int, int, int, list[str]] | N
 
 def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(cluster, reference,
                                                                              profile_run):
-    """A `video` job given 1 minute on its first attempt (the profile's runtimes are per rule,
-    `N * attempt`) whose encoder hangs (SIGSTOP, as on a stuck filesystem): Slurm ends it at the
+    """A `video` job given 1 minute on its first attempt (runtimes are `minutes * attempt`; set
+    here by hand) whose encoder hangs (SIGSTOP, as on a stuck filesystem): Slurm ends it at the
     limit (SIGTERM, then SIGKILL after KillWait), sacct says TIMEOUT; at that moment its output
     does not exist (the stage renames its folder into place only when complete); Snakemake
     submits it again with a longer limit and the run's outputs are the reference's. (The run
-    is the profile run's with its Time Machine removed: only video and timemachine jobs.)"""
+    is the profile run's less one row of videos, asking for that row: one video job.)"""
     cluster.wait_idle()
-    work, _, proc = _profile_run(cluster, "time_limit", "--set-resources",
+    row = _video_row(profile_run[0])
+    work, _, proc = _profile_run(cluster, "time_limit", row, "--set-resources",
                                  "video:runtime=1 if attempt == 1 else 10",
-                                 start_from=profile_run[0], drop=("out/timemachine",))
+                                 start_from=profile_run[0], drop=(row,))
     try:
         k, pid, victim, argv = _wait(lambda: _stage_process(cluster, "video"), 600,
                                      "a video job running on a node", every=0.1)
@@ -506,8 +529,10 @@ def format_table(table: list[dict]) -> str:
 def test_requests_match_what_the_jobs_used(cluster, profile_run):
     """sacct's measurements of every job of the profile run beside what the profile asked for:
     memory (mem_mb from the plan's budget) at least what the job's largest step held and within
-    2x of it; the CPUs used (TotalCPU / Elapsed) no more than those asked for; every job inside
-    its time limit."""
+    2x of it; the CPUs used (TotalCPU / Elapsed) no more than those asked for; the time limit
+    (runtime from the plan's estimate, pipeline/budget.py) at least the job's elapsed time and
+    within 2x of it wherever Slurm can say so: its limits are whole minutes, so a job of under
+    30 s asks for the least there is, 1 minute (docs/scaling.md, "Time limits")."""
     work, text = profile_run
     table = resource_table(cluster, text)
     print("\n" + format_table(table))
@@ -516,7 +541,7 @@ def test_requests_match_what_the_jobs_used(cluster, profile_run):
         assert r["max_rss_mb"] > 0, r      # jobacct_gather measured the job
         assert r["max_rss_mb"] <= r["mem_mb"] <= 2 * r["max_rss_mb"], r
         assert r["cpus_used"] <= r["cpus"] * 1.05, r
-        assert r["elapsed_s"] < r["runtime_s"], r
+        assert r["elapsed_s"] <= r["runtime_s"] <= max(60, 2 * r["elapsed_s"]), r
 
 
 # ---------------------------------------------------------------------- huge mode: a lost rank

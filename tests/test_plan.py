@@ -245,3 +245,59 @@ def test_a_job_process_plans_without_a_snapshot_gone_since_the_start(snaps, tmp_
         Plan(_config(**keys))                                    # the main process refuses it
     job = Plan(_config(**keys), check_headers=False)             # a job process plans on
     assert (job.names, job.box, job.shape) == (main.names, main.box, main.shape)
+
+
+def test_time_limits_come_from_the_plan_and_grow_with_its_sizes(tmp_path):
+    """docs/scaling.md, "Time limits": each job's Slurm limit (resources.runtime, minutes) is
+    the plan's estimate of its commands (pipeline/budget.py, the rates bench/runtime_bench.py
+    measured), so that a big frame asks for what it needs: 100x the pixels, 100x the per-pixel
+    stages' time beyond their start; 64x the particles, 64x remap's; the limit 1.5x the
+    estimate plus the job's start, in whole minutes, at least one, times the attempt."""
+    from pipeline.budget import RUNTIME_MARGIN, rates
+
+    def plan(name, width, n):
+        return Plan(_config(output=str(tmp_path / name), resolution={"width": width},
+                            synthetic={"n": n, "snapshots": 2}))
+
+    small, wide, dense = plan("small", 512, 16), plan("wide", 5120, 16), plan("dense", 512, 64)
+    assert wide.height * wide.width == pytest.approx(100 * small.height * small.width, rel=0.01)
+    table = rates()
+    start = {s: table["stages"][s]["start_s"] for s in table["stages"]}
+    frame = small.names[0]
+    for stage in ("limits", "colormap", "pyramid"):
+        extra = small.stage_seconds(stage, frame) - start[stage]
+        assert extra > 0, (stage, table["stages"][stage])      # a cost per pixel was measured
+        assert wide.stage_seconds(stage, frame) - start[stage] == pytest.approx(
+            100 * extra, rel=0.02), stage
+    for stage in ("raster", "composite"):                      # per map or layer pixel
+        assert wide.stage_seconds(stage, frame) > small.stage_seconds(stage, frame)
+    assert dense.stage_seconds("raster", frame) > small.stage_seconds("raster", frame)
+    assert dense.snapshot_mb(frame) == pytest.approx(64 * small.snapshot_mb(frame))
+    assert dense.stage_seconds("remap", frame) - start["remap"] == pytest.approx(
+        64 * (small.stage_seconds("remap", frame) - start["remap"]), rel=0.01)
+    # the limit: RUNTIME_MARGIN x (job start + the commands' estimate), whole minutes, x attempt
+    chain = ("colormap", "composite", "pyramid")                # one group job of the profile
+    for p in (small, wide, plan("e5", 36570, 16)):
+        total = sum(p.stage_seconds(s, frame) for s in chain)
+        minutes = p.runtime(chain, frame)
+        assert minutes == max(1, math.ceil(RUNTIME_MARGIN * (table["job_start_s"] + total) / 60))
+        assert p.runtime(chain, frame, attempt=3) == 3 * minutes
+    assert small.runtime(chain, frame) == 1
+    # the E5 frame (20480 x 36570 px): each per-pixel stage's limit covers the CPU seconds that
+    # bench/e5_frame_bench.py measured for it at that size (bench/results/e5_frame.json)
+    e5 = Plan(_config(output=str(tmp_path / "e5"), scene=str(ROOT / "config" / "scenes" / "e5.yaml"),
+                      resolution={"width": 36570}, synthetic={"n": 16, "snapshots": 2}))
+    measured = json.loads((ROOT / "bench" / "results" / "e5_frame.json").read_text())
+    assert (e5.height, e5.width) == tuple(measured["shape"])
+    for stage, got in measured["stages"].items():
+        assert RUNTIME_MARGIN * e5.stage_seconds(stage, frame) >= got["cpu_s"], (stage, got)
+    # a video job: per pixel encoded (frames x videos in its row x the video's pixels)
+    level = len(wide.video_cols) - 1
+    row = [r for lv, r in wide.video_rows if lv == level][0]
+    assert wide.stage_seconds("video", f"L{level}_R{row}") > wide.stage_seconds("video", "L0_R0")
+    # ... whose limit covers the wall time bench/video_row_bench.py measured for one row of
+    # E5-width videos (101 videos of 1424 x 800 px, 10 frames; bench/results/video_row.json)
+    from pipeline.budget import seconds
+    row = json.loads((ROOT / "bench" / "results" / "video_row.json").read_text())
+    assert row["video_pixels"] == row["frames"] * row["videos"] * math.prod(row["video_size"])
+    assert RUNTIME_MARGIN * seconds("video", {"video_px": row["video_pixels"]}) >= row["wall_s"]

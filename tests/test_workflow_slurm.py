@@ -6,13 +6,14 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
-from test_workflow_util import ROOT, job_stats, small_config, snakemake
+from test_workflow_util import ROOT, job_stats, small_config
 
 STATE = Path(os.environ.get("GAEPSI_SLURM_STATE", "/tmp/gaepsi-slurm-test"))
 # This cluster keeps no accounting (no slurmdbd): the plugin asks squeue for job states
@@ -40,8 +41,10 @@ def slurm_cluster():
     with open(STATE.parent / f"{STATE.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
+            # 4 CPUs for Slurm (on this host's cores): both workflows of this file run at once
             start = subprocess.run(["bash", str(ROOT / "tests" / "slurm" / "start.sh"), str(STATE)],
-                                   capture_output=True, text=True, timeout=120)
+                                   capture_output=True, text=True, timeout=120,
+                                   env=dict(os.environ, SLURM_TEST_CPUS="4"))
             if start.returncode == 3:  # this machine cannot host the test cluster (says why)
                 pytest.skip(start.stderr.strip())
             assert start.returncode == 0, start.stdout + start.stderr
@@ -59,28 +62,65 @@ def _squeue(env) -> list[dict]:
             for line in proc.stdout.splitlines() if line.strip()]
 
 
-@pytest.mark.slurm
-@pytest.mark.slow
-def test_demo_through_the_slurm_profile(slurm_cluster, tmp_path):
+def _submitted(text: str) -> set[str]:
+    """The Slurm job ids a Snakemake run submitted (from its log)."""
+    return set(re.findall(r"has been submitted with SLURM jobid (\d+)", text))
+
+
+@pytest.fixture(scope="module")
+def runs(slurm_cluster, tmp_path_factory):
+    """Both workflows of this file through the profile, at once (each mostly waits on Slurm's
+    scheduling and the plugin's status checks): the demo sequence, and the huge-mode frame.
+    {name: (folder, Snakemake's log)}."""
+    from test_workflow_util import snakemake_command
     env = dict(os.environ, SLURM_CONF=str(slurm_cluster))
     info = subprocess.run(["sinfo", "-h", "-o", "%T %c"], env=env, capture_output=True, text=True)
     assert info.stdout.split()[0] == "idle", info.stdout + info.stderr
-    known = {job["id"] for job in _squeue(env)}
+    demo, huge = tmp_path_factory.mktemp("demo"), tmp_path_factory.mktemp("huge")
+    common = ("--slurm-init-seconds-before-status-checks", "2", *NO_ACCOUNTING)
+    commands = {
+        "demo": (demo, snakemake_command(
+            demo, small_config(demo, snapshots=2, width=256, video=(256, 144)), *common,
+            "--slurm-logdir", str(demo / "slurm_logs"), "--jobs", "4", profile="slurm")),
+        # The frame's pyramid only: huge mode's Time Machine is tested locally (test_workflow.py).
+        "huge": (huge, snakemake_command(
+            huge, small_config(huge, snapshots=1, width=256, video=(256, 144),
+                               huge={"enabled": True, "ranks": 2, "mem_mb_per_rank": 500}),
+            "out/pyramids/snap_000.dzi", *common, "--slurm-logdir", str(huge / "slurm_logs"),
+            "--jobs", "2", profile="slurm")),
+    }
+    procs = {name: subprocess.Popen(cmd, env=env, stdout=open(work / "snakemake.log", "w"),
+                                    stderr=subprocess.STDOUT, text=True)
+             for name, (work, cmd) in commands.items()}
+    try:
+        for proc in procs.values():
+            proc.wait(timeout=600)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    out = {}
+    for name, (work, _) in commands.items():
+        text = (work / "snakemake.log").read_text()
+        assert procs[name].returncode == 0, f"{name}: {text[-5000:]}"
+        out[name] = (work, text)
+    return out
 
-    configfile = small_config(tmp_path, snapshots=2, width=256, video=(256, 144))
-    proc = snakemake(tmp_path, configfile, "--slurm-init-seconds-before-status-checks", "2",
-                     *NO_ACCOUNTING, "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "4",
-                     profile="slurm", timeout=600, env=env)
-    assert proc.returncode == 0, proc.stdout[-5000:]
-    assert "Falling back to 'sacct'" not in proc.stdout  # squeue: MinJobAge is high enough
+
+@pytest.mark.slurm
+@pytest.mark.slow
+def test_demo_through_the_slurm_profile(slurm_cluster, runs):
+    env = dict(os.environ, SLURM_CONF=str(slurm_cluster))
+    tmp_path, text = runs["demo"]
+    assert "Falling back to 'sacct'" not in text  # squeue: MinJobAge is high enough
 
     tm = json.loads((tmp_path / "out" / "timemachine" / "tm.json").read_text())
     assert len(tm["capture-times"]) == 2
     # Every job but the local ones (frame_list, all) ran in an sbatch job that completed; per
     # frame, remap+raster and colormap+composite+pyramid are one group job each (the profile).
-    submitted = proc.stdout.count("has been submitted with SLURM jobid")
-    ours = [job for job in _squeue(env) if job["id"] not in known]
-    assert len(ours) == submitted == 1 + 2 + 1 + 2 + job_stats(proc.stdout)["video"] + 1, ours
+    submitted = _submitted(text)
+    ours = [job for job in _squeue(env) if job["id"] in submitted]
+    assert len(ours) == len(submitted) == 1 + 2 + 1 + 2 + job_stats(text)["video"] + 1, ours
     assert all(job["state"] == "COMPLETED" for job in ours), ours
     comments = sorted(job["comment"] for job in ours)
     assert sum(c == "rule_frame_maps_raster_remap" for c in comments) == 2, comments
@@ -93,23 +133,16 @@ def test_demo_through_the_slurm_profile(slurm_cluster, tmp_path):
 @pytest.mark.slurm
 @pytest.mark.slow
 @pytest.mark.mpi
-def test_huge_mode_launches_its_ranks_with_srun(slurm_cluster, tmp_path):
+def test_huge_mode_launches_its_ranks_with_srun(slurm_cluster, runs):
     """The huge (MPI) rule: one sbatch job with --ntasks = huge.ranks, ranks started by srun."""
     env = dict(os.environ, SLURM_CONF=str(slurm_cluster))
-    known = {job["id"] for job in _squeue(env)}
-    configfile = small_config(tmp_path, snapshots=1, width=256, video=(256, 144),
-                              huge={"enabled": True, "ranks": 2, "mem_mb_per_rank": 500})
-    # The frame's pyramid only: huge mode's Time Machine is tested locally (test_workflow.py).
-    proc = snakemake(tmp_path, configfile, "out/pyramids/snap_000.dzi",
-                     "--slurm-init-seconds-before-status-checks", "2", *NO_ACCOUNTING,
-                     "--slurm-logdir", str(tmp_path / "slurm_logs"), "--jobs", "2",
-                     profile="slurm", timeout=600, env=env)
-    assert proc.returncode == 0, proc.stdout[-5000:]
+    tmp_path, text = runs["huge"]
     # the profile's launcher (a lost rank ends the step: --kill-on-bad-exit)
-    assert "srun --mpi=pmi2 --kill-on-bad-exit=1 -n 2 pipeline huge" in proc.stdout
+    assert "srun --mpi=pmi2 --kill-on-bad-exit=1 -n 2 pipeline huge" in text
     report = json.loads((tmp_path / "out" / "pyramids" / "snap_000.huge.json").read_text())
     assert report["ranks"] == 2 and len(report["stripes"]) == 2
-    ours = [job for job in _squeue(env) if job["id"] not in known]
+    submitted = _submitted(text)
+    ours = [job for job in _squeue(env) if job["id"] in submitted]
     huge = [job for job in ours if job["comment"].startswith("rule_huge")]
     assert len(huge) == 1 and huge[0]["state"] == "COMPLETED", ours
     assert huge[0]["cpus"] == "2", huge  # two tasks of one cpu each

@@ -27,35 +27,20 @@ groups:
   colormap: frame_image
   composite: frame_image
   pyramid: frame_image
-# runtime: minutes of Slurm time limit per rule, times the attempt: a job killed at its limit
-# (TIMEOUT) is retried with twice, then three times the time.
+# Time limits (runtime, minutes) and memory (mem_mb) come from the plan, per job: the rules'
+# resources (pipeline/budget.py; docs/scaling.md "Time limits"): 1.5 x the estimate of the
+# job's commands from the frame's pixels, particles and videos, in whole minutes, times the
+# attempt (a job killed at its limit, TIMEOUT, is retried with twice, then three times the
+# time). A group job's estimate is its stretch of the chain, on the stretch's last rule.
+# Set one here to override it: `set-resources: {raster: {runtime: 600}}`.
 default-resources:
-  runtime: 30 * attempt
   mem_mb: 300   # rules without their own (timemachine): pipeline/budget.py BASE_MB
 set-resources:
-  synth:
-    runtime: 20 * attempt
-  remap:
-    runtime: 30 * attempt
-  raster:
-    runtime: 120 * attempt
-  colormap:
-    runtime: 30 * attempt
-  composite:
-    runtime: 30 * attempt
-  pyramid:
-    runtime: 60 * attempt
-  video:
-    runtime: 120 * attempt
-  timemachine:
-    runtime: 10 * attempt
   # MPI: srun starts the ranks inside the job's allocation (--ntasks = huge.ranks); MPICH
   # (the mpich wheel) talks PMI-2 to Slurm. A rank lost (killed, out of memory, its node gone)
   # ends the whole step at once (--kill-on-bad-exit): the job fails and is retried, no rank
   # is left waiting for it.
   huge:
     mpi: "srun --mpi=pmi2 --kill-on-bad-exit=1"
-    runtime: 240 * attempt
   huge_reference:
     mpi: "srun --mpi=pmi2 --kill-on-bad-exit=1"
-    runtime: 240 * attempt

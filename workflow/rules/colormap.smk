@@ -20,6 +20,7 @@ if PLAN.reference:
         priority: PLAN.priority("limits")
         resources:
             mem_mb=PLAN.budget.mem_mb("limits"),
+            runtime=time_limit("limits", key=lambda wc: None),
         shell:
             "pipeline limits {input.maps:q} --scene {input.scene:q} --out {output:q} > {log:q} 2>&1"
 
@@ -43,6 +44,7 @@ rule colormap:
         bench("colormap")
     resources:
         mem_mb=PLAN.budget.mem_mb("colormap"),
+        runtime=time_limit("colormap"),
     shell:
         "pipeline colormap {input.maps:q} --scene {input.scene:q} {params.limits}"
         " --threads {threads} --out {output:q} > {log:q} 2>&1"

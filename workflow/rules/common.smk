@@ -66,6 +66,38 @@ def input_mb(paths):
     return total / 2**20
 
 
+# --- time limits (resources.runtime, minutes: pipeline/budget.py; docs/scaling.md "Time limits")
+def time_limit(stage, key=lambda wc: wc.snap):
+    """A rule's runtime resource: the plan's estimate for its job (Plan.runtime), times the
+    attempt. Where the profile groups a stretch of a frame's chain into one Slurm job
+    (Snakemake sums its rules' runtimes), that job's whole estimate is on the stretch's last
+    rule, the one every such group job holds (a rerun of an earlier rule reruns the later
+    ones), and the earlier rules ask for 0 minutes: Slurm limits are whole minutes, so one
+    minute per rule would ask a small frame's group for several minutes it never uses."""
+    def minutes(wildcards, attempt):
+        stages = grouped_stretch(stage)
+        if stages[-1] != stage:
+            return 0
+        return PLAN.runtime(stages, key(wildcards), attempt)
+    return minutes
+
+
+def grouped_stretch(stage):
+    """The stages of the frame chain (Plan.FRAME_CHAIN) next to ``stage`` in its Snakemake
+    group, ``stage`` included, in order; just ``stage`` when it is in no group."""
+    chain = PLAN.FRAME_CHAIN
+    groups = {r.name: r.group for r in workflow.rules}
+    group = groups.get(stage)
+    if group is None or stage not in chain:
+        return [stage]
+    i = j = chain.index(stage)
+    while i > 0 and groups.get(chain[i - 1]) == group:
+        i -= 1
+    while j + 1 < len(chain) and groups.get(chain[j + 1]) == group:
+        j += 1
+    return list(chain[i:j + 1])
+
+
 def intermediate(path, kind):
     """A per-frame intermediate output: kept if config keep names its kind, else temp()."""
     return path if kind in PLAN.keep else temp(path)

@@ -19,6 +19,7 @@ rule composite:
         bench("composite")
     resources:
         mem_mb=PLAN.budget.mem_mb("composite"),
+        runtime=time_limit("composite"),
     shell:
         "pipeline composite {input.layers:q} --particles {input.particles:q}"
         " --scene {input.scene:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

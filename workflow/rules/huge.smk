@@ -39,6 +39,8 @@ rule huge:
         tasks=PLAN.huge_config["ranks"],
         cpus_per_task=PLAN.threads,
         mem_mb_per_cpu=PLAN.huge_config["mem_mb_per_rank"],
+        # huge_reference (the same rule for the reference frame) has no wildcard
+        runtime=time_limit("huge", key=lambda wc: getattr(wc, "snap", PLAN.reference)),
     shell:
         "{resources.mpi} -n {resources.tasks} pipeline huge {params.path:q}"
         " --scene {input.scene:q} {params.options} {params.opens} {params.limits}"

@@ -24,6 +24,7 @@ rule pyramid:
         bench("pyramid")
     resources:
         mem_mb=PLAN.budget.mem_mb("pyramid"),
+        runtime=time_limit("pyramid"),
     shell:
         "pipeline pyramid {input:q} --out {output.dzi:q} --tile-size {params.tile_size}"
         " --overlap {params.overlap} --format {params.format} --threads {threads}"

@@ -22,6 +22,7 @@ rule raster:
         bench("raster")
     resources:
         mem_mb=lambda wc: PLAN.budget.mem_mb("raster", input_mb([work("particles", wc.snap)])),
+        runtime=time_limit("raster"),
     shell:
         "pipeline raster {input.particles:q} --scene {input.scene:q} --shape {params.shape}"
         " --accuracy {params.accuracy:q} {params.kernel} --threads {threads} --out {output:q}"

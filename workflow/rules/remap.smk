@@ -26,6 +26,7 @@ rule remap:
     priority: lambda wc: PLAN.priority("remap", wc.snap)
     resources:
         mem_mb=lambda wc: PLAN.budget.mem_mb("remap", input_mb(PLAN.snapshot_files[wc.snap])),
+        runtime=time_limit("remap"),
     shell:
         "pipeline remap {params.path:q} --scene {input.scene:q} --matrix {params.matrix:q}"
         " --threads {threads} {params.opens}{params.region} --out {output:q} > {log:q} 2>&1"

@@ -23,6 +23,7 @@ if PLAN.synthetic:
             bench("synth", "synth")
         resources:
             mem_mb=lambda wc: BASE_MB + config["synthetic"]["n"] ** 3 // 2000,
+            runtime=time_limit("synth", key=lambda wc: None),
         shell:
             "pipeline synth --out {params.out:q} --scene {input.scene:q} --n {params.syn[n]}"
             " --snapshots {params.syn[snapshots]} --format {params.syn[format]}"
@@ -58,6 +59,7 @@ if PLAN.interpolated:
             bench("interpolate")
         resources:
             mem_mb=lambda wc: PLAN.budget.mem_mb("interpolate", input_mb(PLAN.interpolate_input(wc.snap))),
+            runtime=time_limit("interpolate"),
         shell:
             "pipeline interpolate {params.a:q} {params.b:q} --fraction {params.fraction}"
             " --spacing {params.spacing} --scene {input.scene:q} {params.opens} --threads {threads}"

@@ -27,6 +27,8 @@ rule timemachine:
         log("timemachine", "timemachine"),
     benchmark:
         bench("timemachine", "timemachine")
+    resources:
+        runtime=time_limit("timemachine", key=lambda wc: None),
     shell:
         "pipeline timemachine @{input.frames:q} --meta {params.meta:q} --out {params.out:q}"
         " --dataset {params.dataset:q} --video-size {params.video_size} --tile-stride {params.stride}"

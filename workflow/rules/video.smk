@@ -48,6 +48,7 @@ rule video:
         # the job step, `pipeline video` and its encoders (sacct MaxRSS 156-289 MiB at 2 frames,
         # docs/scaling.md "Across Slurm nodes"): pipeline/budget.py's BASE_MB, ~4 MB a frame
         mem_mb=BASE_MB + 4 * len(PLAN.names),
+        runtime=time_limit("video", key=lambda wc: f"L{wc.level}_R{wc.row}"),
     shell:
         "pipeline video @{input:q} --level {wildcards.level} --row {wildcards.row}"
         " --out {output:q} --video-size {params.video_size} --tile-stride {params.stride}"
