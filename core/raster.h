@@ -13,7 +13,8 @@
  *   hp <= large_support       factored summed-area table: F(u, v) of the projected kernel (cells
  *                             of table_size per axis over [-h, h]) as its rank-`rank` eigen-
  *                             expansion sum_r lambda_r E_r(u) E_r(v); pixel weight = mixed
- *                             difference of F at its corners = rank multiply-adds, clamped at 0;
+ *                             difference of F at its corners = rank multiply-adds; 0 on a
+ *                             pixel its support misses, floored where it meets it (table.h);
  *                             exact for sub-pixel particles on any number of pixels;
  *   hp >  large_support       large_points x large_points Gauss-Legendre points of Sigma per pixel
  *                             (1 = the paper's centre value x pixel area).

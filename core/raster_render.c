@@ -46,7 +46,6 @@ static inline void gauss_rim(const footprint *f, const double *tau, rim_rows *g)
     g->px = f->px; g->py = f->py; g->ihx = f->ihx; g->ihy = f->ihy; g->xe = f->xe; g->ye = f->ye;
     g->c0 = g->r0 = 0;
     g->tau = tau;
-    g->masked = 1;
 }
 
 /* gauss_rim's row: plane row j. */
@@ -102,7 +101,7 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
         int64_t nrow = r->rb - jc + 1 < ROW_CHUNK ? r->rb - jc + 1 : ROW_CHUNK;
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
         rim_rows g;
-        rim_rows_make(&g, f->rim, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, jc, nrow,
+        rim_rows_make(&g, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, jc, nrow,
                       tau_tab[T->kernel]);
         sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
         sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S, &g);
@@ -117,7 +116,7 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
  * same S, to the bit), with the column factors held in registers and the column loops fixed at
  * compile time. Weights go to w (stride 4 NG); returns their sum S. */
 static inline __attribute__((always_inline)) double
-table_small_k(const sep_table *T, const int R, const int NG, const int MASK, const footprint *f,
+table_small_k(const sep_table *T, const int R, const int NG, const footprint *f,
               int64_t ra, int64_t nrow, int64_t ca, int64_t ncol, double *restrict w,
               double *restrict Ec, const rim_rows *grow)
 {
@@ -138,9 +137,10 @@ table_small_k(const sep_table *T, const int R, const int NG, const int MASK, con
         bs[2] = _mm256_permute4x64_pd(b, 0xAA);
         bs[3] = _mm256_permute4x64_pd(b, 0xFF);
         for (int g = 0; g < NG; g++) {
-            __m256d a0 = _mm256_mul_pd(bs[0], A[g][0]);
+            const __m256d a1 = _mm256_mul_pd(bs[0], A[g][0]);
+            __m256d a0 = a1;
             for (int r = 1; r < R; r++) a0 = _mm256_fmadd_pd(bs[r], A[g][r], a0);
-            a0 = MASK ? rim_apply4(a0, grow, j, 4 * g) : _mm256_max_pd(a0, zero);
+            a0 = rim_apply4(a0, a1, grow, j, 4 * g);
             _mm256_storeu_pd(w + 4 * g, a0);
             rs = _mm256_add_pd(rs, a0);
         }
@@ -170,10 +170,9 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
 {
     const int64_t nrow = r->rb - r->ra + 1, ncol = r->cb - r->ca + 1;
     rim_rows rg;
-    rim_rows_make(&rg, f->rim, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, r->ra, nrow,
+    rim_rows_make(&rg, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, r->ra, nrow,
                   tau_tab[T->kernel]);
-    double S = rg.masked ? table_small_k(T, R, NG, 1, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg)
-                         : table_small_k(T, R, NG, 0, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg);
+    double S = table_small_k(T, R, NG, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg);
     const target *out = jb->out;
     if (!out) return S;
     double wm = jb->ld.wm;
@@ -382,7 +381,6 @@ int64_t render_tile(const plane *P, const entry *list, int64_t e0, int64_t e1,
             f.xe = P->xe;
             f.ye = P->ye;
             f.scheme = SCHEME_TABLE;
-            f.rim = P->level > 0;
         } else {
             if (!footprint_at(P, p->px, p->py, p->h, 1.0 / p->h, &f)) continue;
             if (p->code == CODE_GAUSS) f.scheme = SCHEME_GAUSS;

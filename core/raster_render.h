@@ -32,8 +32,6 @@ typedef struct {          /* a particle in pixel units of the plane */
     int64_t i0, i1, k0, k1;   /* inclusive pixel footprint, clipped to the plane */
     double xe, ye;        /* the plane's edges, pixels (plane.xe, ye) */
     int scheme;
-    int rim;              /* table weights under the support's mask and floors (table.h
-                             rim_rows: on the coarse levels) */
 } footprint;
 
 typedef struct {
@@ -94,7 +92,6 @@ static inline int footprint_at(const plane *P, double px, double py, double h, d
     if (f->k1 > P->ny - 1) f->k1 = P->ny - 1;
     double hp = f->hx < f->hy ? f->hx : f->hy;
     f->scheme = P->exact ? SCHEME_EXACT : hp > P->large ? SCHEME_GAUSS : SCHEME_TABLE;
-    f->rim = P->level > 0;
     return 1;
 }
 

@@ -12,9 +12,9 @@
  * R multiply-adds per pixel from a particle's column factors (E_r differences at its pixel columns)
  * and row factors. At full rank this is the full summed-area table; the error of each rank and
  * size is measured in docs/accuracy.md. The truncation leaves weights slightly negative near the
- * kernel's rim (docs/accuracy.md, "Renormalisation"): they are clamped to 0, and each particle is
- * renormalised by the
- * sum S of its weights over the plane, so its deposited mass is exact.
+ * kernel's rim (docs/accuracy.md, "Renormalisation"): a pixel the support misses takes 0, one it
+ * meets at least a floor (rim_floor1: a fraction of its rank-1 term, > 0), and each particle is
+ * renormalised by the sum S of its weights over the plane, so its deposited mass is exact.
  *
  * Layout: E[2 k RP + r] = E_r at corner k and E[2 k RP + RP + r] = E_r(k+1) - E_r(k), the slope
  * in cell k (one fused multiply-add interpolates), for corners k = 0..N (slope 0 at N, so that a
@@ -160,42 +160,35 @@ sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double em
 #endif
 }
 
-/* Weights of nrow pixel rows: w[j ldw + c] = max(sum_r B[j RP + r] At[r lda + c], 0) under g
- * (rim_apply: 0 outside the support, rim_floor for a pixel inside whose weight is <= 0), c < lda
- * (r in order, by fused multiply-adds: the vector and scalar paths give the same bits); ldw = 0
- * overwrites one row. S[4] accumulates the weights lane by lane (lane = column mod 4): each row's
- * blocks are summed in order, then added to S, rows in order; the same order wherever a
- * particle's sum is computed. R and RP are constants in each instance (table_range below). */
+/* Weights of nrow pixel rows: w[j ldw + c] = sum_r B[j RP + r] At[r lda + c] under g (rim_apply:
+ * 0 outside the support, at least rim_floor1 inside it), c < lda (r in order, by fused
+ * multiply-adds: the vector and scalar paths give the same bits); ldw = 0 overwrites one row.
+ * S[4] accumulates the weights lane by lane (lane = column mod 4): each row's blocks are summed in
+ * order, then added to S, rows in order; the same order wherever a particle's sum is computed. R
+ * and RP are constants in each instance (table_range below). */
 /* The support's footprint on a particle's pixel rows (issue 28: no lit pixel outside the support,
- * none empty inside it): row j's pixels lo[j] .. hi[j] (columns relative to the first, c0) meet
- * the open disc of the support (an ellipse in pixels where dx != dy); the weights of the others
- * are 0. A pixel inside whose truncated weight is <= 0 takes rim_floor instead: a quarter of
- * Sigma at its point nearest the centre times its area (a lower estimate of its true weight; such
- * pixels lie at the rim, where the true weight is a small fraction of the peak. Used for supports of
- * many pixels only: for one of a few, the nearest point's Sigma times the area would overestimate). */
+ * none empty inside it; every table particle, on the plane and on the coarse levels): row j's
+ * pixels lo[j] .. hi[j] (columns relative to the first, c0) meet the open disc of the support (an
+ * ellipse in pixels where dx != dy); the weights of the others are 0, those inside at least their
+ * floor (rim_floor1). v2, ah: the Gauss scheme's floor (rim_floor, its own rows: gauss_rim). */
 #define RIM_ROWS 64
 
 typedef struct {
     double px, py, ihx, ihy, xe, ye;   /* the particle's footprint (raster_render.h: footprint) */
     int64_t c0, r0;                    /* first column and row */
     const double *tau;                 /* the kernel's tabulated Sigma(sqrt(tau)) */
-    int masked;                        /* 0: a small particle: no mask, no floors */
     double lo[RIM_ROWS], hi[RIM_ROWS];  /* whole numbers */
     double v2[RIM_ROWS], ah[RIM_ROWS]; /* row j: squared offset (units of h) of its nearest point,
                                           its height in units of h */
 } rim_rows;
 
-/* rim_rows of ncol columns from c0 and nrow <= RIM_ROWS rows from r0; masked = 0: none (the
- * weights clamped at 0 only; the plane's own table particles, whose floors would cost up to 2.5x
- * their time at 12 px: bench/log_accuracy_bench.py measures what they leave). */
-static inline void rim_rows_make(rim_rows *g, int masked, double px, double py, double ihx,
+/* rim_rows of ncol columns from c0 and nrow <= RIM_ROWS rows from r0. */
+static inline void rim_rows_make(rim_rows *g, double px, double py, double ihx,
                                  double ihy, double xe, double ye, int64_t c0, int64_t ncol,
                                  int64_t r0, int64_t nrow, const double *tau)
 {
     g->px = px; g->py = py; g->ihx = ihx; g->ihy = ihy; g->xe = xe; g->ye = ye;
     g->c0 = c0; g->r0 = r0; g->tau = tau;
-    g->masked = masked;
-    if (!masked) return;               /* weights clamped at 0 only */
     const double hxp = 1.0 / ihx, nc = (double)ncol, fc0 = (double)c0;
     for (int64_t j = 0; j < nrow; j++) {
         const double y0 = (double)(r0 + j), y1 = y0 + 1.0 < ye ? y0 + 1.0 : ye;
@@ -218,6 +211,29 @@ static inline void rim_rows_make(rim_rows *g, int masked, double px, double py, 
     }
 }
 
+/* The floor of a table weight inside the support (issue 28): a pixel that meets the support keeps
+ * at least RIM_FLOOR times its rank-1 term a1 = lambda_1 (E_1(u1) - E_1(u0)) (E_1(v1) - E_1(v0)),
+ * which is > 0 on every pixel that meets the support (E_1, the Perron vector of the cell matrix,
+ * rises on every cell of [-1, 1]) and ~ the product of the kernel's marginals: where the
+ * truncated sum falls to or below it, near the rim, the pixel is neither empty nor far below its
+ * neighbours on a log scale. One multiply and a max per pixel (bench/log_accuracy_bench.py). */
+#define RIM_FLOOR (1.0 / 64.0)
+
+static inline double rim_floor1(double a, double a1)
+{
+    const double f = RIM_FLOOR * a1;
+    return a > f ? a : f;
+}
+
+#if defined(__AVX2__)
+/* rim_floor1 lane by lane (the same bits). */
+static inline __attribute__((always_inline)) __m256d rim_floor1_4(__m256d a, __m256d a1)
+{
+    const __m256d f = _mm256_mul_pd(_mm256_set1_pd(RIM_FLOOR), a1);
+    return _mm256_blendv_pd(f, a, _mm256_cmp_pd(a, f, _CMP_GT_OQ));
+}
+#endif
+
 /* The floor of pixel (row j, column c), relative to the first of g (rim_rows_make's rows; the
  * Gauss scheme's own, gauss_rim, sets v2 and ah for its row first). */
 static inline double rim_floor(const rim_rows *g, int64_t j, int64_t c)
@@ -229,59 +245,22 @@ static inline double rim_floor(const rim_rows *g, int64_t j, int64_t c)
 }
 
 #if defined(__AVX2__)
-/* rim_floor of columns c .. c + 3 of row j: the same operations lane by lane (the same bits). */
-static inline __attribute__((always_inline)) __m256d rim_floor4(const rim_rows *g, int64_t j,
-                                                                 int64_t c)
-{
-    const __m256d one = _mm256_set1_pd(1.0);
-    const __m256d x0 = _mm256_add_pd(_mm256_set1_pd((double)(g->c0 + c)),
-                                     _mm256_set_pd(3.0, 2.0, 1.0, 0.0));
-    __m256d x1 = _mm256_add_pd(x0, one);
-    x1 = _mm256_blendv_pd(_mm256_set1_pd(g->xe), x1,
-                          _mm256_cmp_pd(x1, _mm256_set1_pd(g->xe), _CMP_LT_OQ));
-    const __m256d px = _mm256_set1_pd(g->px), ihx = _mm256_set1_pd(g->ihx);
-    __m256d nx = _mm256_blendv_pd(px, x0, _mm256_cmp_pd(px, x0, _CMP_LT_OQ));
-    nx = _mm256_blendv_pd(nx, x1, _mm256_cmp_pd(px, x1, _CMP_GT_OQ));
-    const __m256d u = _mm256_mul_pd(_mm256_sub_pd(nx, px), ihx);
-    const __m256d t = _mm256_add_pd(_mm256_mul_pd(u, u), _mm256_set1_pd(g->v2[j]));
-    /* sigma_tau: tab[2k] + (a - k) tab[2k + 1], 0 from a = TAU_CELLS on */
-    const __m256d a = _mm256_mul_pd(t, _mm256_set1_pd((double)TAU_CELLS));
-    const __m256d ok = _mm256_cmp_pd(a, _mm256_set1_pd((double)TAU_CELLS), _CMP_LT_OQ);
-    const __m128i k = _mm256_cvttpd_epi32(_mm256_and_pd(a, ok));
-    const __m128i i2 = _mm_add_epi32(k, k);
-    const __m256d v0 = _mm256_i32gather_pd(g->tau, i2, 8), v1 = _mm256_i32gather_pd(g->tau + 1, i2, 8);
-    __m256d s = _mm256_add_pd(v0, _mm256_mul_pd(_mm256_sub_pd(a, _mm256_cvtepi32_pd(k)), v1));
-    s = _mm256_and_pd(s, ok);
-    const __m256d area = _mm256_mul_pd(_mm256_mul_pd(_mm256_sub_pd(x1, x0), ihx),
-                                       _mm256_set1_pd(g->ah[j]));
-    return _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(0.25), s), area);
-}
-#endif
-
-#if defined(__AVX2__)
-/* a (the truncated weights of columns c .. c + 3 of row j, before the clamp at 0) under g:
- * max(a, 0) where the pixel meets the support, rim_floor where that is <= 0, else +0. */
+/* a (the truncated weights of columns c .. c + 3 of row j, before the clamp at 0; a1: their rank-1
+ * terms) under g: max(a, RIM_FLOOR a1) where the pixel meets the support, else +0. */
 static inline __attribute__((always_inline)) __m256d
-rim_apply4(__m256d a, const rim_rows *g, int64_t j, int64_t c)
+rim_apply4(__m256d a, __m256d a1, const rim_rows *g, int64_t j, int64_t c)
 {
     const __m256d ci = _mm256_add_pd(_mm256_set1_pd((double)c), _mm256_set_pd(3.0, 2.0, 1.0, 0.0));
-    const __m256d zero = _mm256_setzero_pd();
-    if (!g->masked) return _mm256_max_pd(a, zero);
     const __m256d in = _mm256_and_pd(_mm256_cmp_pd(ci, _mm256_broadcast_sd(g->lo + j), _CMP_GE_OQ),
                                      _mm256_cmp_pd(ci, _mm256_broadcast_sd(g->hi + j), _CMP_LE_OQ));
-    const __m256d bad = _mm256_and_pd(in, _mm256_cmp_pd(a, zero, _CMP_LT_OQ));
-    a = _mm256_and_pd(_mm256_max_pd(a, zero), in);
-    if (_mm256_movemask_pd(bad)) a = _mm256_blendv_pd(a, rim_floor4(g, j, c), bad);
-    return a;
+    return _mm256_and_pd(rim_floor1_4(a, a1), in);
 }
-
 #endif
 
-static inline double rim_apply(double a, const rim_rows *g, int64_t j, int64_t c)
+static inline double rim_apply(double a, double a1, const rim_rows *g, int64_t j, int64_t c)
 {
-    if (!g->masked) return a > 0.0 ? a : 0.0;
     if ((double)c < g->lo[j] || (double)c > g->hi[j]) return 0.0;
-    return a > 0.0 ? a : a < 0.0 ? rim_floor(g, j, c) : 0.0;
+    return rim_floor1(a, a1);
 }
 
 static inline __attribute__((always_inline)) void
@@ -301,23 +280,21 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
          * the sum changes no bit), those wholly inside take only the floors, the two at its
          * edges rim_apply4 whole: the same values as rim_apply4 everywhere */
         int64_t ga = 0, gb = lda;
-        if (g->masked) {
+        {
             ga = g->lo[j] <= g->hi[j] ? ((int64_t)g->lo[j] & ~(int64_t)3) : lda;
             gb = g->lo[j] <= g->hi[j] ? ((int64_t)g->hi[j] & ~(int64_t)3) + 4 : lda;
             for (int64_t c = 0; c < ga; c += 4) _mm256_storeu_pd(wr + c, zero);
             for (int64_t c = gb; c < lda; c += 4) _mm256_storeu_pd(wr + c, zero);
         }
         for (int64_t c = ga; c < gb; c += 4) {
-            __m256d a0 = _mm256_mul_pd(bs[0], _mm256_loadu_pd(At + c));
+            const __m256d a1 = _mm256_mul_pd(bs[0], _mm256_loadu_pd(At + c));
+            __m256d a0 = a1;
             for (int r = 1; r < R; r++)
                 a0 = _mm256_fmadd_pd(bs[r], _mm256_loadu_pd(At + r * lda + c), a0);
-            if (!g->masked || c == ga || c + 4 == gb) {
-                a0 = rim_apply4(a0, g, j, c);
-            } else {
-                const __m256d bad = _mm256_cmp_pd(a0, zero, _CMP_LT_OQ);
-                a0 = _mm256_max_pd(a0, zero);
-                if (_mm256_movemask_pd(bad)) a0 = _mm256_blendv_pd(a0, rim_floor4(g, j, c), bad);
-            }
+            if (c == ga || c + 4 == gb)
+                a0 = rim_apply4(a0, a1, g, j, c);
+            else
+                a0 = rim_floor1_4(a0, a1);
             _mm256_storeu_pd(wr + c, a0);
             rs = _mm256_add_pd(rs, a0);
         }
@@ -329,9 +306,10 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
         const double *b = B + j * RP;
         double *wr = w + j * ldw, rs[4] = {0.0, 0.0, 0.0, 0.0};
         for (int64_t c = 0; c < lda; c++) {
-            double acc = b[0] * At[c];
+            const double a1 = b[0] * At[c];
+            double acc = a1;
             for (int r = 1; r < R; r++) acc = fma(b[r], At[r * lda + c], acc);
-            wr[c] = rim_apply(acc, g, j, c);
+            wr[c] = rim_apply(acc, a1, g, j, c);
             rs[c & 3] += wr[c];
         }
         for (int l = 0; l < 4; l++) S[l] += rs[l];

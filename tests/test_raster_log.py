@@ -61,13 +61,16 @@ def check(ours, ref, x, y, h, preset):
     assert (holes, lit, zero_inside, lit_beyond) == (0, 0, 0, 0), (preset, h, x, y)
 
 
-def cases(kernels, supports):
+def cases(kernels, supports, plane=False):
+    """(kernel, preset, h) for the supports deposited on a coarse level (with the smallest, just
+    above the preset's first coarse support) or, with plane, on the plane itself (with the
+    largest, just below it)."""
     out = []
     for kernel in kernels:
         for preset in ("fast", "default", "fine"):
             s0 = coarse_from(preset, kernel)
-            for h in sorted({s0 * 1.03, *supports}):
-                if h >= s0:
+            for h in sorted({s0 * (0.97 if plane else 1.03), *supports}):
+                if (h < s0) == plane:
                     out.append((kernel, preset, h))
     return out
 
@@ -81,6 +84,30 @@ def test_coarse_kernel_has_no_holes_and_no_rim(kernel, preset, h):
         x, y = placement(h, rng)
         ref = one(x, y, h, "exact", kernel)
         check(one(x, y, h, preset, kernel), ref, x, y, h, preset)
+
+
+PLANE_SUPPORTS = [0.3, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 11.9, 12.1, 16.5, 20.0, 23.9]
+
+
+@pytest.mark.parametrize("kernel,preset,h", cases(["cubic", "wendland2"],
+                                                  [0.7, 1.5, 3.0, 5.0, 8.0, 12.1], plane=True))
+def test_plane_kernel_has_no_holes_and_no_rim(kernel, preset, h):
+    """The plane's own table kernels, a pixel to 24 px: their truncated table left rim pixels at 0
+    (e.g. 12 at 12 px, default) and lit pixels just outside the support (23 there)."""
+    rng = np.random.default_rng(int(h * 100) + len(kernel))
+    for _ in range(2):
+        x, y = placement(h, rng)
+        check(one(x, y, h, preset, kernel), one(x, y, h, "exact", kernel), x, y, h, preset)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kernel", NAMES)
+def test_every_kernel_and_plane_support(kernel):
+    rng = np.random.default_rng(13)
+    for kern, preset, h in cases([kernel], PLANE_SUPPORTS, plane=True):
+        for _ in range(2):
+            x, y = placement(h, rng)
+            check(one(x, y, h, preset, kern), one(x, y, h, "exact", kern), x, y, h, preset)
 
 
 @pytest.mark.slow
