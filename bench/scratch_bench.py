@@ -3,8 +3,11 @@ disk at once, against the bound the plan prints (docs/workflow.md, "Frames in fl
 
     .venv/bin/python bench/scratch_bench.py                   # 81 snapshots, 2048 px, all cores
     .venv/bin/python bench/scratch_bench.py --snapshots 12 --width 512 --n 16   # quick
+    .venv/bin/python bench/scratch_bench.py --run /work/sim/gadget4/run/output --threads 1
+        # the real 81-snapshot GADGET-4 run (bench/gadget4/run.sh; GAEPSI_SIM_RUN names it)
 
-Runs the real Snakefile (profiles/default) on the synthetic universe to the whole Time Machine,
+Runs the real Snakefile (profiles/default) on the synthetic universe, or with ``--run`` on a
+real simulation's snapshot_*.hdf5 files, to the whole Time Machine,
 sampling OUT/work every ``--interval`` s: its bytes, and the frames in flight (snapshots that
 have a particles folder, maps or layers there). Prints and writes bench/results/scratch.json:
 the peak bytes, the peak in frames' intermediates (peak bytes / the plan's peak per frame),
@@ -48,6 +51,9 @@ def main(argv=None) -> int:
     ap.add_argument("--snapshots", type=int, default=81)
     ap.add_argument("--width", type=int, default=2048)
     ap.add_argument("--n", type=int, default=48, help="synthetic particles per side")
+    ap.add_argument("--run", default=None,
+                    help="a real run's output folder: its snapshot_*.hdf5 instead of the synthetic "
+                         "universe (default: $GAEPSI_SIM_RUN if set)")
     ap.add_argument("--cores", type=int, default=os.cpu_count())
     ap.add_argument("--threads", type=int, default=2, help="config threads (per job)")
     ap.add_argument("--interval", type=float, default=0.25)
@@ -57,7 +63,15 @@ def main(argv=None) -> int:
     work = Path(args.work)
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    config = {"output": "out", "synthetic": {"n": args.n, "snapshots": args.snapshots, "seed": 1},
+    run = args.run or os.environ.get("GAEPSI_SIM_RUN")
+    if run:
+        files = sorted(Path(run).glob("snapshot_*.hdf5"))
+        if not files:
+            sys.exit(f"{run}: no snapshot_*.hdf5 files (--run / GAEPSI_SIM_RUN)")
+        source = {"snapshots": [str(f) for f in files]}
+    else:
+        source = {"synthetic": {"n": args.n, "snapshots": args.snapshots, "seed": 1}}
+    config = {"output": "out", **source,
               "scene": str(ROOT / "config" / "scenes" / "demo.yaml"),
               "remap": {"matrix": "3,1,0;2,1,0;0,2,1"}, "resolution": {"width": args.width},
               "threads": args.threads,
@@ -95,7 +109,9 @@ def main(argv=None) -> int:
     per_frame = float(m[1]) * units[m[2]] if m else None
     result = {
         "what": "intermediates on disk during a whole workflow run (bench/scratch_bench.py)",
-        "snapshots": args.snapshots, "width": args.width, "n": args.n, "cores": args.cores,
+        "source": run or "synthetic",
+        "snapshots": len(source["snapshots"]) if run else args.snapshots,
+        "width": args.width, "n": None if run else args.n, "cores": args.cores,
         "threads": args.threads, "wall_seconds": round(wall, 1),
         "load_average_before": load0, "load_average_after": os.getloadavg(),
         "peak_bytes": peak["bytes"], "plan_peak_bytes_per_frame": per_frame,
