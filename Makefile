@@ -39,10 +39,10 @@ test-asan: venv sanitize
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
 	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_colormap.py tests/test_colour_rows.py tests/test_composite.py tests/test_png.py tests/test_remap.py tests/test_kernel.py tests/test_fuzz_core.py tests/test_interpolate.py -p no:cacheprovider
 	GAEPSI_CORE=asan ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
-	  $(VENV)/bin/pytest -q -ra tests/test_raster_levels.py -k "bit_identical or odd_plane or means" -p no:cacheprovider
+	  $(VENV)/bin/pytest -q -ra tests/test_raster_levels.py -k "bit_identical or odd_plane or means or column" -p no:cacheprovider
 	if grep -qw avx2 /proc/cpuinfo; then \
 	  GAEPSI_CORE=asan-v3 ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$($(CC) -print-file-name=libasan.so) \
-	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_fuzz_core.py -p no:cacheprovider; \
+	  $(VENV)/bin/pytest -q -ra tests/test_raster.py tests/test_raster_bounds.py tests/test_fuzz_core.py "tests/test_raster_levels.py::test_column_and_rectangle_windows_equal_the_whole_render_byte_for_byte" -p no:cacheprovider; \
 	else echo "test-asan: no AVX2 on this CPU, the asan-v3 build is not run"; fi
 
 # The seeded fuzz suite at 20x its CI size (docs/reliability.md); the C core under ASan/UBSan too.

@@ -182,7 +182,7 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, int64_t c0, 
 {
     const int64_t n = C->nx, nf = C->nfields, b = 2 * c0;
     const int64_t e = 2 * c1 < fnx ? 2 * c1 : fnx;          /* fine columns b .. e - 1 */
-    const double *m = C->mass + (p - C->lo) * n;
+    const double *m = C->mass + levels_grid_row(C, p);
     xm -= b;                                                  /* indexed by fine column */
     for (int64_t c = c0; c < c1; c++) {
 #if defined(__AVX2__)
@@ -203,7 +203,7 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, int64_t c0, 
         xm[2 * c + 1] = r;
     }
     if (C->own) {                                             /* owners: levels.h */
-        const int32_t *own = C->own + (p - C->lo) * n;
+        const int32_t *own = C->own + levels_grid_row(C, p);
         const double sc = C->scale, sf = 0.5 * sc, y0 = (double)p * sc, y1 = y0 + sc;
         for (int64_t c = c0; c < c1; c++) {
             const int32_t o = own[c];
@@ -218,7 +218,7 @@ static void refine_row(const level_grid *C, int64_t p, int64_t fnx, int64_t c0, 
     if (!nf) return;
     const int64_t q0 = stencil_start(c0, n), q1 = stencil_start(c1 - 1, n) + STENCIL_W;
     for (int k = 0; k < nf; k++) {
-        const double *a = C->acc[k] + (p - C->lo) * n;
+        const double *a = C->acc[k] + levels_grid_row(C, p);
         double *fa = xa[k] - b, *fq = xq[k] - b;
         for (int64_t c = q0; c < q1; c++) q[c] = mean_or_nan(a[c], m[c]);
         for (int64_t c = c0; c < c1; c++) {
@@ -321,7 +321,7 @@ static void field_rows(const double *a, const double *mq, const double *M, const
 static void owned_rows(const level_grid *C, int64_t c, int64_t b, int64_t lw, const double *M,
                        double *RM)
 {
-    const int32_t *own = C->own + (c - C->lo) * C->nx;
+    const int32_t *own = C->own + levels_grid_row(C, c);
     const double sc = C->scale, sf = 0.5 * sc, y = (double)(2 * c) * sf;
     for (int64_t i = 0; i < lw; i++) {
         const int32_t o = own[(b + i) >> 1];
@@ -385,13 +385,13 @@ void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t 
             const double *xm = X + (size_t)(st - p0) * lw;
             const double g = cut_gain(st, C->ny, C->wy);
             const int cut = c == C->ny - 1 && C->wy < 1.0;
-            double *fm = F->mass + (r - F->lo) * F->nx + f0;
+            double *fm = F->mass + levels_grid_row(F, r) + f0;
             if (single) {                      /* the plane's last row, a coarse row's only child */
                 const double *src = xm + off * lw + i0;
                 memcpy(fm, src, sizeof(double) * (size_t)n);
                 for (int k = 0; k < nf; k++) {
                     const double *a = xa[k] + (size_t)(st - p0) * lw + off * lw + i0;
-                    double *fa = F->acc[k] + (r - F->lo) * F->nx + f0;
+                    double *fa = F->acc[k] + levels_grid_row(F, r) + f0;
                     memcpy(fa, a, sizeof(double) * (size_t)n);
                 }
                 continue;
@@ -405,7 +405,7 @@ void prolong_rect(const level_grid *C, const level_grid *F, int64_t r0, int64_t 
             for (int k = 0; k < nf; k++)
                 field_rows(xa[k] + (size_t)(st - p0) * lw, xq[k] + (size_t)(st - p0) * lw,
                            xm + off * lw, s->RM, lw, i0, n, off, g, right,
-                           F->acc[k] + (r - F->lo) * F->nx + f0);
+                           F->acc[k] + levels_grid_row(F, r) + f0);
         }
     }
 }

@@ -25,15 +25,16 @@
 #define STENCIL_W 7       /* pixels of a prolongation stencil */
 #define LEVEL_MIN STENCIL_W   /* pixels per axis of a level at least (one stencil) */
 
-/* Rows [lo, hi) of an ny x nx level (row stride nx): its mass and nfields accumulators; wx, wy:
- * the widths of its last column and row inside the plane (1 unless the plane's edge cuts them). */
+/* Rows [lo, hi) x columns [c0, c1) of an ny x nx level (row stride c1 - c0; levels_grid_row):
+ * its mass and nfields accumulators; wx, wy: the widths of its last column and row inside the
+ * plane (1 unless the plane's edge cuts them). */
 typedef struct {
     double *mass;
     double **acc;
     int nfields;
-    int64_t nx, ny, lo, hi;
+    int64_t nx, ny, lo, hi, c0, c1;
     double wx, wy;
-    /* Owners (issue 28; NULL: none): own[(row - lo) nx + column] = the one coarse particle whose
+    /* Owners (issue 28; NULL: none): own[levels_grid_row + column] = the one coarse particle whose
      * support meets the pixel (OWN_NONE: none, OWN_MIXED: several), its disc disc[4 id ..] = its
      * centre and inverse support radii in plane pixels (px, py, 1 / hx, 1 / hy); scale: this level's pixel in
      * plane pixels (2^k). prolong_rect gives no mass to a child outside its parent's owner's
@@ -46,6 +47,13 @@ typedef struct {
 } level_grid;
 #define OWN_NONE (-1)
 #define OWN_MIXED (-2)
+
+/* The index in a grid's maps of (row r, column 0), to which the column is added: (r - lo)
+ * (c1 - c0) - c0. */
+static inline int64_t levels_grid_row(const level_grid *g, int64_t r)
+{
+    return (r - g->lo) * (g->c1 - g->c0) - g->c0;
+}
 
 /* The squared distance, in units of the support, from disc d's centre (d: px, py, 1 / hx, 1 / hy) of the
  * nearest point of the rectangle [x0, x1] x [y0, y1] (plane pixels): < 1 where they meet. */
@@ -64,7 +72,7 @@ GAEPSI_HIDDEN int levels_max(int64_t nx, int64_t ny);
 static inline int64_t level_size(int64_t n, int k) { return ((n - 1) >> k) + 1; }
 
 /* The rows [*lo, *hi) of a level of ny_coarse rows that prolong_rect needs to make the rows
- * [flo, fhi) of the next finer level. */
+ * [flo, fhi) of the next finer level (and, the same on the other axis, its columns). */
 GAEPSI_HIDDEN void levels_rows(int64_t ny_coarse, int64_t flo, int64_t fhi, int64_t *lo,
                                int64_t *hi);
 

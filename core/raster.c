@@ -101,12 +101,13 @@ static int level_sets_make(const gaepsi_particles *in, const uint8_t *lev, const
     return 1;
 }
 
-/* A level's grid of rows [lo, hi) with its maps (one block; NULL maps when out of memory). */
-static level_grid grid_alloc(int64_t nx, int64_t ny, int64_t lo, int64_t hi, int nf,
-                             double **acc)
+/* A level's grid of rows [lo, hi) x columns [c0, c1) with its maps (one block; NULL maps when
+ * out of memory). */
+static level_grid grid_alloc(int64_t nx, int64_t ny, int64_t lo, int64_t hi, int64_t c0,
+                             int64_t c1, int nf, double **acc)
 {
-    level_grid g = {NULL, acc, nf, nx, ny, lo, hi, 1.0, 1.0, NULL, NULL, NULL, 1.0};
-    size_t npix = (size_t)nx * (size_t)(hi - lo);
+    level_grid g = {NULL, acc, nf, nx, ny, lo, hi, c0, c1, 1.0, 1.0, NULL, NULL, NULL, 1.0};
+    size_t npix = (size_t)(c1 - c0) * (size_t)(hi - lo);
     double *block = pool_get(sizeof(double) * npix * (size_t)(1 + nf));
     if (!block) return g;
     g.mass = block;
@@ -114,7 +115,7 @@ static level_grid grid_alloc(int64_t nx, int64_t ny, int64_t lo, int64_t hi, int
     return g;
 }
 
-#define NO_GRID ((level_grid){NULL, NULL, 0, 0, 0, 0, 0, 1.0, 1.0, NULL, NULL, NULL, 1.0})
+#define NO_GRID ((level_grid){NULL, NULL, 0, 0, 0, 0, 0, 0, 0, 1.0, 1.0, NULL, NULL, NULL, 1.0})
 
 /* Pixels o[c0 .. c1] met by particle id: none -> id, another -> OWN_MIXED. */
 static inline void own_run(int32_t *o, int64_t c0, int64_t c1, int32_t id)
@@ -133,7 +134,8 @@ static inline void own_run(int32_t *o, int64_t c0, int64_t c1, int32_t id)
     for (; c <= c1; c++) o[c] = o[c] == OWN_NONE || o[c] == id ? id : OWN_MIXED;
 }
 
-/* The owners of level k's grid g (rows g->lo .. g->hi): each pixel's parent's owner (prev: level
+/* The owners of level k's grid g (rows g->lo .. g->hi, columns g->c0 .. g->c1): each pixel's
+ * parent's owner (prev: level
  * k + 1, or none) where its support meets the pixel, then combined with the supports of level k's
  * n particles of mass m (ids id0 ..; their discs in disc) that meet it: none -> the id, another
  * id -> OWN_MIXED (the result does not depend on their order). Each thread takes a block of rows
@@ -141,8 +143,8 @@ static inline void own_run(int32_t *o, int64_t c0, int64_t c1, int32_t id)
 static int32_t *level_owners(const level_grid *g, const level_grid *prev, int k, const double *disc,
                              int64_t id0, int64_t n, const double *m, int threads)
 {
-    const int64_t nx = g->nx, rows = g->hi - g->lo;
-    int32_t *own = pool_get(sizeof(int32_t) * (size_t)(nx * rows > 0 ? nx * rows : 1));
+    const int64_t gc0 = g->c0, gc1 = g->c1, nw = gc1 - gc0, rows = g->hi - g->lo;
+    int32_t *own = pool_get(sizeof(int32_t) * (size_t)(nw * rows > 0 ? nw * rows : 1));
     if (!own) return NULL;
     const double sc = ldexp(1.0, k);
     #pragma omp parallel num_threads(threads)
@@ -150,14 +152,14 @@ static int32_t *level_owners(const level_grid *g, const level_grid *prev, int k,
         const int nt = omp_get_num_threads(), t = omp_get_thread_num();
         const int64_t ra = g->lo + rows * t / nt, rb = g->lo + rows * (t + 1) / nt;
         for (int64_t r = ra; r < rb; r++) {
-            int32_t *o = own + (r - g->lo) * nx;
+            int32_t *o = own + levels_grid_row(g, r);
             if (!prev || !prev->own) {
-                for (int64_t c = 0; c < nx; c++) o[c] = OWN_NONE;
+                for (int64_t c = gc0; c < gc1; c++) o[c] = OWN_NONE;
                 continue;
             }
-            const int32_t *po = prev->own + ((r >> 1) - prev->lo) * prev->nx;
+            const int32_t *po = prev->own + levels_grid_row(prev, r >> 1);
             const double y0 = (double)r * sc;
-            for (int64_t c = 0; c < nx; c++) {
+            for (int64_t c = gc0; c < gc1; c++) {
                 const int32_t q = po[c >> 1];
                 o[c] = q >= 0 && !(levels_near_t(disc + 4 * (size_t)q, (double)c * sc,
                                                  (double)(c + 1) * sc, y0, y0 + sc) < 1.0)
@@ -179,24 +181,25 @@ static int32_t *level_owners(const level_grid *g, const level_grid *prev, int k,
                 if (!(v * v < 1.0)) continue;
                 const double hc = hx * sqrt(1.0 - v * v);
                 const double ca = floor((d[0] - hc) / sc), cb = ceil((d[0] + hc) / sc) - 1.0;
-                const int64_t c0 = ca > 0.0 ? (int64_t)ca : 0;
-                const int64_t c1 = cb < (double)(nx - 1) ? (int64_t)cb : nx - 1;
-                own_run(own + (r - g->lo) * nx, c0, c1, id);
+                const int64_t c0 = ca > (double)gc0 ? (int64_t)ca : gc0;
+                const int64_t c1 = cb < (double)(gc1 - 1) ? (int64_t)cb : gc1 - 1;
+                if (c0 <= c1) own_run(own + (r - g->lo) * nw, c0 - gc0, c1 - gc0, id);
             }
         }
     }
     return own;
 }
 
-/* Steps 1-3 with coarse levels (levels.h): each level's particles rasterised on its rows (those
- * the plane's window [j0, j1) needs), coarsest first, each level prolonged into the next finer,
- * the finest into out. */
+/* Steps 1-3 with coarse levels (levels.h): each level's particles rasterised on its rows and
+ * columns (those the plane's window [j0, j1) x [i0, i1) needs), coarsest first, each level
+ * prolonged into the next finer, the finest into out. */
 static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1,
-                         double S, int threads, const target *out, int64_t *contributions)
+                         int64_t i0, int64_t i1, double S, int threads, const target *out,
+                         int64_t *contributions)
 {
     const int K = S > 0.0 && !P->exact ? levels_max(P->nx, P->ny) : 0;
     *contributions = 0;
-    if (K == 0) return raster_plane(P, in, j0, j1, threads, out, NULL, contributions);
+    if (K == 0) return raster_plane(P, in, j0, j1, i0, i1, threads, out, NULL, contributions);
     const int64_t n = in->n;
     uint8_t *lev = pool_get((size_t)(n ? n : 1));
     if (!lev) return GAEPSI_ENOMEM;
@@ -213,17 +216,21 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
     while (top > 0 && count[top] == 0) top--;
     if (top == 0) {
         pool_put(lev);
-        return raster_plane(P, in, j0, j1, threads, out, NULL, contributions);
+        return raster_plane(P, in, j0, j1, i0, i1, threads, out, NULL, contributions);
     }
     level_sets ls;
     int ok = level_sets_make(in, lev, count, top, &ls);
     pool_put(lev);
     if (!ok) return GAEPSI_ENOMEM;
-    int64_t lo[LEVEL_MAX + 1], hi[LEVEL_MAX + 1];
+    int64_t lo[LEVEL_MAX + 1], hi[LEVEL_MAX + 1], cl[LEVEL_MAX + 1], ch[LEVEL_MAX + 1];
     lo[0] = j0;
     hi[0] = j1;
-    for (int k = 1; k <= top; k++)
+    cl[0] = i0;
+    ch[0] = i1;
+    for (int k = 1; k <= top; k++) {
         levels_rows(level_size(P->ny, k), lo[k - 1], hi[k - 1], &lo[k], &hi[k]);
+        levels_rows(level_size(P->nx, k), cl[k - 1], ch[k - 1], &cl[k], &ch[k]);
+    }
     /* owners (levels.h): the coarse particles' discs in plane pixels, ids by level then order */
     int64_t base[LEVEL_MAX + 2], ncoarse = 0;
     for (int k = 1; k <= top; k++) {
@@ -246,9 +253,10 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
     level_grid prev = NO_GRID;                 /* level k + 1, once rendered */
     for (int k = top; k >= 0 && code == GAEPSI_OK; k--) {
         const plane L = k ? level_plane(P, k) : *P;
-        level_grid g = k ? grid_alloc(L.nx, L.ny, lo[k], hi[k], in->nfields, acc[k & 1]) :
+        level_grid g = k ? grid_alloc(L.nx, L.ny, lo[k], hi[k], cl[k], ch[k], in->nfields,
+                                      acc[k & 1]) :
                            (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
-                                        1.0, 1.0, NULL, NULL, NULL, 1.0};
+                                        i0, i1, 1.0, 1.0, NULL, NULL, NULL, 1.0};
         g.wx = L.xe - (double)(L.nx - 1);
         g.wy = L.ye - (double)(L.ny - 1);
         if (!g.mass) {
@@ -256,10 +264,10 @@ static int raster_levels(const plane *P, const gaepsi_particles *in, int64_t j0,
             code = GAEPSI_ENOMEM;
             break;
         }
-        const target t = {g.mass, g.acc, g.nx, g.lo, g.nfields};
+        const target t = {g.mass, g.acc, g.c1 - g.c0, g.lo, g.c0, g.nfields};
         int64_t c = 0;
-        code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, threads, &t, prev.mass ? &prev : NULL,
-                            &c);
+        code = raster_plane(&L, &ls.sub[k], g.lo, g.hi, g.c0, g.c1, threads, &t,
+                            prev.mass ? &prev : NULL, &c);
         *contributions += c;
         if (code == GAEPSI_OK && k && disc) {
             g.own = level_owners(&g, prev.mass ? &prev : NULL, k, disc, base[k], count[k],
@@ -287,8 +295,10 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
 {
     if (!in || !pl || !params || !out || !out->mass) return GAEPSI_EINVAL;
     const int64_t n = in->n, nx = pl->nx, ny = pl->ny, j0 = pl->j0, j1 = pl->j1;
+    const int64_t i0 = pl->i0, i1 = pl->i1;
     if (n < 0 || n > 4294967295LL || nx <= 0 || ny <= 0 || !(pl->dx > 0.0) || !(pl->dy > 0.0) ||
-        j0 < 0 || j1 > ny || j1 <= j0 || in->nfields < 0 || in->nfields > FIELDS_MAX ||
+        j0 < 0 || j1 > ny || j1 <= j0 || i0 < 0 || i1 > nx || i1 <= i0 || in->nfields < 0 ||
+        in->nfields > FIELDS_MAX ||
         (in->nfields > 0 && (!in->fields || !out->means)) ||
         (n > 0 && (!in->x || !in->y || !in->h || !in->m)) ||
         params->table_size < 8 || params->table_size > 8192 || params->table_size % 2 ||
@@ -308,12 +318,12 @@ int gaepsi_rasterize(const gaepsi_particles *in, const gaepsi_plane *pl,
     int owned = 0;
     if (!P.exact && !table_get(P.kernel, params->table_size, params->rank, &P.T, &owned))
         return GAEPSI_ENOMEM;
-    const target t = {out->mass, out->means, nx, j0, in->nfields};
-    int code = raster_levels(&P, in, j0, j1,
+    const target t = {out->mass, out->means, i1 - i0, j0, i0, in->nfields};
+    int code = raster_levels(&P, in, j0, j1, i0, i1,
                              params->coarse_support * kernel_coarse_factor(P.kernel), threads,
                              &t, &out->contributions);
     if (owned) table_free(&P.T);
-    if (code == GAEPSI_OK) raster_means(&t, (j1 - j0) * nx, threads);   /* 4. */
+    if (code == GAEPSI_OK) raster_means(&t, (j1 - j0) * (i1 - i0), threads);   /* 4. */
     return code;
 }
 

@@ -1,11 +1,12 @@
 /* SPH rasterisation: kernel-pixel overlap integrals of many particles onto one image plane
- * (or a window of its rows), with the mass-weighted means of any number of fields.
+ * (or a window of its rows and columns), with the mass-weighted means of any number of fields.
  *
  * Pixel (i, j) spans [xmin + i dx, xmin + (i+1) dx) x [ymin + j dy, ymin + (j+1) dy); the output
- * rows are the plane's rows [j0, j1), row-major, nx wide (docs/conventions.md). h is the kernel
+ * is the window of the plane's rows [j0, j1) and columns [i0, i1), row-major, i1 - i0 wide
+ * (docs/conventions.md). h is the kernel
  * support radius (core/kernel.h). Each particle deposits m_i * (its kernel fraction inside the
  * pixel); every pixel sums its contributions in particle order, so the result is bit-identical
- * for any thread count and any split of the plane into row windows.
+ * for any thread count and any split of the plane into windows of rows and columns.
  *
  * Schemes (chosen per particle from its support in pixels, hp = min(h/dx, h/dy)):
  *   exact = 1                 every pixel by Gauss-Legendre quadrature of the closed-form projected
@@ -51,15 +52,16 @@ typedef struct {
     const double *const *fields;
 } gaepsi_particles;
 
-/* The ny x nx plane with origin (xmin, ymin) and pixel size (dx, dy), of which rows [j0, j1) are
- * rendered. */
+/* The ny x nx plane with origin (xmin, ymin) and pixel size (dx, dy), of which the window of rows
+ * [j0, j1) and columns [i0, i1) is rendered. */
 typedef struct {
     int64_t nx, ny;
     double xmin, ymin, dx, dy;
     int64_t j0, j1;
+    int64_t i0, i1;
 } gaepsi_plane;
 
-/* The output: mass[(j - j0) * nx + i] and, for each field, means[k][...] = its mass-weighted
+/* The output: mass[(j - j0) * (i1 - i0) + (i - i0)] and, for each field, means[k][...] = its mass-weighted
  * mean (NaN where the mass is 0); contributions receives the particle-pixel pairs visited. */
 typedef struct {
     double *mass;
@@ -67,7 +69,7 @@ typedef struct {
     int64_t contributions;
 } gaepsi_maps;
 
-/* Rasterise the particles onto the plane's rows (zeroed first). Returns 0, GAEPSI_EINVAL /
+/* Rasterise the particles onto the plane's window (zeroed first). Returns 0, GAEPSI_EINVAL /
  * GAEPSI_ENOMEM, or GAEPSI_EINPUT when some particle's x, y, h or m is not finite, h <= 0 or
  * m < 0 (checked in the prepass, which reads them anyway; nothing is written then). Field values
  * are not checked. */

@@ -179,7 +179,7 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
     double wm = jb->ld.wm;
     if (jb->norm) wm *= table_scale(fraction_inside(T->kernel, f), S);
     const int plain = jb->room >= 4 * NG;
-    const int64_t off = (r->ra - out->j0) * out->nx + r->ca, nx = out->nx;
+    const int64_t off = (r->ra - out->j0) * out->nx + (r->ca - out->i0), nx = out->nx;
     deposit_k(out->mass + off, nx, s->w, 4 * NG, nrow, ncol, wm, NG, plain && isfinite(wm));
     for (int q = 0; q < out->nfields; q++) {
         double sq = jb->norm ? wm * jb->fields[q][jb->i] : jb->ld.wa[q];
@@ -321,7 +321,7 @@ static void render_table_whole(const plane *P, const footprint *f, double wm,
     const int nfields = out->nfields;
     if (f->i0 == f->i1 && f->k0 == f->k1) {      /* in one pixel: all of it there */
         double wmp = wm * fraction_inside(P->kernel, f);
-        int64_t off = (r.ra - out->j0) * out->nx + r.ca;
+        int64_t off = (r.ra - out->j0) * out->nx + (r.ca - out->i0);
         out->mass[off] += wmp;
         for (int q = 0; q < nfields; q++) out->acc[q][off] += wmp * fields[q][i];
         return;
@@ -350,16 +350,16 @@ int64_t render_tile(const plane *P, const entry *list, int64_t e0, int64_t e1,
                     scratch *s, prolong_scratch *ps)
 {
     const int nfields = out->nfields;
-    const int64_t nx = out->nx, j0 = out->j0;
+    const int64_t nx = out->nx, j0 = out->j0, i0 = out->i0;
     double *mass = out->mass, **means = out->acc, wa[FIELDS_MAX];
     int64_t total = 0;
     if (coarse)                            /* started here: the rows stay in cache */
         prolong_rect(coarse, fine, lo, hi, cl, ch, ps);
     else
         for (int64_t j = lo; j < hi; j++) {
-            memset(mass + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+            memset(mass + (j - j0) * nx + (cl - i0), 0, sizeof(double) * (size_t)(ch - cl));
             for (int q = 0; q < nfields; q++)
-                memset(means[q] + (j - j0) * nx + cl, 0, sizeof(double) * (size_t)(ch - cl));
+                memset(means[q] + (j - j0) * nx + (cl - i0), 0, sizeof(double) * (size_t)(ch - cl));
         }
     for (int64_t e = e0; e < e1; e++) {
         if (nfields && e + PREFETCH < e1)   /* fields: in input order */

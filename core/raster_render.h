@@ -52,9 +52,10 @@ typedef struct {
 
 typedef struct { int64_t ra, rb, ca, cb; } rect;   /* pixel rows ra..rb, columns ca..cb (inclusive) */
 
-/* Where deposits go: the window of nx-wide rows whose first row is plane row j0, its mass map and
- * nfields field accumulators (mass-weighted sums until the means are taken). */
-typedef struct { double *mass; double **acc; int64_t nx, j0; int nfields; } target;
+/* Where deposits go: the window of nx-wide rows whose first row is plane row j0 and first column
+ * plane column i0 (pixel (i, j) at (j - j0) nx + i - i0), its mass map and nfields field
+ * accumulators (mass-weighted sums until the means are taken). */
+typedef struct { double *mass; double **acc; int64_t nx, j0, i0; int nfields; } target;
 
 /* What a particle deposits per unit weight: wm (its mass times its normalisation) into the mass
  * map and wa[k] = wm * A_k into field k's accumulator; room: the columns from the range's first
@@ -187,7 +188,7 @@ static inline void deposit_rows(const target *out, int64_t j, int64_t c, const l
                                 const double *w, int64_t ldw, int64_t nrow, int64_t ncol,
                                 int padded)
 {
-    int64_t off = (j - out->j0) * out->nx + c;
+    int64_t off = (j - out->j0) * out->nx + (c - out->i0);
     const int plain = padded && ld->room >= ((ncol + 3) & ~(int64_t)3);
     deposit(out->mass + off, out->nx, w, ldw, nrow, ncol, ld->wm, plain);
     for (int k = 0; k < out->nfields; k++)

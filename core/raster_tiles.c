@@ -1,4 +1,4 @@
-/* SPH rasterisation of one plane (or a coarse level) onto a window of its rows, in tiles (see
+/* SPH rasterisation of one plane (or a coarse level) onto a window of its rows and columns, in tiles (see
  * raster_tiles.h; the render of one tile: raster_render.c).
  *
  * Layout of the work (raster_plane):
@@ -30,27 +30,32 @@
 
 typedef struct { int64_t r0, r1, c0, c1; } tile_span;   /* inclusive tile rows/columns */
 
-/* The tiles of the window [j0, j1) that footprint f touches (0 when none). */
-static int footprint_tiles(const footprint *f, int64_t j0, int64_t j1, tile_span *t)
+/* A window of a plane: rows [j0, j1) x columns [i0, i1). */
+typedef struct { int64_t j0, j1, i0, i1; } window;
+
+/* The tiles of window w that footprint f touches (0 when none). */
+static int footprint_tiles(const footprint *f, const window *w, tile_span *t)
 {
-    int64_t ra = f->k0 > j0 ? f->k0 : j0, rb = f->k1 < j1 - 1 ? f->k1 : j1 - 1;
-    if (rb < ra) return 0;
-    t->r0 = (ra - j0) / TILE_ROWS;
-    t->r1 = (rb - j0) / TILE_ROWS;
-    t->c0 = f->i0 / TILE_COLS;
-    t->c1 = f->i1 / TILE_COLS;
+    int64_t ra = f->k0 > w->j0 ? f->k0 : w->j0, rb = f->k1 < w->j1 - 1 ? f->k1 : w->j1 - 1;
+    int64_t ca = f->i0 > w->i0 ? f->i0 : w->i0, cb = f->i1 < w->i1 - 1 ? f->i1 : w->i1 - 1;
+    if (rb < ra || cb < ca) return 0;
+    t->r0 = (ra - w->j0) / TILE_ROWS;
+    t->r1 = (rb - w->j0) / TILE_ROWS;
+    t->c0 = (ca - w->i0) / TILE_COLS;
+    t->c1 = (cb - w->i0) / TILE_COLS;
     return 1;
 }
 
-/* Whether footprint f (touching tiles t) lies wholly inside one tile of the window [j0, j1): then
- * its table weights are computed once, in the render, and normalised there. */
-static inline int single_tile(const footprint *f, const tile_span *t, int64_t j0, int64_t j1)
+/* Whether footprint f (touching tiles t) lies wholly inside one tile of window w: then its table
+ * weights are computed once, in the render, and normalised there. */
+static inline int single_tile(const footprint *f, const tile_span *t, const window *w)
 {
-    return t->r0 == t->r1 && t->c0 == t->c1 && f->k0 >= j0 && f->k1 < j1;
+    return t->r0 == t->r1 && t->c0 == t->c1 && f->k0 >= w->j0 && f->k1 < w->j1 &&
+           f->i0 >= w->i0 && f->i1 < w->i1;
 }
 
-/* The work of one call, shared by its steps: the plane, the particles and the window [j0, j1)
- * of the plane's rows; ntc tile columns, ntiles tiles; fast4: prepass4 may run. The prepass
+/* The work of one call, shared by its steps: the plane, the particles and the window w of the
+ * plane's rows and columns; ntc tile columns, ntiles tiles; fast4: prepass4 may run. The prepass
  * writes wm, tile and code (one per particle) and each chunk's counts per tile in cnt (nchunks x
  * ntiles), which become its fill offsets; the binning fills list, tile k's entries being
  * list[start[k] .. start[k+1]). */
@@ -59,7 +64,8 @@ typedef struct {
     const gaepsi_particles *in;
     const level_grid *coarse;   /* the next coarser level (NULL: none): its prolongation is each */
     level_grid fine;            /* tile's start instead of zeros; fine: the window as a level */
-    int64_t j0, j1, ntc, ntiles;
+    window w;
+    int64_t ntc, ntiles;
     int fast4, nchunks;
     double *wm;
     int32_t *tile;
@@ -72,11 +78,13 @@ typedef struct {
 #define JOB_ALIASES(J)                                                                     \
     const plane *P = (J)->P;                                                               \
     const double *x = (J)->in->x, *y = (J)->in->y, *h = (J)->in->h, *m = (J)->in->m;       \
-    const int64_t j0 = (J)->j0, j1 = (J)->j1, ntc = (J)->ntc;                              \
+    const int64_t j0 = (J)->w.j0, j1 = (J)->w.j1, ntc = (J)->ntc;                          \
+    const int64_t wi0 = (J)->w.i0, wi1 = (J)->w.i1;                                        \
     double *wm = (J)->wm;                                                                  \
     int32_t *tile = (J)->tile;                                                             \
     uint32_t *code = (J)->code;                                                            \
     (void)P; (void)x; (void)y; (void)h; (void)m; (void)j0; (void)j1; (void)ntc;            \
+    (void)wi0; (void)wi1;                                                                  \
     (void)wm; (void)tile; (void)code
 
 /* The tiles particle i touches (0 when it misses the window or has no weight). */
@@ -84,7 +92,7 @@ static int particle_tiles(const job *J, int64_t i, footprint *f, tile_span *t)
 {
     const gaepsi_particles *in = J->in;
     return J->wm[i] != 0.0 && make_footprint(J->P, in->x[i], in->y[i], in->h[i], f) &&
-           footprint_tiles(f, J->j0, J->j1, t);
+           footprint_tiles(f, &J->w, t);
 }
 
 /* Prepass of particle i (layout step 1): wm[i] = m_i * scale_i (0 when it misses the window or
@@ -103,14 +111,14 @@ static inline void prepass_one(const job *J, int64_t i, int64_t *my, scratch *s,
         if (*bad < 0) *bad = i;        /* the chunk's first: particles come in order */
         return;
     }
-    if (m[i] > 0.0 && make_footprint(P, x[i], y[i], h[i], &f) && footprint_tiles(&f, j0, j1, &ts)) {
+    if (m[i] > 0.0 && make_footprint(P, x[i], y[i], h[i], &f) && footprint_tiles(&f, &J->w, &ts)) {
         if (f.scheme == SCHEME_EXACT) wm[i] = m[i];
         else if (f.scheme == SCHEME_GAUSS)
             wm[i] = m[i] * gauss_scale_fe(P, &f, s, fraction_inside(P->kernel, &f));
         else {                         /* one tile: normalised in the render */
             double fe = fraction_inside(P->kernel, &f);
             if (fe > 0.0) {
-                const int one = single_tile(&f, &ts, j0, j1);
+                const int one = single_tile(&f, &ts, &J->w);
                 const double S = one && fe == 1.0 ? 1.0 : table_footprint(&P->T, &f, s, 0);
                 if (!(S > 0.0)) {      /* the plane holds only its rim, where weights clamp to 0 */
                     double g = gauss_scale_fe(P, &f, s, fe);
@@ -180,13 +188,16 @@ static inline int prepass4(const job *J, int64_t i, int64_t *my)
                                          _mm256_cmp_pd(ub, one, _CMP_GE_OQ)));
     ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(va, mone, _CMP_LE_OQ),
                                          _mm256_cmp_pd(vb, one, _CMP_GE_OQ)));
-    /* inside the window's rows [j0, j1) and one tile (single_tile) */
-    const __m128i vj0 = _mm_set1_epi32((int)j0);
+    /* inside the window's rows [j0, j1), columns [wi0, wi1) and one tile (single_tile) */
+    const __m128i vj0 = _mm_set1_epi32((int)j0), vi0 = _mm_set1_epi32((int)wi0);
     const __m128i r0 = _mm_srai_epi32(_mm_sub_epi32(k0, vj0), 7);   /* TILE_ROWS = 128 */
     const __m128i r1 = _mm_srai_epi32(_mm_sub_epi32(k1, vj0), 7);
-    const __m128i c0 = _mm_srai_epi32(i0, 9), c1 = _mm_srai_epi32(i1, 9);   /* TILE_COLS = 512 */
+    const __m128i c0 = _mm_srai_epi32(_mm_sub_epi32(i0, vi0), 9);   /* TILE_COLS = 512 */
+    const __m128i c1 = _mm_srai_epi32(_mm_sub_epi32(i1, vi0), 9);
     __m128i iok = _mm_and_si128(_mm_cmpgt_epi32(k0, _mm_set1_epi32((int)j0 - 1)),
                                 _mm_cmpgt_epi32(_mm_set1_epi32((int)j1), k1));
+    iok = _mm_and_si128(iok, _mm_and_si128(_mm_cmpgt_epi32(i0, _mm_set1_epi32((int)wi0 - 1)),
+                                           _mm_cmpgt_epi32(_mm_set1_epi32((int)wi1), i1)));
     iok = _mm_and_si128(iok, _mm_and_si128(_mm_cmpeq_epi32(r0, r1), _mm_cmpeq_epi32(c0, c1)));
     ok = _mm256_and_pd(ok, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(iok)));
     int done = _mm256_movemask_pd(ok);
@@ -204,7 +215,7 @@ static inline int prepass4(const job *J, int64_t i, int64_t *my)
             wm[i + l] = m[i + l];
             tile[i + l] = (int32_t)k;
             code[i + l] = small_fits(&P->T, ncol, nrow) ?
-                1u | (uint32_t)(a0[l] & (TILE_COLS - 1)) << 1 |
+                1u | (uint32_t)((a0[l] - (int)wi0) & (TILE_COLS - 1)) << 1 |
                 (uint32_t)((b0[l] - (int)j0) & (TILE_ROWS - 1)) << 10 |
                 (uint32_t)(ncol - 1) << 17 | (uint32_t)(nrow - 1) << 21 : 0u;
             my[k]++;
@@ -280,19 +291,19 @@ static void raster_bin(const job *J, int t)
 }
 
 
-/* The window [j0, j1) of plane P as a level (levels.h) over out's maps. */
-static level_grid window_grid(const plane *P, int64_t j0, int64_t j1, const target *out)
+/* Window w of plane P as a level (levels.h) over out's maps. */
+static level_grid window_grid(const plane *P, const window *w, const target *out)
 {
-    return (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, j0, j1,
-                        P->xe - (double)(P->nx - 1), P->ye - (double)(P->ny - 1), NULL, NULL,
-                        NULL, 1.0};
+    return (level_grid){out->mass, out->acc, out->nfields, P->nx, P->ny, w->j0, w->j1, w->i0,
+                        w->i1, P->xe - (double)(P->nx - 1), P->ye - (double)(P->ny - 1), NULL,
+                        NULL, NULL, 1.0};
 }
 
-/* Without particles: the window is zeros or the prolongation of coarse. */
-static int raster_empty(const plane *P, int64_t j0, int64_t j1, int threads, const target *out,
+/* Without particles: window w is zeros or the prolongation of coarse. */
+static int raster_empty(const plane *P, const window *w, int threads, const target *out,
                         const level_grid *coarse)
 {
-    const int64_t nx = P->nx, nrows = j1 - j0;
+    const int64_t j0 = w->j0, j1 = w->j1, nx = w->i1 - w->i0, nrows = j1 - j0;
     if (!coarse) {
         #pragma omp parallel for num_threads(threads) schedule(static)
         for (int64_t j = 0; j < nrows; j++) {
@@ -302,7 +313,7 @@ static int raster_empty(const plane *P, int64_t j0, int64_t j1, int threads, con
         }
         return GAEPSI_OK;
     }
-    const level_grid F = window_grid(P, j0, j1, out);
+    const level_grid F = window_grid(P, w, out);
     int failed = 0;
     #pragma omp parallel num_threads(threads)
     {
@@ -314,21 +325,26 @@ static int raster_empty(const plane *P, int64_t j0, int64_t j1, int threads, con
         }
         #pragma omp for schedule(static)
         for (int64_t j = j0; j < j1; j += TILE_ROWS)
-            if (ok) prolong_rect(coarse, &F, j, j + TILE_ROWS < j1 ? j + TILE_ROWS : j1, 0, nx, &ps);
+            if (ok)
+                prolong_rect(coarse, &F, j, j + TILE_ROWS < j1 ? j + TILE_ROWS : j1, w->i0, w->i1,
+                             &ps);
         prolong_scratch_free(&ps);
     }
     return failed ? GAEPSI_ENOMEM : GAEPSI_OK;
 }
 
 /* Steps 1-3 (see the layout at the top); raster_tiles.h. */
-int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1, int threads,
-                 const target *out, const level_grid *coarse, int64_t *contributions)
+int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1, int64_t i0,
+                 int64_t i1, int threads, const target *out, const level_grid *coarse,
+                 int64_t *contributions)
 {
-    const int64_t n = in->n, nx = P->nx, nrows = j1 - j0;
+    const window w = {j0, j1, i0, i1};
+    const int64_t n = in->n, nx = P->nx, nrows = j1 - j0, ncols = i1 - i0;
     *contributions = 0;
-    if (n == 0) return raster_empty(P, j0, j1, threads, out, coarse);
-    const int64_t ntr = (nrows + TILE_ROWS - 1) / TILE_ROWS, ntc = (nx + TILE_COLS - 1) / TILE_COLS;
-    job J = {P, in, coarse, window_grid(P, j0, j1, out), j0, j1, ntc, ntr * ntc, 0, 1,
+    if (n == 0) return raster_empty(P, &w, threads, out, coarse);
+    const int64_t ntr = (nrows + TILE_ROWS - 1) / TILE_ROWS;
+    const int64_t ntc = (ncols + TILE_COLS - 1) / TILE_COLS;
+    job J = {P, in, coarse, window_grid(P, &w, out), w, ntc, ntr * ntc, 0, 1,
              NULL, NULL, NULL, NULL, NULL, NULL};
     J.fast4 = !P->exact && nx < (1 << 30) && P->ny < (1 << 30) && J.ntiles <= INT32_MAX;
     J.wm = pool_get(sizeof(double) * (size_t)n);
@@ -393,10 +409,10 @@ int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t
         for (int64_t k = 0; k < J.ntiles; k++)
             if (ok) {
                 const int64_t tr = k / J.ntc, tc = k % J.ntc;
-                const int64_t lo = j0 + tr * TILE_ROWS, cl = tc * TILE_COLS;
+                const int64_t lo = j0 + tr * TILE_ROWS, cl = i0 + tc * TILE_COLS;
                 total += render_tile(P, J.list, J.start[k], J.start[k + 1], in->fields, lo,
                                      lo + TILE_ROWS < j1 ? lo + TILE_ROWS : j1, cl,
-                                     cl + TILE_COLS < nx ? cl + TILE_COLS : nx, coarse, &J.fine,
+                                     cl + TILE_COLS < i1 ? cl + TILE_COLS : i1, coarse, &J.fine,
                                      out, &s, &ps);
             }
         scratch_free(&s);

@@ -11,11 +11,11 @@
 #include "raster_render.h"
 
 
-/* The particles in onto rows [j0, j1) of plane P, into out (whose rows are those of the window),
+/* The particles in onto rows [j0, j1) x columns [i0, i1) of plane P, into out (the window's maps),
  * which starts as the prolongation of coarse (the next coarser level; NULL: zeros). Returns 0,
  * GAEPSI_ENOMEM, or GAEPSI_EINPUT (a particle's x, y, h or m out of range; nothing rendered);
  * *contributions: the particle-pixel pairs visited. */
 GAEPSI_HIDDEN int raster_plane(const plane *P, const gaepsi_particles *in, int64_t j0, int64_t j1,
-                               int threads, const target *out, const level_grid *coarse,
-                               int64_t *contributions);
+                               int64_t i0, int64_t i1, int threads, const target *out,
+                               const level_grid *coarse, int64_t *contributions);
 #endif

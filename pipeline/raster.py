@@ -2,14 +2,15 @@
 ``pipeline raster`` stage is pipeline/stages/raster.py.
 
 ``rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None, rows=None,
-kernel="cubic")``
+kernel="cubic", cols=None)``
 returns ``(mass, means)``: ``mass[j, i]`` = M(P) = Σ_i m_i ∫_P Σ(|X − X_i|, h_i) d²X, the mass pixel
 (i, j) receives (same units as m), and ``means[name][j, i]`` = Σ_i A_i M_i(P) / M(P), the
 mass-weighted mean of each field (NaN where M(P) = 0). Pixel (i, j) spans
 [xmin + i·dx, xmin + (i+1)·dx) × [ymin + j·dy, ymin + (j+1)·dy) (docs/conventions.md); h is the
 kernel support radius (``kernel``: GADGET's cubic spline by default, or another of
-``pipeline.kernel.NAMES``; core/kernel.h). ``rows=(j0, j1)`` renders only those
-rows of the plane, bit-identical to the same rows of a full render, for any thread count.
+``pipeline.kernel.NAMES``; core/kernel.h). ``rows=(j0, j1)`` and ``cols=(i0, i1)`` render only
+that window of the plane, bit-identical to the same pixels of a full render, for any thread count
+(a window's height need not depend on the plane's width).
 
 Accuracy presets (their measured errors and costs: docs/accuracy.md and
 bench/results/raster_levels.json; their bounds are tested in tests/test_raster_levels.py):
@@ -146,7 +147,21 @@ def _named(source, name: str) -> str:
     return name if not source else f"{source}: {name}"
 
 
-def _check_plane(shape, extent, rows, nmaps=1):
+def _window(window, n: int, name: str, axis: str) -> tuple:
+    """(a, b) of a ``rows`` or ``cols`` window of an axis of n pixels: (0, n) for None."""
+    lo, hi = ("j0", "j1") if name == "rows" else ("i0", "i1")
+    if window is None:
+        return 0, n
+    if isinstance(window, (str, bytes)) or not hasattr(window, "__len__") or len(window) != 2:
+        raise InputError(f"{name} must be ({lo}, {hi})", where=name, value=window)
+    a, b = (_core.as_int(v, name) for v in window)
+    if not 0 <= a < b <= n:
+        raise InputError(f"{name} must satisfy 0 <= {lo} < {hi} <= {axis} = {n}", where=name,
+                         value=(a, b))
+    return a, b
+
+
+def _check_plane(shape, extent, rows, nmaps=1, cols=None):
     if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
         raise InputError("shape must be (ny, nx)", where="shape", value=shape)
     ny, nx = _core.check_shape(shape, where="shape", maps=nmaps, memory=False)
@@ -166,33 +181,29 @@ def _check_plane(shape, extent, rows, nmaps=1):
             and xmin + dx > xmin and xmax - dx < xmax and ymin + dy > ymin and ymax - dy < ymax):
         raise InputError("extent is too wide or too narrow for double precision pixels",
                          where="extent", value=tuple(extent))
-    if rows is None:
-        j0, j1 = 0, ny
-    else:
-        if isinstance(rows, (str, bytes)) or not hasattr(rows, "__len__") or len(rows) != 2:
-            raise InputError("rows must be (j0, j1)", where="rows", value=rows)
-        j0, j1 = (_core.as_int(v, "rows") for v in rows)
-    if not 0 <= j0 < j1 <= ny:
-        raise InputError(f"rows must satisfy 0 <= j0 < j1 <= ny = {ny}", where="rows",
-                         value=(j0, j1))
+    j0, j1 = _window(rows, ny, "rows", "ny")
+    i0, i1 = _window(cols, nx, "cols", "nx")
     # only the window's maps are allocated (huge mode renders frames far beyond memory)
-    _core.check_shape((j1 - j0, nx), where="shape" if rows is None else "rows", maps=nmaps)
-    return ny, nx, xmin, ymin, dx, dy, j0, j1
+    where = "shape" if rows is None and cols is None else "rows" if cols is None else "cols"
+    _core.check_shape((j1 - j0, i1 - i0), where=where, maps=nmaps)
+    return ny, nx, xmin, ymin, dx, dy, j0, j1, i0, i1
 
 
 def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", threads=None,
-              rows=None, stats=None, source=None, kernel="cubic"):
+              rows=None, stats=None, source=None, kernel="cubic", cols=None):
     """Rasterise particles onto an image plane (see the module docstring).
 
     x, y, h, m: 1-D arrays (float32/float64/integer; converted to float64) of positions in the
     plane, support radii (> 0) and masses (>= 0), in the units of ``extent``. ``fields``: dict
     name -> 1-D array of per-particle values. ``shape = (ny, nx)``; ``extent = (xmin, xmax, ymin,
     ymax)``. ``threads``: OpenMP threads (default: $OMP_NUM_THREADS or all cores; at most
-    ``_core.max_threads()``). ``rows``: ``(j0, j1)`` window. ``stats``: a dict that receives
+    ``_core.max_threads()``). ``rows``: ``(j0, j1)``, ``cols``: ``(i0, i1)``, the window of
+    the plane rendered (default: all of it; bit-identical to the same pixels of the whole
+    render, for any window and thread count). ``stats``: a dict that receives
     ``contributions`` (particle–pixel pairs visited). ``source``: a label for error messages
     naming where the arrays come from, e.g. ``"snap_007 PartType0"``. ``kernel``: the SPH
     kernel, a name of ``pipeline.kernel.NAMES`` (or alias, or core id).
-    Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, nx) and a dict of them.
+    Returns ``(mass, means)``: float64 arrays of shape (j1 - j0, i1 - i0) and a dict of them.
     """
     if fields is not None and not isinstance(fields, Mapping):
         raise InputError("fields must be a dict name -> array", where=_named(source, "fields"),
@@ -201,7 +212,8 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     if nfields > 64:
         raise InputError("at most 64 fields per call", where=_named(source, "fields"),
                          value=nfields)
-    ny, nx, xmin, ymin, dx, dy, j0, j1 = _check_plane(shape, extent, rows, 1 + nfields)
+    ny, nx, xmin, ymin, dx, dy, j0, j1, i0, i1 = _check_plane(shape, extent, rows, 1 + nfields,
+                                                              cols)
     acc = resolve_accuracy(accuracy)
     kernel = kernel_id(kernel)
     xs = _as_float64(_named(source, "x"), x, None)
@@ -220,9 +232,9 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
     threads = _core.threads(threads)
 
     lib, ffi = _core.lib(), _core.ffi
-    out_rows = j1 - j0
-    mass = _core.empty((out_rows, nx))
-    means = {name: _core.empty((out_rows, nx)) for name in field_arrays}
+    window = (j1 - j0, i1 - i0)
+    mass = _core.empty(window)
+    means = {name: _core.empty(window) for name in field_arrays}
     params = ffi.new("gaepsi_raster_params *", {
         "table_size": int(acc.table_size), "rank": int(acc.rank),
         "large_support": float(acc.large_support), "large_points": int(acc.large_points),
@@ -237,7 +249,7 @@ def rasterize(x, y, h, m, shape, extent, fields=None, accuracy="default", thread
         "h": _core.ptr(hs, "double *"), "m": _core.ptr(ms, "double *"),
         "nfields": len(field_arrays), "fields": ffi.cast("const double *const *", field_ptrs)})
     plane = ffi.new("gaepsi_plane *", {"nx": nx, "ny": ny, "xmin": xmin, "ymin": ymin, "dx": dx,
-                                       "dy": dy, "j0": j0, "j1": j1})
+                                       "dy": dy, "j0": j0, "j1": j1, "i0": i0, "i1": i1})
     maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *"), "means": mean_ptrs})
     code = lib.gaepsi_rasterize(particles, plane, params, threads, maps)
     if code == lib.GAEPSI_EINPUT:         # the core's prepass found a bad particle: name it

@@ -113,7 +113,7 @@ def test_core_refuses_thread_counts_beyond_its_own_cap():
                                         "h": _core.ptr(ones, "double *"),
                                         "m": _core.ptr(ones, "double *"), "nfields": 0})
     plane = ffi.new("gaepsi_plane *", {"nx": 10, "ny": 10, "dx": 1.0, "dy": 1.0, "j0": 0,
-                                       "j1": 10})
+                                       "j1": 10, "i0": 0, "i1": 10})
     params = ffi.new("gaepsi_raster_params *", {"table_size": 512, "rank": 4,
                                                 "large_support": 64.0, "large_points": 2})
     maps = ffi.new("gaepsi_maps *", {"mass": _core.ptr(mass, "double *")})

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline import _core
+from pipeline.errors import InputError
 from pipeline.raster import PRESETS, Accuracy, rasterize
 
 LIB = _core.lib()
@@ -132,6 +133,42 @@ def test_bit_identical_for_threads_and_row_windows(preset):
         for k in fields:
             assert np.array_equal(np.concatenate([p[1][k] for p in parts]), ref_means[k],
                                   equal_nan=True)
+
+
+@pytest.mark.parametrize("preset", ["fast", "default", "fine", "exact"])
+def test_column_and_rectangle_windows_equal_the_whole_render_byte_for_byte(preset):
+    """A window of rows x columns (huge mode's chunks; core/raster.h i0, i1) gives the bytes of the
+    same pixels of the whole render: windows cut across the render's tile columns (512 px), the
+    coarse levels' stencils and particles of 0.1-600 px straddling every cut, a 1-column window,
+    the last column alone; mass and both means, 1 and 2 threads."""
+    shape, extent = (150, 1100), (0.0, 1100.0, 0.0, 150.0)
+    n = 60 if preset == "exact" else 900
+    x, y, h, m, fields = _population(n, 1100, seed=5, lo=0.1, hi=600.0)
+    x, y = x - 20, y * (150 / 1100) * 1.2 - 10
+    if preset == "exact":
+        h = np.minimum(h, 6.0)                              # quadrature per pixel: keep it small
+    ref_mass, ref_means = rasterize(x, y, h, m, shape, extent, fields, preset, threads=1)
+    assert ref_mass.sum() > 0 and np.isfinite(ref_means["T"]).any()
+    windows = [([0, 1, 1100], [0, 150], 1), ([0, 511, 512, 513, 1024, 1100], [0, 150], 2),
+               ([0, 300, 700, 1099, 1100], [0, 64, 65, 150], 2), ([0, 1100], [0, 64, 65, 150], 1)]
+    for cols, rows, threads in windows:
+        parts = [[rasterize(x, y, h, m, shape, extent, fields, preset, threads=threads,
+                            rows=(a, b), cols=(c, d))
+                  for c, d in zip(cols[:-1], cols[1:])]
+                 for a, b in zip(rows[:-1], rows[1:])]
+        mass = np.block([[p[0] for p in row] for row in parts])
+        assert mass.tobytes() == ref_mass.tobytes(), (cols, rows, threads)
+        for k in fields:
+            got = np.block([[p[1][k] for p in row] for row in parts])
+            assert got.tobytes() == ref_means[k].tobytes(), (k, cols, rows, threads)
+
+
+def test_a_column_window_out_of_the_plane_is_refused():
+    x, y, h, m, _ = _population(5, 20, seed=1)
+    for cols in ((0, 21), (5, 5), (-1, 3), (1, 2, 3)):
+        with pytest.raises(InputError, match="cols"):
+            rasterize(x, y, h, m, (10, 20), (0, 20, 0, 10), cols=cols)
+    assert rasterize(x, y, h, m, (10, 20), (0, 20, 0, 10), cols=(3, 7))[0].shape == (10, 4)
 
 
 def test_coarse_support_zero_is_the_plane_alone():
