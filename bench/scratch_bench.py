@@ -29,6 +29,46 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+DOC = ROOT / "docs" / "scaling.md"
+
+
+def report(result: dict) -> str:
+    """The markdown of a run (bench/results/scratch.md, docs/scaling.md "Scratch")."""
+    per = result["plan_peak_bytes_per_frame"]
+    rows = [("frames", f"{result['snapshots']} ({result['source']})"),
+            ("frame", f"{result['width']} px wide; {result['cores']} cores, {result['threads']} "
+                      "thread(s) per job"),
+            ("wall", f"{result['wall_seconds']:.0f} s, load {result['load_average_before'][0]:.1f} "
+                     f"before, {result['load_average_after'][0]:.1f} after"),
+            ("plan: peak per frame in flight (printed)",
+             f"{per / 1e6:.1f} MB" if per else "not printed"),
+            ("plan: bound (printed)", f"{result['plan_bound_frames']} frame(s) in flight"),
+            ("measured: peak of OUT/work", f"{result['peak_bytes'] / 1e6:.1f} MB"),
+            ("measured: peak in frames' intermediates",
+             f"{result['peak_frames_intermediates']}" if per else "-"),
+            ("measured: most frames in flight", f"{result['peak_frames_in_flight']}"),
+            ("target: 2 x cores + 2", f"{result['target_frames']} frames"),
+            ("met", "yes" if result["peak_frames_in_flight"] <= result["target_frames"] and
+             (not per or result["peak_frames_intermediates"] <= result["target_frames"]) else "NO")]
+    return ("Measured by `bench/scratch_bench.py` (bench/results/scratch.json): intermediates "
+            "under OUT/work sampled every "
+            f"{result.get('interval', 0.25)} s during a whole workflow run to the Time Machine "
+            "(the particles' size is not in the plan's peak where the snapshots' headers are not "
+            "read, so the measured peak in frames counts them on top).\n\n"
+            "| | |\n|---|---|\n" + "".join(f"| {a} | {b} |\n" for a, b in rows))
+
+
+def write_outputs(result: dict, out: Path) -> None:
+    """scratch.json (+ .md beside it) written atomically, and the docs/scaling.md section."""
+    from raster_common import write_doc_section
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for path, text in ((out, json.dumps(result, indent=1) + "\n"),
+                       (out.with_suffix(".md"), "# Scratch of a workflow run\n\n" + report(result))):
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    write_doc_section(DOC, "scratch", report(result))
 
 
 def sample(work: Path) -> tuple[int, set]:
@@ -59,7 +99,12 @@ def main(argv=None) -> int:
     ap.add_argument("--interval", type=float, default=0.25)
     ap.add_argument("--work", default="/tmp/gaepsi_scratch_bench")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "scratch.json"))
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite scratch.md and the docs section from --out's measured json")
     args = ap.parse_args(argv)
+    if args.report_only:
+        write_outputs(json.loads(Path(args.out).read_text()), Path(args.out))
+        return 0
     work = Path(args.work)
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
@@ -112,7 +157,7 @@ def main(argv=None) -> int:
         "source": run or "synthetic",
         "snapshots": len(source["snapshots"]) if run else args.snapshots,
         "width": args.width, "n": None if run else args.n, "cores": args.cores,
-        "threads": args.threads, "wall_seconds": round(wall, 1),
+        "threads": args.threads, "interval": args.interval, "wall_seconds": round(wall, 1),
         "load_average_before": load0, "load_average_after": os.getloadavg(),
         "peak_bytes": peak["bytes"], "plan_peak_bytes_per_frame": per_frame,
         "peak_frames_intermediates": round(peak["bytes"] / per_frame, 2) if per_frame else None,
@@ -122,8 +167,7 @@ def main(argv=None) -> int:
         "target_frames": 2 * args.cores + 2,
         "trace": trace[:: max(1, len(trace) // 400)],
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    write_outputs(result, Path(args.out))
     print(json.dumps({k: v for k, v in result.items() if k != "trace"}, indent=1))
     return 0
 
