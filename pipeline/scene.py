@@ -273,37 +273,6 @@ def _schema() -> dict:
     return yaml.safe_load(SCHEMA.read_text())
 
 
-def _key_path(parts) -> str:
-    text = ""
-    for part in parts:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
-    return text or "(top level)"
-
-
-def _schema_error(err, path) -> InputError:
-    """One readable message from a jsonschema error: the key path and the allowed values."""
-    where = f"{path}: {_key_path(err.absolute_path)}"
-    v = err.validator
-    if v == "enum":
-        return InputError(f"unknown value {err.instance!r}; choose one of "
-                          f"{', '.join(map(str, err.validator_value))}", where=where)
-    if v == "additionalProperties":
-        allowed = sorted(err.schema.get("properties", {}))
-        extra = sorted(set(err.instance) - set(allowed))
-        return InputError(f"unknown key {', '.join(map(repr, extra))}; allowed keys: "
-                          f"{', '.join(allowed)}", where=where)
-    if v == "required":
-        return InputError(err.message.replace("is a required property", "is required"), where=where)
-    if v == "oneOf":
-        desc = err.schema.get("description", "see docs/scenes.md")
-        return InputError(f"{err.instance!r} is not valid here: expected {desc}", where=where)
-    bounds = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}
-    if v in bounds:
-        return InputError(f"must be {bounds[v]} {err.validator_value}", where=where,
-                          value=err.instance)
-    return InputError(err.message, where=where)
-
-
 def _names_hint(path) -> str:
     """For a bare name that names no scene: the nearest scene names of config/scenes/."""
     p = Path(str(path))
@@ -369,14 +338,14 @@ def from_dict(doc, where: str = "scene") -> Scene:
     """Validate a scene given as a dict (the parsed YAML) -> ``Scene``."""
     import jsonschema
 
-    from .configcheck import check
+    from .configcheck import check, schema_error
     check(doc, where)                      # bounded, string keys, finite numbers (before the schema)
     validator = jsonschema.Draft202012Validator(_schema())
     errors = sorted(validator.iter_errors(doc), key=lambda e: (len(e.absolute_path), e.path))
     if errors:
         # The deepest error names the exact key; if/then wrappers only repeat it.
         err = max(errors, key=lambda e: len(e.absolute_path))
-        raise _schema_error(err, where)
+        raise schema_error(err, where)
     layers, seen = [], set()
     for k, spec in enumerate(doc["layers"]):
         at = f"{where}: layers[{k}]"

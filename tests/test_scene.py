@@ -54,7 +54,7 @@ def test_needs_minimal_for_gas_density():
     ({"name": "t", "layers": [sph(kind="pts")]}, r"layers\[0\].kind: unknown value 'pts'; choose one of sph, points, circles"),
     ({"name": "t", "layers": [sph(species="stellar")]}, r"layers\[0\].species: .*gas, dm, stars, bh"),
     ({"name": "t", "layers": [sph(mode="loud")]}, r"layers\[0\].mode: .*simple, intensity"),
-    ({"name": "t", "layers": [sph(size=3)]}, r"layers\[0\]: unknown key 'size'; allowed keys: colormap, field"),
+    ({"name": "t", "layers": [sph(size=3)]}, r"layers\[0\]\.size: unknown key 'size'; allowed keys: colormap, field"),
     ({"name": "t", "layers": [sph(intensity={"a": 0.6, "b": 0.6})]}, r"layers\[0\].intensity: under-exposure a \(0.6\) must be < over-exposure b"),
     ({"name": "t", "layers": [sph(intensity={"gamma": -0.5})]}, r"layers\[0\].intensity.gamma: must be >= 0 \(got -0.5\)"),
     ({"name": "t", "layers": [sph(limits={"method": "fixed", "vmin": 1})]}, r"layers\[0\].limits: method fixed needs vmin and vmax"),
@@ -66,7 +66,7 @@ def test_needs_minimal_for_gas_density():
     ({"name": "t", "layers": [{"name": "b", "kind": "circles", "species": "bh", "radius": {"by": "area"}}]}, r"layers\[0\].radius.by: .*log_mass, fixed"),
     ({"name": "t", "layers": []}, r"layers: "),
     ({"name": "t"}, r"'layers' is required"),
-    ({"name": "t", "layers": [sph()], "colour": 1}, r"\(top level\): unknown key 'colour'"),
+    ({"name": "t", "layers": [sph()], "colour": 1}, r": colour: unknown key 'colour'; allowed keys: description, layers, name"),
 ])
 def test_schema_errors_name_key_and_allowed_values(doc, match):
     bad(doc, match)
