@@ -77,12 +77,13 @@ int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t wrows)
     s->w = malloc(nw * sizeof(double));   /* table_small keeps every row */
     s->cu = malloc(n * g * sizeof(double));
     s->cv = malloc(g * sizeof(double));
-    return s->A && s->B && s->Ec && s->w && s->cu && s->cv;
+    s->u2 = malloc(n * sizeof(double));
+    return s->A && s->B && s->Ec && s->w && s->cu && s->cv && s->u2;
 }
 
 void scratch_free(scratch *s)
 {
-    free(s->A); free(s->B); free(s->Ec); free(s->w); free(s->cu); free(s->cv);
+    free(s->A); free(s->B); free(s->Ec); free(s->w); free(s->cu); free(s->cv); free(s->u2);
 }
 
 /* Table weights of a particle on pixels r (at most ROW_CHUNK rows at a time): row j's weights go
@@ -97,12 +98,13 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
     int64_t ncol = r->cb - r->ca + 1, lda = (ncol + 3) & ~(int64_t)3;
     double S[4] = {0.0, 0.0, 0.0, 0.0};
     sep_columns(T, RP, r->ca, ncol, f->xe, f->px, f->ihx, s->A, lda, s->Ec);
+    rim_offsets(s->u2, f->px, f->ihx, f->xe, r->ca, ncol);
     for (int64_t jc = r->ra; jc <= r->rb; jc += ROW_CHUNK) {
         int64_t nrow = r->rb - jc + 1 < ROW_CHUNK ? r->rb - jc + 1 : ROW_CHUNK;
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
         rim_rows g;
         rim_rows_make(&g, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, jc, nrow,
-                      tau_tab[T->kernel]);
+                      tau_tab[T->kernel], s->u2, 1);
         sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
         sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S, &g);
         if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol, 1);
@@ -170,8 +172,10 @@ table_small_case(const sep_table *T, const int R, const int NG, const footprint 
 {
     const int64_t nrow = r->rb - r->ra + 1, ncol = r->cb - r->ca + 1;
     rim_rows rg;
+    double u2[4 * 4];
+    rim_offsets(u2, f->px, f->ihx, f->xe, r->ca, ncol);
     rim_rows_make(&rg, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, r->ra, nrow,
-                  tau_tab[T->kernel]);
+                  tau_tab[T->kernel], u2, 0);
     double S = table_small_k(T, R, NG, f, r->ra, nrow, r->ca, ncol, s->w, s->Ec, &rg);
     const target *out = jb->out;
     if (!out) return S;

@@ -169,11 +169,11 @@ static inline void deposit(double *restrict q, int64_t ldq, const double *restri
 
 /* Scratch per thread for particles up to ncol_max columns wide: the table's column factors A
  * (RP rows), row factors B of ROW_CHUNK rows, edge values Ec, wrows rows of weights w (stride ncol
- * rounded up to 4), the Gauss points' offsets cu, cv (scratch_alloc: 1 when all were allocated;
- * scratch_free in any case). */
+ * rounded up to 4), the Gauss points' offsets cu, cv, the support mask's column offsets u2
+ * (table.h rim_offsets) (scratch_alloc: 1 when all were allocated; scratch_free in any case). */
 #define ROW_CHUNK 64
 _Static_assert(ROW_CHUNK == 64, "entry.code keeps nrow - 1 in 6 bits");
-typedef struct { double *A, *B, *Ec, *w, *cu, *cv; } scratch;
+typedef struct { double *A, *B, *Ec, *w, *cu, *cv, *u2; } scratch;
 GAEPSI_HIDDEN int scratch_alloc(scratch *s, int64_t ncol_max, int rp, int gpts, int64_t wrows);
 GAEPSI_HIDDEN void scratch_free(scratch *s);
 

@@ -166,46 +166,77 @@ sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double em
  * S[4] accumulates the weights lane by lane (lane = column mod 4): each row's blocks are summed in
  * order, then added to S, rows in order; the same order wherever a particle's sum is computed. R
  * and RP are constants in each instance (table_range below). */
-/* The support's footprint on a particle's pixel rows (issue 28: no lit pixel outside the support,
- * none empty inside it; every table particle, on the plane and on the coarse levels): row j's
- * pixels lo[j] .. hi[j] (columns relative to the first, c0) meet the open disc of the support (an
- * ellipse in pixels where dx != dy); the weights of the others are 0, those inside at least their
- * floor (rim_floor1). v2, ah: the Gauss scheme's floor (rim_floor, its own rows: gauss_rim). */
+/* The support's footprint on a particle's pixels (issue 28: no lit pixel outside the support,
+ * none empty inside it; every table particle, on the plane and on the coarse levels): pixel
+ * (row j, column c) meets the open disc of the support (an ellipse in pixels where dx != dy) when
+ * u2[c] + v2[j] < 1, the squared offsets (units of h) of its nearest point along each axis, from
+ * absolute positions (so that a pixel's test never depends on the range asked for); the weights
+ * of the others are 0, those inside at least their floor (rim_floor1). With ranges, row j's
+ * columns lo[j] .. hi[j] hold every pixel it meets (a column wider each side than the disc's
+ * chord: sep_weights_k skips the blocks beyond; lo > hi: none). ah: the Gauss scheme's floor
+ * (rim_floor, its own rows: gauss_rim). */
 #define RIM_ROWS 64
 
 typedef struct {
     double px, py, ihx, ihy, xe, ye;   /* the particle's footprint (raster_render.h: footprint) */
     int64_t c0, r0;                    /* first column and row */
     const double *tau;                 /* the kernel's tabulated Sigma(sqrt(tau)) */
-    double lo[RIM_ROWS], hi[RIM_ROWS];  /* whole numbers */
+    const double *u2;                  /* columns c0 ..: ncol rounded up to 4 (2 beyond ncol) */
+    double lo[RIM_ROWS], hi[RIM_ROWS];  /* whole numbers, relative to c0 */
     double v2[RIM_ROWS], ah[RIM_ROWS]; /* row j: squared offset (units of h) of its nearest point,
-                                          its height in units of h */
+                                          its height in units of h (Gauss) */
 } rim_rows;
 
-/* rim_rows of ncol columns from c0 and nrow <= RIM_ROWS rows from r0. */
-static inline void rim_rows_make(rim_rows *g, double px, double py, double ihx,
-                                 double ihy, double xe, double ye, int64_t c0, int64_t ncol,
-                                 int64_t r0, int64_t nrow, const double *tau)
+/* The squared offsets (units of h) of the nearest points of n pixels of one axis from first (the
+ * last one cut at the plane's edge e) to p: d2[0 .. n rounded up to 4), 2 beyond n. */
+static inline void rim_offsets(double *restrict d2, double p, double ih, double e, int64_t first,
+                               int64_t n)
+{
+    int64_t c = 0;
+#if defined(__AVX2__)
+    const __m256d vp = _mm256_set1_pd(p), vi = _mm256_set1_pd(ih), ve = _mm256_set1_pd(e),
+                  one = _mm256_set1_pd(1.0), step = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+    for (; c + 4 <= n; c += 4) {         /* the same operations lane by lane */
+        const __m256d x0 = _mm256_add_pd(_mm256_set1_pd((double)(first + c)), step);
+        __m256d x1 = _mm256_add_pd(x0, one);
+        x1 = _mm256_blendv_pd(ve, x1, _mm256_cmp_pd(x1, ve, _CMP_LT_OQ));
+        __m256d nx = _mm256_blendv_pd(vp, x0, _mm256_cmp_pd(vp, x0, _CMP_LT_OQ));
+        nx = _mm256_blendv_pd(nx, x1, _mm256_cmp_pd(vp, x1, _CMP_GT_OQ));
+        const __m256d u = _mm256_mul_pd(_mm256_sub_pd(nx, vp), vi);
+        _mm256_storeu_pd(d2 + c, _mm256_mul_pd(u, u));
+    }
+#endif
+    for (; c < n; c++) {
+        const double x0 = (double)(first + c), x1 = x0 + 1.0 < e ? x0 + 1.0 : e;
+        const double nx = p < x0 ? x0 : p > x1 ? x1 : p, u = (nx - p) * ih;
+        d2[c] = u * u;
+    }
+    for (c = n; c < ((n + 3) & ~(int64_t)3); c++) d2[c] = 2.0;
+}
+
+/* rim_rows of the columns u2 (rim_offsets from c0, ncol of them) and nrow <= RIM_ROWS rows from
+ * r0; ranges: their lo, hi too. */
+static inline void rim_rows_make(rim_rows *g, double px, double py, double ihx, double ihy,
+                                 double xe, double ye, int64_t c0, int64_t ncol, int64_t r0,
+                                 int64_t nrow, const double *tau, const double *u2, int ranges)
 {
     g->px = px; g->py = py; g->ihx = ihx; g->ihy = ihy; g->xe = xe; g->ye = ye;
-    g->c0 = c0; g->r0 = r0; g->tau = tau;
+    g->c0 = c0; g->r0 = r0; g->tau = tau; g->u2 = u2;
+    rim_offsets(g->v2, py, ihy, ye, r0, nrow);
+    if (!ranges) return;
     const double hxp = 1.0 / ihx, nc = (double)ncol, fc0 = (double)c0;
     for (int64_t j = 0; j < nrow; j++) {
-        const double y0 = (double)(r0 + j), y1 = y0 + 1.0 < ye ? y0 + 1.0 : ye;
-        const double cy = py < y0 ? y0 : py > y1 ? y1 : py, t = (cy - py) * ihy;
+        const double t2 = g->v2[j];
         g->lo[j] = nc;
         g->hi[j] = -1.0;
-        g->v2[j] = t * t;
-        g->ah[j] = (y1 - y0) * ihy;
-        if (!(t * t < 1.0)) continue;
-        const double hc = sqrt(1.0 - t * t) * hxp;
-        /* columns c with c < px + hc and c + 1 > px - hc, from the absolute position (so that
-         * a pixel's test never depends on the range asked for) */
+        if (!(t2 < 1.0)) continue;
+        const double hc = sqrt(1.0 - t2) * hxp;
+        /* columns c with c < px + hc and c + 1 > px - hc, one more each side (rounding) */
         double a = px - hc, b = px + hc;
         if (!(a < px)) a = nextafter(px, -INFINITY);   /* a support below the position's */
         if (!(b > px)) b = nextafter(px, INFINITY);    /* rounding reaches both sides of it */
-        a = floor(a) - fc0;
-        b = ceil(b) - 1.0 - fc0;
+        a = floor(a) - 1.0 - fc0;
+        b = ceil(b) - fc0;
         g->lo[j] = a > 0.0 ? a : 0.0;                  /* whole numbers, compared with columns */
         g->hi[j] = b < nc - 1.0 ? b : nc - 1.0;
     }
@@ -229,8 +260,7 @@ static inline double rim_floor1(double a, double a1)
 /* rim_floor1 lane by lane (the same bits). */
 static inline __attribute__((always_inline)) __m256d rim_floor1_4(__m256d a, __m256d a1)
 {
-    const __m256d f = _mm256_mul_pd(_mm256_set1_pd(RIM_FLOOR), a1);
-    return _mm256_blendv_pd(f, a, _mm256_cmp_pd(a, f, _CMP_GT_OQ));
+    return _mm256_max_pd(a, _mm256_mul_pd(_mm256_set1_pd(RIM_FLOOR), a1));   /* a > f ? a : f */
 }
 #endif
 
@@ -245,22 +275,19 @@ static inline double rim_floor(const rim_rows *g, int64_t j, int64_t c)
 }
 
 #if defined(__AVX2__)
-/* a (the truncated weights of columns c .. c + 3 of row j, before the clamp at 0; a1: their rank-1
- * terms) under g: max(a, RIM_FLOOR a1) where the pixel meets the support, else +0. */
+/* a (the truncated weights of columns c .. c + 3 of row j; a1: their rank-1 terms) under g:
+ * max(a, RIM_FLOOR a1) where the pixel meets the support, else +0. */
 static inline __attribute__((always_inline)) __m256d
 rim_apply4(__m256d a, __m256d a1, const rim_rows *g, int64_t j, int64_t c)
 {
-    const __m256d ci = _mm256_add_pd(_mm256_set1_pd((double)c), _mm256_set_pd(3.0, 2.0, 1.0, 0.0));
-    const __m256d in = _mm256_and_pd(_mm256_cmp_pd(ci, _mm256_broadcast_sd(g->lo + j), _CMP_GE_OQ),
-                                     _mm256_cmp_pd(ci, _mm256_broadcast_sd(g->hi + j), _CMP_LE_OQ));
-    return _mm256_and_pd(rim_floor1_4(a, a1), in);
+    const __m256d t = _mm256_add_pd(_mm256_loadu_pd(g->u2 + c), _mm256_broadcast_sd(g->v2 + j));
+    return _mm256_and_pd(rim_floor1_4(a, a1), _mm256_cmp_pd(t, _mm256_set1_pd(1.0), _CMP_LT_OQ));
 }
 #endif
 
 static inline double rim_apply(double a, double a1, const rim_rows *g, int64_t j, int64_t c)
 {
-    if ((double)c < g->lo[j] || (double)c > g->hi[j]) return 0.0;
-    return rim_floor1(a, a1);
+    return g->u2[c] + g->v2[j] < 1.0 ? rim_floor1(a, a1) : 0.0;
 }
 
 static inline __attribute__((always_inline)) void
@@ -276,25 +303,18 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
         double *wr = w + j * ldw;
         __m256d rs = zero, bs[RANK_MAX];
         for (int r = 0; r < R; r++) bs[r] = _mm256_broadcast_sd(b + r);
-        /* under the mask: blocks wholly outside the support's columns are +0 (adding them to
-         * the sum changes no bit), those wholly inside take only the floors, the two at its
-         * edges rim_apply4 whole: the same values as rim_apply4 everywhere */
-        int64_t ga = 0, gb = lda;
-        {
-            ga = g->lo[j] <= g->hi[j] ? ((int64_t)g->lo[j] & ~(int64_t)3) : lda;
-            gb = g->lo[j] <= g->hi[j] ? ((int64_t)g->hi[j] & ~(int64_t)3) + 4 : lda;
-            for (int64_t c = 0; c < ga; c += 4) _mm256_storeu_pd(wr + c, zero);
-            for (int64_t c = gb; c < lda; c += 4) _mm256_storeu_pd(wr + c, zero);
-        }
+        /* blocks wholly outside the row's range are +0 (adding them to the sum changes no
+         * bit, and rim_apply4 would give +0 there too) */
+        const int64_t ga = g->lo[j] <= g->hi[j] ? ((int64_t)g->lo[j] & ~(int64_t)3) : lda;
+        const int64_t gb = g->lo[j] <= g->hi[j] ? ((int64_t)g->hi[j] & ~(int64_t)3) + 4 : lda;
+        for (int64_t c = 0; c < ga; c += 4) _mm256_storeu_pd(wr + c, zero);
+        for (int64_t c = gb; c < lda; c += 4) _mm256_storeu_pd(wr + c, zero);
         for (int64_t c = ga; c < gb; c += 4) {
             const __m256d a1 = _mm256_mul_pd(bs[0], _mm256_loadu_pd(At + c));
             __m256d a0 = a1;
             for (int r = 1; r < R; r++)
                 a0 = _mm256_fmadd_pd(bs[r], _mm256_loadu_pd(At + r * lda + c), a0);
-            if (c == ga || c + 4 == gb)
-                a0 = rim_apply4(a0, a1, g, j, c);
-            else
-                a0 = rim_floor1_4(a0, a1);
+            a0 = rim_apply4(a0, a1, g, j, c);
             _mm256_storeu_pd(wr + c, a0);
             rs = _mm256_add_pd(rs, a0);
         }
