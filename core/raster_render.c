@@ -104,7 +104,7 @@ table_range_k(const sep_table *T, const int R, const int RP, const footprint *f,
         double *w = keep ? s->w + (jc - r->ra) * lda : s->w;
         rim_rows g;
         rim_rows_make(&g, f->px, f->py, f->ihx, f->ihy, f->xe, f->ye, r->ca, ncol, jc, nrow,
-                      tau_tab[T->kernel], s->u2, 1);
+                      tau_tab[T->kernel], s->u2, ncol > RIM_RANGES);
         sep_rows(T, RP, jc, nrow, f->ye, f->py, f->ihy, s->B, s->Ec);
         sep_weights_k(s->A, lda, R, RP, s->B, nrow, w, keep ? lda : 0, S, &g);
         if (out) deposit_rows(out, jc, r->ca, ld, w, lda, nrow, ncol, 1);

@@ -176,12 +176,14 @@ sep_rows(const sep_table *T, const int RP, int64_t row0, int64_t nrow, double em
  * chord: sep_weights_k skips the blocks beyond; lo > hi: none). ah: the Gauss scheme's floor
  * (rim_floor, its own rows: gauss_rim). */
 #define RIM_ROWS 64
+#define RIM_RANGES 32     /* columns above which the general path skips blocks by row ranges */
 
 typedef struct {
     double px, py, ihx, ihy, xe, ye;   /* the particle's footprint (raster_render.h: footprint) */
     int64_t c0, r0;                    /* first column and row */
     const double *tau;                 /* the kernel's tabulated Sigma(sqrt(tau)) */
     const double *u2;                  /* columns c0 ..: ncol rounded up to 4 (2 beyond ncol) */
+    int ranges;                        /* lo, hi set (else every block is computed) */
     double lo[RIM_ROWS], hi[RIM_ROWS];  /* whole numbers, relative to c0 */
     double v2[RIM_ROWS], ah[RIM_ROWS]; /* row j: squared offset (units of h) of its nearest point,
                                           its height in units of h (Gauss) */
@@ -221,7 +223,7 @@ static inline void rim_rows_make(rim_rows *g, double px, double py, double ihx, 
                                  int64_t nrow, const double *tau, const double *u2, int ranges)
 {
     g->px = px; g->py = py; g->ihx = ihx; g->ihy = ihy; g->xe = xe; g->ye = ye;
-    g->c0 = c0; g->r0 = r0; g->tau = tau; g->u2 = u2;
+    g->c0 = c0; g->r0 = r0; g->tau = tau; g->u2 = u2; g->ranges = ranges;
     rim_offsets(g->v2, py, ihy, ye, r0, nrow);
     if (!ranges) return;
     const double hxp = 1.0 / ihx, nc = (double)ncol, fc0 = (double)c0;
@@ -305,8 +307,9 @@ sep_weights_k(const double *restrict At, int64_t lda, const int R, const int RP,
         for (int r = 0; r < R; r++) bs[r] = _mm256_broadcast_sd(b + r);
         /* blocks wholly outside the row's range are +0 (adding them to the sum changes no
          * bit, and rim_apply4 would give +0 there too) */
-        const int64_t ga = g->lo[j] <= g->hi[j] ? ((int64_t)g->lo[j] & ~(int64_t)3) : lda;
-        const int64_t gb = g->lo[j] <= g->hi[j] ? ((int64_t)g->hi[j] & ~(int64_t)3) + 4 : lda;
+        const int in = !g->ranges || g->lo[j] <= g->hi[j];
+        const int64_t ga = !g->ranges ? 0 : in ? ((int64_t)g->lo[j] & ~(int64_t)3) : lda;
+        const int64_t gb = !g->ranges ? lda : in ? ((int64_t)g->hi[j] & ~(int64_t)3) + 4 : lda;
         for (int64_t c = 0; c < ga; c += 4) _mm256_storeu_pd(wr + c, zero);
         for (int64_t c = gb; c < lda; c += 4) _mm256_storeu_pd(wr + c, zero);
         for (int64_t c = ga; c < gb; c += 4) {
