@@ -1,22 +1,21 @@
-"""Issue 28: large kernels on a log colour scale -- no holes inside the support, no lit pixels
-outside it (docs/accuracy.md, "On a log scale"; bench/log_accuracy_bench.py measures the rest).
+"""Issue 28: kernels on a log colour scale -- no holes inside the support, no lit pixels outside
+it (docs/accuracy.md, "On a log scale"; bench/log_accuracy_bench.py measures the rest).
 
-A kernel deposited on a coarse level (core/levels.h: supports of 2 S f pixels or more, S the
-preset's coarse_support, f = 1 for the cubic spline and 1.5 for the others) keeps its support's
-shape through the prolongation: its coarse pixels take weights only where they meet the support,
-never <= 0 where they do (rim floor), and prolong_rect gives no mass to a child pixel outside the
-support of the one particle that owns its parent. So, for one particle at any sub-pixel offset,
-against the exact preset's map (peak: its largest pixel; t: the preset's threshold, as the
-issue's targets):
+Every table kernel, on the plane and on a coarse level (core/levels.h: supports of 2 S f pixels or
+more, S the preset's coarse_support, f = 1 for the cubic spline and 1.5 for the others), takes
+weights only on the pixels its support meets, never <= 0 there (its floor, table.h rim_floor1),
+and a coarse kernel keeps its support's shape through the prolongation: prolong_rect gives no
+mass to a child pixel outside the support of the one particle that owns its parent. So, for one
+particle at any sub-pixel offset, against the exact preset's map (peak: its largest pixel; t: the
+preset's threshold, as the issue's targets):
 
   * no pixel <= 0 where the exact map is >= t x peak ("holes");
   * no pixel above t x peak where the exact map is 0 ("lit", outside the support);
   * the issue's own table: no zero pixel inside r < h - 2, no lit pixel beyond r > h + 1.5.
 
-The plane's own (level-0) table particles are not masked (the cost: docs/accuracy.md); their
-truncated table leaves rim pixels at 0 and lit pixels of ~1e-5 of the peak just outside, as
-measured by the bench. A population of such kernels (an isolated r^-2 halo, supports growing with
-radius) keeps mass, non-negativity and bit-identity across threads and row windows."""
+A population of such kernels (an isolated r^-2 halo, supports growing with radius) keeps mass,
+non-negativity and bit-identity across threads and row windows; where two coarse kernels overlap
+(its edge) the prolongation still leaves holes and lit pixels (the strict xfail below)."""
 from __future__ import annotations
 
 import functools
@@ -169,12 +168,12 @@ def test_halo_bit_identical_for_threads_and_row_windows(preset):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 28 open: where two coarse kernels overlap at the "
                    "halo's edge the pixel has no single owner: the prolongation's clamp still "
-                   "leaves children at 0 (about 230 pixels for default, 76 for fine) and lights "
-                   "children outside every support (~160-240 pixels)")
+                   "leaves children at 0 (about 290 pixels for default, 76 for fine) and lights "
+                   "children outside every support (~155 for default, 36 for fine)")
 @pytest.mark.parametrize("preset", ["fast", "default", "fine"])
 def test_halo_has_no_holes_and_no_rim(preset):
     """No pixel <= 0 where the exact map reaches t x the faintest particle's peak; no pixel lit
-    where the exact map is 0 beyond 2 px of the plane's own (unmasked) table kernels."""
+    where the exact map is 0 beyond 2 px of the plane's own table kernels."""
     x, y, h, m = halo(400)
     ours = rasterize(x, y, h, m, (N, N), (0.0, N, 0.0, N), accuracy=preset, threads=2)[0]
     exact = halo_exact()
