@@ -199,10 +199,45 @@ def rates(huge: dict, frame: dict | None, video: dict | None = None) -> dict:
         "peak_rss_mib_per_rank": huge["peak_rss_mib_max"],
         "load_average_of_that_run": huge.get("machine", {}).get("load_average_before"),
         "video_seconds_per_video_pixel": video["seconds_per_video_pixel"] if video else None,
-        "video_source": (f"bench/results/video_row.json ({video['preset']}, CRF {video['crf']}, "
-                         f"{video['videos']} videos x {video['frames']} frames of a "
-                         f"{video['level_width']}-wide level)") if video else None,
+        "video_tile_stride": video.get("tile_stride", 4) if video else 4,
+        "video_job": {k: video[k] for k in ("encoders", "cpu_s_reading", "cpu_s_encoding")}
+        if video else None,
+        "video_source": video_source("video_row.json", video) if video else None,
     }
+
+
+def video_source(name: str, video: dict) -> str:
+    """How a video_row_bench result names its run in the tables."""
+    return (f"bench/results/{name} ({video['preset']}, CRF {video['crf']}, tile stride "
+            f"{video.get('tile_stride', 4)}, {video['encoders']} encoders per batch, "
+            f"{video['videos']} videos x {video['frames']} frames of a "
+            f"{video['level_width']}-wide level)")
+
+
+# other measured video jobs (bench/video_row_bench.py --tile-stride / --encoders): E5's videos
+# at each, beside the default's
+VIDEO_VARIANTS = ("video_row_encoders8.json", "video_row_stride1.json")
+
+
+def e5_video_variants(r: dict, e5_default: dict, a: dict) -> list:
+    """E5 at c = 386 with each measured video job in place of the default's: the videos' core-
+    hours and the total (frames as in e5_default)."""
+    out = []
+    for name in VIDEO_VARIANTS:
+        path = RESULTS / name
+        if not path.exists():
+            continue
+        v = json.loads(path.read_text())
+        px = e5_video_pixels_per_frame(v.get("tile_stride", 4))
+        hours = a["e5"]["frames"] * px * v["seconds_per_video_pixel"] / 3600
+        out.append({"source": video_source(name, v), "tile_stride": v.get("tile_stride", 4),
+                    "encoders": v["encoders"], "preset": v["preset"], "crf": v["crf"],
+                    "seconds_per_video_pixel": v["seconds_per_video_pixel"],
+                    "cpu_s_reading": v["cpu_s_reading"], "cpu_s_encoding": v["cpu_s_encoding"],
+                    "video_pixels_per_frame": px, "videos_core_hours": hours,
+                    "core_hours": e5_default["core_hours"] - e5_default["videos_core_hours"]
+                    + hours})
+    return out
 
 
 def massiveblack(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
@@ -235,7 +270,8 @@ def e5(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
     per_frame = ras["core_s"] + pixels + remap
     read = e["frames"] * e["particles_per_frame"] * e["bytes_read_per_particle"] \
         / (a["filesystem_GB_s"] * 1e9)
-    videos = e5_video_pixels_per_frame() * (r["video_seconds_per_video_pixel"] or 0.0)
+    videos = e5_video_pixels_per_frame(r.get("video_tile_stride", 4)) \
+        * (r["video_seconds_per_video_pixel"] or 0.0)
     core_s = e["frames"] * (per_frame + videos)
     # frames first (a frame per core at a time), then the video jobs (one per level row)
     wall = max(e["frames"] * per_frame / cores, np.ceil(e["frames"] / cores) * per_frame) \
@@ -249,13 +285,13 @@ def e5(r: dict, raster: dict, a: dict, c: float, nodes: int) -> dict:
             "wall_hours": wall / 3600, "core_hours": core_s / 3600 + read * cores / 3600}
 
 
-def e5_video_pixels_per_frame() -> float:
-    """Video pixels per frame of the E5 Time Machine (pipeline.video.Layout at the defaults:
-    every level's rows × columns of 1424 × 800 videos, tile stride 4)."""
+def e5_video_pixels_per_frame(tile_stride: int = 4) -> float:
+    """Video pixels per frame of the E5 Time Machine (pipeline.video.Layout: every level's rows
+    × columns of 1424 × 800 videos at ``tile_stride``, 4 by default)."""
     from pipeline.video import Layout
     width = ASSUMPTIONS["e5"]["shape"][1]
     height = ASSUMPTIONS["e5"]["shape"][0]
-    lay = Layout(width, height)
+    lay = Layout(width, height, tile_stride=tile_stride)
     return float(sum(i["rows"] * i["cols"] for i in lay.level_info)
                  * lay.video_width * lay.video_height)
 
@@ -398,7 +434,9 @@ def main(argv=None) -> int:
            "windows_rows": windows, "massiveblack_width_px": mb_nx, "raster_rates": raster,
            "rates": r, "assumptions": a, "massiveblack": mbs,
            "massiveblack_with_e5_windows": mbs_e5_windows, "e5": e5s,
-           "e5_video_pixels_per_frame": e5_video_pixels_per_frame(),
+           "e5_video_pixels_per_frame": e5_video_pixels_per_frame(r["video_tile_stride"]),
+           "e5_video_variants_at_c386": e5_video_variants(
+               r, next(m for m in e5s if m["c"] == 386.0 and m["nodes"] == 16), a),
            "huge_bench_check": bench_check, "huge_shape": huge["shape"],
            "e5_real_frame_check": check, "calibrated_at_c386": calibrated,
            "paper_core_hours": paper["hours"] * paper["cores"]}
@@ -460,7 +498,8 @@ def report(out: dict) -> str:
     video_px = out.get("e5_video_pixels_per_frame")
     lines += ["\n**E5** (1367 frames of 36570 × 20480, 1e8 particles each, and the Time "
               f"Machine's videos: {video_px:.3g} video pixels per frame, every level's 1424 × 800 "
-              f"videos at tile stride 4, at {r.get('video_source') or 'no measured rate'}; "
+              f"videos at tile stride {r.get('video_tile_stride', 4)}, at "
+              f"{r.get('video_source') or 'no measured rate'}; "
               "core-s per frame by part):\n",
               "| c | median hp (px) | nodes (cores) | core-s per frame | raster | per-pixel stages "
               "| remap | videos | wall [h] | core-hours (frames + videos) |",
@@ -492,6 +531,23 @@ def report(out: dict) -> str:
                      "raster's fixed cost per pixel, read, remap and exchange, the videos; the "
                      f"core-hours as c → 0): MassiveBlack {floor_mb:.0f} core-hours, E5 "
                      f"{floor_e5:.0f}.")
+        var = out.get("e5_video_variants_at_c386") or []
+        if var:
+            lines += [f"\n**E5's videos by video job** (c = 386, {e['cores']} cores; frames "
+                      f"{e['frames_core_hours']:.0f} core-hours in each; the CPU s are those of "
+                      "the bench's one row job of 10 frames):\n",
+                      "| video job | tile stride | encoders per batch | CPU s reading | CPU s "
+                      "encoding | video px per frame | videos [core-h] | E5 total [core-h] |",
+                      "|---|---|---|---|---|---|---|---|",
+                      f"| default: {r.get('video_source')} | {r['video_tile_stride']} | "
+                      f"{r['video_job']['encoders']} | {r['video_job']['cpu_s_reading']:.1f} | "
+                      f"{r['video_job']['cpu_s_encoding']:.1f} | {video_px:.3g} | "
+                      f"{e['videos_core_hours']:.0f} | **{e['core_hours']:.0f}** |"]
+            for v in var:
+                lines.append(f"| {v['source']} | {v['tile_stride']} | {v['encoders']} | "
+                             f"{v['cpu_s_reading']:.1f} | {v['cpu_s_encoding']:.1f} | "
+                             f"{v['video_pixels_per_frame']:.3g} | {v['videos_core_hours']:.0f} | "
+                             f"**{v['core_hours']:.0f}** |")
     e5w = [m for m in out.get("massiveblack_with_e5_windows", []) if m["c"] == 386.0]
     if e5w:
         m = e5w[0]

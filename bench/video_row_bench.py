@@ -1,7 +1,9 @@
 """The video stage on an E5-size row: CPU seconds per video pixel of one `pipeline video` job
 (``pipeline.video.encode_row``: every frame's band read from its pyramid, PNG decoding, and the
 row's tile videos encoded by ffmpeg/libx264) for a level 36570 px wide, the E5 frame's width,
-at the Time Machine's defaults (1424 × 800 videos, tile stride 4, the default preset and CRF).
+at the Time Machine's defaults (1424 × 800 videos, tile stride 4, the default preset and CRF), or
+``--tile-stride``, ``--preset``, ``--crf``, ``--encoders`` (ffmpeg processes per batch of columns;
+each batch decodes its own band of every frame) given.
 
     .venv/bin/python bench/video_row_bench.py --frames '/tmp/gaepsi_x264_bench/frames/out/pyramids/*.dzi'
 
@@ -60,6 +62,8 @@ def main(argv=None) -> int:
     ap.add_argument("--encoders", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--preset", default=None, help="x264 preset (default: the video stage's)")
     ap.add_argument("--crf", type=int, default=None, help="CRF (default: the video stage's)")
+    ap.add_argument("--tile-stride", type=int, default=None,
+                    help="videos per video size along each axis (default: the video stage's)")
     ap.add_argument("--work", default="/tmp/gaepsi_video_row_bench")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "video_row.json"))
     args = ap.parse_args(argv)
@@ -67,6 +71,7 @@ def main(argv=None) -> int:
     from pipeline.video import DEFAULTS, Layout, encode_row
     preset = args.preset or DEFAULTS["preset"]
     crf = DEFAULTS["crf"] if args.crf is None else args.crf
+    stride = DEFAULTS["tile_stride"] if args.tile_stride is None else args.tile_stride
     sources = sorted(glob.glob(args.frames))[:args.count]
     if len(sources) < args.count:
         sys.exit(f"{args.frames}: {len(sources)} pyramids, --count {args.count}")
@@ -84,13 +89,13 @@ def main(argv=None) -> int:
         paths.append(str(path))
     t_frames = time.perf_counter() - t
     vw, vh = DEFAULTS["video_width"], DEFAULTS["video_height"]
-    layout = Layout(args.width, args.height, vw, vh)
+    layout = Layout(args.width, args.height, vw, vh, stride)
     level = layout.nlevels - 1
     load0 = os.getloadavg()
     s0, c0 = cpu_self_children()
     t = time.perf_counter()
     info = encode_row(paths, level, 0, work / "tm" / str(level) / "0", vw, vh,
-                      DEFAULTS["tile_stride"], DEFAULTS["fps"], crf, DEFAULTS["gop"], preset,
+                      stride, DEFAULTS["fps"], crf, DEFAULTS["gop"], preset,
                       args.encoders)
     wall = time.perf_counter() - t
     s1, c1 = cpu_self_children()
@@ -98,7 +103,7 @@ def main(argv=None) -> int:
     out = {"what": "one `pipeline video` job (encode_row) on a row of an E5-width level",
            "level_width": args.width, "frame_height": args.height, "level": level,
            "frames": info["frames"], "videos": info["videos"], "video_size": [vw, vh],
-           "tile_stride": DEFAULTS["tile_stride"], "preset": preset, "crf": crf,
+           "tile_stride": stride, "preset": preset, "crf": crf,
            "gop": DEFAULTS["gop"], "encoders": args.encoders, "video_pixels": info["pixels"],
            "bytes": info["bytes"], "wall_s": round(wall, 2),
            "cpu_s": round(cpu, 2), "cpu_s_reading": round(s1 - s0, 2),
