@@ -110,14 +110,17 @@ def rows_rendered(report: dict, ny: int) -> list:
     return [min(ny, b + e) - max(0, a - e) for a, b in report["stripes"]]
 
 
-def chunk_rows(scene_path, nx: int, chunk_mb: float) -> int:
-    """Rows per chunk of the still (pipeline.huge.stripe.Stripe.chunks)."""
+def chunk_shape(scene_path, shape, chunk_mb: float, report: dict) -> tuple:
+    """(rows, columns) of a chunk of the still (pipeline.huge.stripe.Stripe.chunk_shape, with
+    the run's tile layout)."""
     from types import SimpleNamespace
     from pipeline import scene as scene_mod
-    from pipeline.huge.stripe import Stripe
-    stripe = Stripe(scene_mod.load(scene_path), SimpleNamespace(shape=(1, nx)), (0, 1), {}, {},
-                    chunk_mb=chunk_mb)
-    return stripe.chunks(0, 1 << 20)[0][1]
+    from pipeline.huge.stripe import Stripe, TileLayout
+    layout = TileLayout(report.get("tile_size", 254), report.get("overlap", 1), "jpeg", 90,
+                        report["local_levels"])
+    stripe = Stripe(scene_mod.load(scene_path), SimpleNamespace(shape=tuple(shape)), (0, 1), {},
+                    {}, chunk_mb=chunk_mb, layout=layout)
+    return stripe.chunk_shape()
 
 
 SHOWN = ("read", "remap", "exchange", "select", "raster", "colour", "points", "8-bit", "tiles",
@@ -132,7 +135,8 @@ def table(res: dict) -> str:
     m = res["machine"]
     rr = res["read_remap_benchmark"]
     lines = [f"{nx} × {ny} px ({res['pixels'] / 1e9:.1f} Gpx) on {ranks} ranks, {res['format']} "
-             f"tiles, chunks of {res['chunk_rows']} rows (`--chunk-mb {res['chunk_mb']:g}`), "
+             f"tiles, chunks of {res['chunk_rows']} rows × {res.get('chunk_cols', nx)} columns "
+             f"(`--chunk-mb {res['chunk_mb']:g}`), "
              f"{res['particles']['per_type']} particles per type in {res['particles']['files']} "
              f"files; load average {m['load_average_before'][0]:.1f} before, "
              f"{res['load_average_during'][0]:.1f} at the end of the still "
@@ -275,7 +279,8 @@ def main(argv=None) -> int:
         "read_remap_benchmark": read_remap,
         "cpu_seconds_per_stage_per_rank": report["cpu_seconds_per_rank"],
         "rows_rendered_per_rank": rows_rendered(report, ny),
-        "chunk_rows": chunk_rows(work / "bench.yaml", nx, args.chunk_mb),
+        **dict(zip(("chunk_rows", "chunk_cols"),
+                   chunk_shape(work / "bench.yaml", (ny, nx), args.chunk_mb, report))),
         "particles_by_type_per_rank": report.get("particles_by_type_per_rank"),
         "gas_support_px_quantiles": supports,
         "load_average_during": load_during,

@@ -73,12 +73,17 @@ SUPPORTS = [0.3, 1.0, 3.0, 10.0, 20.0, 30.0, 60.0, 100.0, 200.0, 400.0, 1000.0]
 GAS_DENSITY = SimpleNamespace(raster_quantities=lambda: {0: []})   # a scene of one density layer
 
 
-def huge_chunk_rows(nx: int, chunk_mb: float, scene=GAS_DENSITY) -> int:
-    """Rows per chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunks) at nx columns
-    for ``scene`` (default: gas density alone, the paper's still)."""
-    from pipeline.huge.stripe import Stripe
-    stripe = Stripe(scene, SimpleNamespace(shape=(1, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb)
-    return stripe.chunks(0, 1 << 20)[0][1]
+def huge_chunk_shape(ny: int, nx: int, chunk_mb: float, ranks: int,
+                     scene=GAS_DENSITY) -> tuple:
+    """(rows, columns) of a chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunk_shape:
+    rows × columns, about ``chunk_mb``, as square as the tile alignment allows) on an ny × nx
+    still over ``ranks`` ranks (their local levels as the job picks them, 254 px tiles) for
+    ``scene`` (default: gas density alone, the paper's still)."""
+    from pipeline.huge.stripe import Stripe, TileLayout, auto_local_levels
+    layout = TileLayout(254, 1, "jpeg", 90, auto_local_levels(ny, 254, ranks))
+    stripe = Stripe(scene, SimpleNamespace(shape=(ny, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb,
+                    layout=layout)
+    return stripe.chunk_shape()
 
 
 def raster_band_rows(nx: int, channels: int = 1) -> int:
@@ -403,7 +408,9 @@ def main(argv=None) -> int:
     a = ASSUMPTIONS
     mb = a["massiveblack"]
     mb_nx = int(round(math.sqrt(mb["pixels"] * mb["aspect"])))
-    windows = {"massiveblack": huge_chunk_rows(mb_nx, mb["chunk_mb"]),
+    mb_chunk = huge_chunk_shape(int(round(mb["pixels"] / mb_nx)), mb_nx, mb["chunk_mb"],
+                                a["paper_table2"]["cores"])
+    windows = {"massiveblack": mb_chunk[0],
                "e5": raster_band_rows(a["e5"]["shape"][1]),
                "huge_bench": huge["chunk_rows"]}
     t0 = time.process_time()
@@ -420,9 +427,6 @@ def main(argv=None) -> int:
               json.loads(video_path.read_text()) if video_path.exists() else None)
     mbs = [massiveblack(r, raster["massiveblack"], a, c, n) for c in C_VALUES
            for n in (21, 128)]
-    # what windows as tall as an E5 band would give MassiveBlack (chunks of rows x columns,
-    # issue 24 item 2, not built): modelled only
-    mbs_e5_windows = [massiveblack(r, raster["e5"], a, c, 21) for c in C_VALUES]
     e5s = [e5(r, raster["e5"], a, c, n) for c in C_VALUES for n in (16, 128)]
     bench_check = huge_bench_check(huge, r, raster["huge_bench"])
     check = e5_real_frame_check(raster["e5"])
@@ -433,7 +437,7 @@ def main(argv=None) -> int:
                      "CPU seconds); other rates: bench/results/huge.json and e5_frame.json",
            "windows_rows": windows, "massiveblack_width_px": mb_nx, "raster_rates": raster,
            "rates": r, "assumptions": a, "massiveblack": mbs,
-           "massiveblack_with_e5_windows": mbs_e5_windows, "e5": e5s,
+           "massiveblack_chunk": {"rows": mb_chunk[0], "columns": mb_chunk[1]}, "e5": e5s,
            "e5_video_pixels_per_frame": e5_video_pixels_per_frame(r["video_tile_stride"]),
            "e5_video_variants_at_c386": e5_video_variants(
                r, next(m for m in e5s if m["c"] == 386.0 and m["nodes"] == 16), a),
@@ -461,8 +465,9 @@ def report(out: dict) -> str:
     info = out["machine"]
     lines = [f"Machine: {info['cpu']}, {info['cores']} cores, load {info['load_average'][0]:.1f}. "
              f"Raster rates: this run, one thread, CPU seconds, accuracy {a['accuracy']}; "
-             f"windows of {windows['massiveblack']} rows (MassiveBlack, `pipeline huge` chunks "
-             f"at {mb_nx} px wide) and {windows['e5']} rows (E5, `pipeline raster` bands). "
+             f"windows of {windows['massiveblack']} rows (MassiveBlack, `pipeline huge` chunks of "
+             f"rows × columns, {out.get('massiveblack_chunk', {}).get('columns', mb_nx)} columns "
+             f"of {mb_nx}) and {windows['e5']} rows (E5, `pipeline raster` bands). "
              "Other rates: bench/results/huge.json (huge mode's per-pixel path — colour, "
              f"points, 8-bit, tiles — {r['pixel_stages_px_per_cpu_s']:.3g} px per CPU second; "
              f"read + remap {1 / r['remap_seconds_per_particle_per_core']:.3g} gas particles "
@@ -548,13 +553,6 @@ def report(out: dict) -> str:
                              f"{v['cpu_s_reading']:.1f} | {v['cpu_s_encoding']:.1f} | "
                              f"{v['video_pixels_per_frame']:.3g} | {v['videos_core_hours']:.0f} | "
                              f"**{v['core_hours']:.0f}** |")
-    e5w = [m for m in out.get("massiveblack_with_e5_windows", []) if m["c"] == 386.0]
-    if e5w:
-        m = e5w[0]
-        lines.append(f"\n**MassiveBlack with E5-band windows** (modelled, not built: chunks of rows "
-                     f"× columns, {windows['e5']} rows tall, would make a particle cost what it "
-                     f"costs in an E5 band): {m['core_hours']:.0f} core-hours at c = 386, the "
-                     f"raster {m['split_core_hours']['raster']:.0f}.")
     hb = out.get("huge_bench_check")
     if hb:
         lines.append(f"\n**Check against the run the rates come from** (bench/huge_bench.py, "

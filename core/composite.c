@@ -52,9 +52,10 @@ static inline uint32_t mix32(uint32_t x)
 #define QBLOCK 256
 
 int gaepsi_quantize8(const float *pixels, int64_t nrows, int64_t nx, int channels, int64_t row0,
-                     int dither, uint8_t *out, int threads)
+                     int64_t col0, int dither, uint8_t *out, int threads)
 {
-    if (!pixels || !out || nrows < 0 || nx < 0 || channels < 1 || channels > 4 || row0 < 0)
+    if (!pixels || !out || nrows < 0 || nx < 0 || channels < 1 || channels > 4 || row0 < 0 ||
+        col0 < 0)
         return GAEPSI_EINVAL;
     const int nt = threads > 0 ? threads : omp_get_max_threads();
     const float amp = dither ? 1.0f / 65536.0f : 0.0f, off = dither ? 1.0f : 0.0f;
@@ -70,7 +71,7 @@ int gaepsi_quantize8(const float *pixels, int64_t nrows, int64_t nx, int channel
             /* one noise value per pixel, shared by its channels */
 #pragma omp simd
             for (int i = 0; i < n; i++) {
-                const uint32_t h = mix32((uint32_t)(i0 + i) * 0x85ebca6bU + rowkey);
+                const uint32_t h = mix32((uint32_t)(col0 + i0 + i) * 0x85ebca6bU + rowkey);
                 /* two 16-bit uniforms: (u1 + u2) / 65536 - 1 is triangular on (-1, 1) */
                 noise[i] = ((float)(h & 0xffffU) + (float)(h >> 16) + 1.0f) * amp - off;
             }

@@ -8,8 +8,9 @@
  * gaepsi_quantize8: float colour in [0, 1] -> uint8, dithered (docs/stages.md, "Dithering"):
  *   q = clip(floor(255 c + 1/2 + n), 0, 255),  c <= 0 (or NaN) -> 0,  c >= 1 -> 255,
  * n triangular noise on (-1, 1) (the sum of two uniforms), one value per pixel shared by its
- * channels, from an integer hash of the pixel's global (row0 + j, i): the same bytes for any
- * stripe split and thread count. dither = 0 rounds instead (n = 0). channels: 1 to 4.
+ * channels, from an integer hash of the pixel's global (row0 + j, col0 + i): the same bytes for
+ * any split into stripes or windows and any thread count. dither = 0 rounds instead (n = 0).
+ * channels: 1 to 4.
  */
 #ifndef GAEPSI_COMPOSITE_H
 #define GAEPSI_COMPOSITE_H
@@ -19,7 +20,7 @@
 int gaepsi_over(float *rgb, const float *rgba, int64_t npix, int threads);
 int gaepsi_over_u16(float *rgb, const uint16_t *rgba, int64_t npix, int threads);
 int gaepsi_quantize8(const float *pixels, int64_t nrows, int64_t nx, int channels, int64_t row0,
-                     int dither, uint8_t *out, int threads);
+                     int64_t col0, int dither, uint8_t *out, int threads);
 /* CDEF END */
 
 /* For the point drawers: composite colour c with coverage alpha onto one RGB pixel. */

@@ -55,24 +55,28 @@ def circle_radii(layer, values) -> np.ndarray:
 
 
 def draw_points(rgb: np.ndarray, layer, x, y, values, extent, shape, rows=None,
-                threads: int | None = None) -> np.ndarray:
-    """Draw a points/circles layer into ``rgb`` = rows [j0, j1) of the (ny, nx) plane over
-    ``extent`` (x → columns, y → rows), in place. ``values``: the masses for circles sized by
-    mass (None otherwise). Positions outside the stripe are simply not drawn; the bytes of a
-    stripe equal the same rows of a whole frame, whatever the split or thread count."""
+                threads: int | None = None, cols=None) -> np.ndarray:
+    """Draw a points/circles layer into ``rgb`` = rows [j0, j1) (columns [i0, i1): ``cols``,
+    default all) of the (ny, nx) plane over ``extent`` (x → columns, y → rows), in place.
+    ``values``: the masses for circles sized by mass (None otherwise). Positions outside the
+    window are simply not drawn; the bytes of a window equal the same pixels of a whole frame,
+    whatever the split or thread count."""
     ny, nx = shape
     j0, j1 = rows if rows is not None else (0, ny)
-    if rgb.shape != (j1 - j0, nx, 3) or rgb.dtype != np.float32 or not rgb.flags.c_contiguous:
-        raise InputError(f"stripe must be C-contiguous float32 ({j1 - j0}, {nx}, 3)",
+    i0, i1 = cols if cols is not None else (0, nx)
+    if rgb.shape != (j1 - j0, i1 - i0, 3) or rgb.dtype != np.float32 or not rgb.flags.c_contiguous:
+        raise InputError(f"stripe must be C-contiguous float32 ({j1 - j0}, {i1 - i0}, 3)",
                          where=f"layer {layer.name!r}", value=(rgb.dtype, rgb.shape))
     xmin, xmax, ymin, ymax = (float(e) for e in extent)
     px = np.ascontiguousarray((np.asarray(x, dtype=np.float64) - xmin) / ((xmax - xmin) / nx))
+    if i0:
+        px -= i0    # exact for every point near enough to reach the window: the same pixels
     py = np.ascontiguousarray((np.asarray(y, dtype=np.float64) - ymin) / ((ymax - ymin) / ny))
     color = np.asarray(layer.color, dtype=np.float32)
     lib, threads = _core.lib(), _core.threads(threads)
     out, n = _core.ptr(rgb, "float *"), len(px)
     if layer.kind == "points":
-        code = lib.gaepsi_draw_points(out, j1 - j0, nx, j0, _core.ptr(px, "double *"),
+        code = lib.gaepsi_draw_points(out, j1 - j0, i1 - i0, j0, _core.ptr(px, "double *"),
                                       _core.ptr(py, "double *"), n, layer.size,
                                       _core.ptr(color, "float *"), layer.opacity, threads)
     else:
@@ -81,7 +85,7 @@ def draw_points(rgb: np.ndarray, layer, x, y, values, extent, shape, rows=None,
             radii = np.full(n, layer.scale)
         if len(radii) != n:
             raise InputError(f"{len(radii)} masses for {n} positions", where=f"layer {layer.name!r}")
-        code = lib.gaepsi_draw_circles(out, j1 - j0, nx, j0, _core.ptr(px, "double *"),
+        code = lib.gaepsi_draw_circles(out, j1 - j0, i1 - i0, j0, _core.ptr(px, "double *"),
                                        _core.ptr(py, "double *"), _core.ptr(radii, "double *"), n,
                                        layer.width, _core.ptr(color, "float *"), layer.opacity,
                                        threads)

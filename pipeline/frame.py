@@ -156,16 +156,17 @@ def read_particles(snap, scene, view, empty=(), threads=None, progress=None) -> 
 
 
 def raster_maps(scene, particles, shape, extent, accuracy="default", threads=None, rows=None,
-                progress=None, view=None, kernel="cubic", meter=None):
+                progress=None, view=None, kernel="cubic", meter=None, cols=None):
     """ptype -> (mass map, {field: mean map}) for every species an sph layer shows
     (``pipeline.raster.maps`` of ``scene.raster_quantities()``, the raster stage's loop): with a
     ``view`` every particle deposits what ``view.deposits`` says (its periodic images, its mass
     fraction inside the frame's depth); without one (huge mode, whose records already hold the
     deposits) the particles as they are. ``meter``: a ``pipeline.progress.Progress`` over the
-    pixels of every species (``raster_pixels``), updated band by band (``raster.maps``)."""
+    pixels of every species (``raster_pixels``), updated band by band (``raster.maps``).
+    ``rows``, ``cols``: the window of the frame (default: all of it)."""
     from .raster import maps
     return maps(scene.raster_quantities(), particles, shape, extent, accuracy, threads, rows,
-                progress, view, kernel, meter=meter)
+                progress, view, kernel, meter=meter, cols=cols)
 
 
 def raster_pixels(scene, shape, rows=None) -> int:
@@ -185,10 +186,11 @@ COLOUR_BLOCK_BYTES = 8 << 20   # float RGB rows composited and quantised at once
 
 
 def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict, extent, shape,
-                rows=None, threads=None, step=None, bits=None, out=None) -> np.ndarray:
-    """The RGB of rows [j0, j1) (default: the whole frame): ``(rows, nx, 3) float32`` in [0, 1],
-    or with ``bits=8`` the ``uint8`` pixels ``pipeline.quantize`` makes of them (dithered by the
-    frame's global rows), written into ``out`` if given.
+                rows=None, threads=None, step=None, bits=None, out=None, cols=None) -> np.ndarray:
+    """The RGB of rows [j0, j1) (default: the whole frame) and columns [i0, i1) (``cols``,
+    default all): ``(rows, columns, 3) float32`` in [0, 1], or with ``bits=8`` the ``uint8``
+    pixels ``pipeline.quantize`` makes of them (dithered by the frame's global rows and
+    columns), written into ``out`` if given.
 
     The scene's stack, bottom to top over opaque black: every sph layer is shaded from ``maps``
     (``raster_maps`` of the same rows) with its ``limits`` and composited in the same pass
@@ -202,19 +204,20 @@ def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict
     from .quantize import quantize
     ny, nx = shape
     j0, j1 = rows or (0, ny)
-    n = j1 - j0
+    i0, i1 = cols or (0, nx)
+    n, w = j1 - j0, i1 - i0
     if bits not in (None, 8):
         raise InputError("colour_rows gives float or 8-bit rows", where="bits", value=bits)
     dtype = np.uint8 if bits else np.float32
     if out is None:
-        out = np.empty((n, nx, 3), dtype)
-    elif out.shape != (n, nx, 3) or out.dtype != dtype or not out.flags.c_contiguous:
-        raise InputError(f"out must be C-contiguous {np.dtype(dtype)} {(n, nx, 3)}",
+        out = np.empty((n, w, 3), dtype)
+    elif out.shape != (n, w, 3) or out.dtype != dtype or not out.flags.c_contiguous:
+        raise InputError(f"out must be C-contiguous {np.dtype(dtype)} {(n, w, 3)}",
                          where="colour_rows", value=(out.dtype, out.shape))
     mass, means = split_maps(maps)
-    block = max(1, min(n, COLOUR_BLOCK_BYTES // max(1, 12 * nx)))
+    block = max(1, min(n, COLOUR_BLOCK_BYTES // max(1, 12 * w)))
     points = _PointBlocks(scene, particles, extent, shape, j0, j1, block)
-    buf = np.empty((block, nx, 3), np.float32) if bits else None
+    buf = np.empty((block, w, 3), np.float32) if bits else None
     tick = step or (lambda stage: None)
     for b0 in range(j0, j1, block):
         b1 = min(j1, b0 + block)
@@ -233,10 +236,10 @@ def colour_rows(scene, maps: dict, limits: dict, geometry: dict, particles: dict
             if fields is not None:
                 pos = fields["Coordinates"]
                 draw_points(rgb, layer, pos[:, 0], pos[:, 1], point_values(layer, fields),
-                            extent, shape, rows=(b0, b1), threads=threads)
+                            extent, shape, rows=(b0, b1), threads=threads, cols=(i0, i1))
             tick("points")
         if bits:
-            quantize(rgb, 8, row0=b0, threads=threads, out=out[b0 - j0:b1 - j0])
+            quantize(rgb, 8, row0=b0, threads=threads, out=out[b0 - j0:b1 - j0], col0=i0)
             tick("8-bit")
     return out
 

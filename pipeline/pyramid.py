@@ -111,18 +111,19 @@ class TileQueue:
         self._futures: list[concurrent.futures.Future] = []
         self._buf = np.empty(0, np.uint8)
 
-    def submit_row(self, level: int, row: int, pixels: np.ndarray, lefts, rights) -> None:
-        """Tiles (col, row) of ``level``: columns [lefts[col], rights[col]) of ``pixels``
+    def submit_row(self, level: int, row: int, pixels: np.ndarray, lefts, rights,
+                   col0: int = 0) -> None:
+        """Tiles (col0 + k, row) of ``level``: columns [lefts[k], rights[k]) of ``pixels``
         ((n, width, c) uint8, C-contiguous; a buffer the caller reuses once this returns)."""
         folder = self.folder / str(level)
         if self.format != "png" and self._pool is None:
-            for col, (left, right) in enumerate(zip(lefts, rights)):
+            for col, (left, right) in enumerate(zip(lefts, rights), col0):
                 write_tile(folder / f"{col}_{row}.{self.format}", pixels[:, left:right],
                            self.format, self.quality)
             self.written += len(lefts)
             return
         if self._pool is not None:
-            for col, (left, right) in enumerate(zip(lefts, rights)):
+            for col, (left, right) in enumerate(zip(lefts, rights), col0):
                 path = folder / f"{col}_{row}.{self.format}"
                 self._futures.append(self._pool.submit(     # a copy: the rows' buffer is reused
                     write_tile, path, pixels[:, left:right].copy(), self.format, self.quality))
@@ -150,7 +151,7 @@ class TileQueue:
         _core.check(code, "gaepsi_png_tile_row")
         view = memoryview(self._buf)
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
-        for col, (at, size) in enumerate(zip(offsets.tolist(), sizes.tolist())):
+        for col, (at, size) in enumerate(zip(offsets.tolist(), sizes.tolist()), col0):
             fd = os.open(folder / f"{col}_{row}.png", flags, 0o666)    # no file object: cheaper
             try:
                 while size:
@@ -188,14 +189,21 @@ class LevelStream:
     until ``emit`` returns. With ``down``, the arriving rows also go to the next coarser level as
     ``down(downsample2(rows))`` in pairs, an odd row waiting for the next push;
     ``finish(at_image_end=True)`` sends that last odd row down on its own.
+
+    ``cols = (c0, c1)``: the rows hold only the level's columns [c0, c1) (huge mode's column
+    windows), and only the tile columns ``tile_cols`` = [first, end) are given, as
+    ``emit(..., col0=first)`` with lefts and rights relative to c0; c0 even except at the
+    level's edge, so that the next level's columns start at c0 / 2.
     """
 
     def __init__(self, index: int, width: int, height: int, tile_size: int, overlap: int, emit,
-                 down=None, start: int = 0, tile_rows: tuple[int, int] | None = None):
+                 down=None, start: int = 0, tile_rows: tuple[int, int] | None = None,
+                 cols: tuple[int, int] | None = None, tile_cols: tuple[int, int] | None = None):
         self.index, self.width, self.height = index, width, height
         self.tile_size, self.overlap = tile_size, overlap
         self.emit, self.down = emit, down
         self.tile_row, self.tile_end = tile_rows or (0, -(-height // tile_size))  # next, end
+        self.cols, self.tile_cols = cols, tile_cols or (0, -(-width // tile_size))
         self.buf = None          # rows [buf_start, received) at its top: what later tile rows need
         self.buf_start = self.received = start
         self.pending = None      # an unpaired row waiting for the 2 × 2 step to the next level
@@ -252,9 +260,15 @@ class LevelStream:
     def _emit_row(self, pixels: np.ndarray) -> None:
         """Give the tile row ``self.tile_row`` (its rows already include the overlap) to ``emit``."""
         T, O = self.tile_size, self.overlap
-        cols = range(-(-self.width // T))
+        cols = range(*self.tile_cols)
+        lefts = [max(0, col * T - O) for col in cols]
+        rights = [min(self.width, (col + 1) * T + O) for col in cols]
+        if self.cols is None:
+            self.emit(self.index, self.tile_row, np.ascontiguousarray(pixels), lefts, rights)
+            return
+        c0 = self.cols[0]
         self.emit(self.index, self.tile_row, np.ascontiguousarray(pixels),
-                  [max(0, col * T - O) for col in cols], [min(self.width, (col + 1) * T + O) for col in cols])
+                  [v - c0 for v in lefts], [v - c0 for v in rights], col0=self.tile_cols[0])
 
     def _downsample(self, rows: np.ndarray) -> None:
         if self.pending is not None:

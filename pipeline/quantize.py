@@ -9,14 +9,15 @@ import numpy as np
 from .errors import InputError
 
 
-def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None, out=None):
+def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None, out=None,
+             col0: int = 0):
     """Float pixels in [0, 1] -> uint8/uint16 as ``write_image`` stores them (NaN -> 0);
     ``out``: with 8 bits, a C-contiguous uint8 array of the pixels' shape to fill.
 
     8 bits: dithered (core/composite.h, gaepsi_quantize8): triangular noise of ±1 step from a hash
-    of each pixel's global coordinates (row ``row0 + j`` of the frame), added before rounding,
-    so smooth dark gradients show no contour bands and the bytes do not depend on the stripe
-    split or thread count. 16 bits: rounded, undithered."""
+    of each pixel's global coordinates (row ``row0 + j``, column ``col0 + i`` of the frame), added
+    before rounding, so smooth dark gradients show no contour bands and the bytes do not depend
+    on the split into stripes or windows or the thread count. 16 bits: rounded, undithered."""
     if bits == 8:
         from . import _core
         src = np.ascontiguousarray(pixels, dtype=np.float32)
@@ -28,7 +29,7 @@ def quantize(pixels, bits: int = 8, row0: int = 0, threads: int | None = None, o
         nc = src.shape[2] if src.ndim == 3 else 1
         code = _core.lib().gaepsi_quantize8(_core.ptr(src, "float *"), src.shape[0],
                                             src.shape[1] if src.ndim > 1 else 1, nc, int(row0),
-                                            1, _core.ptr(out, "uint8_t *"),
+                                            int(col0), 1, _core.ptr(out, "uint8_t *"),
                                             _core.threads(threads))
         _core.check(code, "gaepsi_quantize8")
         return out

@@ -313,9 +313,10 @@ class Deposited:
 
 
 def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", threads=None,
-         rows=None, progress=None, view=None, kernel="cubic", source=None, meter=None) -> dict:
-    """ptype -> (mass map, {field: mean map}) of rows ``rows`` (default all) for each
-    ``quantities`` ptype -> fields whose means are shown (``Scene.raster_quantities()``):
+         rows=None, progress=None, view=None, kernel="cubic", source=None, meter=None,
+         cols=None) -> dict:
+    """ptype -> (mass map, {field: mean map}) of rows ``rows`` and columns ``cols`` (default
+    all) for each ``quantities`` ptype -> fields whose means are shown (``Scene.raster_quantities()``):
     the one raster loop of a frame, for the raster stage and ``pipeline.frame`` alike.
 
     ``particles``: ptype -> {"Coordinates" (frame x, y first), "SmoothingLength", "Masses",
@@ -328,8 +329,10 @@ def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", t
     rows' pixels of every type: each type's rows then go in bands (``pipeline.progress.Bands``,
     bit-identical to one call) and the meter is updated after each band, so a long raster shows
     its rate and ETA within seconds."""
-    ny, nx = shape
+    ny, full_nx = shape
     j0, j1 = rows or (0, ny)
+    c = cols or (0, full_nx)
+    nx = c[1] - c[0]                      # the window's width
     out = {}
     for ptype, names in quantities.items():
         dep = particles.get(ptype) or {}
@@ -345,7 +348,7 @@ def maps(quantities: dict, particles: dict, shape, extent, accuracy="default", t
         def draw(b0, b1, dep=dep, label=label):
             return rasterize(dep.pos[:, 0], dep.pos[:, 1], dep.h, dep.m, shape, extent,
                              fields=dep.values or None, accuracy=accuracy, threads=threads,
-                             rows=(b0, b1), kernel=kernel, source=label)
+                             rows=(b0, b1), kernel=kernel, source=label, cols=cols)
         if meter is None:
             mass, means = draw(j0, j1)
         else:

@@ -89,3 +89,25 @@ def test_shade_over_is_shade_then_over():
     empty = shade_over(SCENE.sph_layers[0], mass, means, {"vmin": None, "vmax": None}, 1, 1,
                        base.copy())
     assert np.array_equal(empty, base)
+
+
+@pytest.mark.parametrize("cols", [(0, 1), (0, 30), (17, 50), (70, 71)])
+def test_a_column_window_gives_those_columns_of_the_whole_rows(cols):
+    """Huge mode's chunks of rows x columns: colour_rows of a window (its maps only, every
+    particle given) equals the same columns of the whole rows, float and 8-bit (the dither is
+    keyed by the global column), points and rings cut at the window's edges included."""
+    maps, particles = inputs(seed=3)
+    geometry = {"pixel_area": 1.0, "depth": 1.0}
+    rows, (i0, i1) = (5, 37), cols
+    j0, j1 = rows
+    whole = {0: (maps[0][0][j0:j1], {k: v[j0:j1] for k, v in maps[0][1].items()})}
+    window = {0: (maps[0][0][j0:j1, i0:i1], {k: v[j0:j1, i0:i1] for k, v in maps[0][1].items()})}
+    for bits in (None, 8):
+        want = frame_mod.colour_rows(SCENE, whole, LIMITS, geometry, particles, EXTENT, (NY, NX),
+                                     rows=rows, threads=2, bits=bits)[:, i0:i1]
+        got = frame_mod.colour_rows(SCENE, window, LIMITS, geometry, particles, EXTENT, (NY, NX),
+                                    rows=rows, threads=2, bits=bits, cols=cols)
+        assert got.shape == (j1 - j0, i1 - i0, 3) and got.tobytes() == want.tobytes(), bits
+    noise = quantize.quantize(np.full((4, 9, 3), 0.5, np.float32), 8, row0=2, col0=5)
+    assert np.array_equal(noise, quantize.quantize(np.full((4, 20, 3), 0.5, np.float32), 8,
+                                                   row0=2)[:, 5:14])

@@ -16,16 +16,24 @@ def _tiles(dzi):
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*.png"))}
 
 
-def _striped(tmp_path, image, stripes, k, tile, overlap, chunk=7):
-    """Write ``image`` as the ranks would, one stripe after another, in one process."""
+def _striped(tmp_path, image, stripes, k, tile, overlap, chunk=7, windows=None):
+    """Write ``image`` as the ranks would, one stripe after another, in one process; with
+    ``windows`` (column boundaries) each stripe window by window of columns."""
     h, w, c = image.shape
     tmp = tmp_path / ".tiles"
     tmp.mkdir()
     coarse = CoarsePyramid(tmp, w, h, k, tile, overlap, "png", 90)
     for a, b in zip(stripes, stripes[1:]):
-        sp = StripePyramid(tmp, w, h, a, b, k, tile, overlap, channels=c)
-        for j in range(sp.start, sp.end, chunk):           # odd chunk heights on purpose
-            sp.write_rows(image[j:min(sp.end, j + chunk)])
+        sp = StripePyramid(tmp, w, h, a, b, k, tile, overlap, channels=c,
+                           windows=windows is not None)
+        for ca, cb in zip(windows, windows[1:]) if windows is not None else [(0, w)]:
+            if windows is not None:
+                sp.open_window(ca, cb)
+            c0, c1 = sp.columns
+            for j in range(sp.start, sp.end, chunk):       # odd chunk heights on purpose
+                sp.write_rows(image[j:min(sp.end, j + chunk), c0:c1])
+            if windows is not None:
+                sp.close_window()
         sp.finish()
         coarse.write_rows(sp.coarse)
     coarse.close()
@@ -54,6 +62,41 @@ def test_striped_tiles_equal_the_single_writer(tmp_path, h, w, tile, overlap, k,
     assert set(got) == set(single)
     assert all(got[name] == single[name] for name in single)
     assert striped.read_text() == (tmp_path / "single.dzi").read_text()
+
+
+@pytest.mark.parametrize("h,w,tile,overlap,k,parts,cuts", [
+    (333, 201, 16, 1, 2, 3, [0, 64, 128, 201]),      # odd sizes, 3 windows, the last one cut
+    (300, 190, 8, 2, 3, 2, [0, 64, 190]),            # overlap 2
+    (100, 120, 16, 1, 0, 3, [0, 17, 50, 120]),       # no local levels: any columns
+    (64, 300, 16, 1, 2, 1, [0, 64, 128, 192, 256, 300]),
+])
+def test_column_windows_write_the_single_writers_tiles(tmp_path, h, w, tile, overlap, k, parts,
+                                                         cuts):
+    """Huge mode's chunks of rows x columns: each stripe written window by window of columns
+    (multiples of the alignment, each with its halo columns) gives the tiles, descriptor and
+    coarse levels of one DeepZoomWriter, byte for byte."""
+    rng = np.random.default_rng(h + w)
+    image = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    with DeepZoomWriter(tmp_path / "single.dzi", w, h, tile, overlap) as dz:
+        dz.write_rows(image)
+    align = alignment(tile, k)
+    assert all(c % align == 0 for c in cuts[:-1])
+    nblocks = -(-h // align)
+    stripes = [min(h, b * align) for b in equal_partition(nblocks, min(parts, nblocks))]
+    striped = _striped(tmp_path, image, stripes, k, tile, overlap, windows=cuts)
+    single, got = _tiles(tmp_path / "single.dzi"), _tiles(striped)
+    assert set(got) == set(single)
+    assert all(got[name] == single[name] for name in single)
+    assert striped.read_text() == (tmp_path / "single.dzi").read_text()
+
+
+def test_a_column_window_off_the_alignment_is_refused(tmp_path):
+    sp = StripePyramid(tmp_path, 300, 100, 0, 100, 2, 16, 1, windows=True)
+    with pytest.raises(ValueError, match="aligned"):
+        sp.open_window(10, 64)
+    sp.open_window(0, 64)
+    with pytest.raises(ValueError, match="columns"):
+        sp.write_rows(np.zeros((4, 64, 3), np.uint8))     # the window holds 64 + its halo
 
 
 def test_unequal_balanced_stripes(tmp_path):

@@ -23,10 +23,12 @@ What each rank does (stage names as in the timing report), and the module that d
    pixels gathered on rank 0 (frames up to ``PERCENTILE_PIXELS``) — in a first raster pass whose
    maps are kept when they fit ``--cache-mb``.
 5. ``raster`` / ``colour`` / ``points`` / ``tiles`` (``stripe``): the stripe is rendered in
-   chunks of rows by ``pipeline.frame`` (``raster_maps``, ``colour_rows``: what ``pipeline
-   render`` does on the whole frame), and each chunk goes straight into the stripe's tiles
-   (``StripePyramid``), so no rank ever holds its whole stripe: a still far larger than memory
-   renders.
+   chunks of rows × columns (windows of columns aligned to the tiles, each with its halo
+   columns, top to bottom; ``--chunk-mb`` each, as square as the alignment allows) by
+   ``pipeline.frame`` (``raster_maps``, ``colour_rows``: what ``pipeline render`` does on the
+   whole frame), and each chunk goes straight into the stripe's tiles (``StripePyramid``), so
+   no rank ever holds its whole stripe and a chunk's height does not depend on the frame's
+   width: a still far larger than memory renders.
 6. ``coarse`` / ``publish`` (``coarse``): rank 0 makes the levels coarser than the local ones
    from every rank's level-K rows, then publishes the pyramid.
 

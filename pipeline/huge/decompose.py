@@ -187,20 +187,31 @@ def reach(scene, accuracy="default") -> dict:
     return out
 
 
-def spans(rec: np.ndarray, type_reach, frame):
-    """(lo, hi) row spans of the records (``index, x, y, fields...`` in the cuboid frame, a
-    ``pipeline.frame.Frame``), and the mask of those inside the image's columns."""
+def _reach_px(rec: np.ndarray, type_reach, frame):
+    """Each record's reach in pixels along x and y, and its (column, row) position."""
     from ..raster import reach as raster_reach
     uses_h, extra, accuracy = type_reach
     h = np.asarray(rec["SmoothingLength"], np.float64) if uses_h else 0.0
     x0, _, y0, _ = frame.extent
     more = raster_reach(h, frame.dx, frame.dy, accuracy) - h / min(frame.dx, frame.dy)
-    reach_y = h / frame.dy + more + extra
-    r = (rec["y"] - y0) / frame.dy
-    c = (rec["x"] - x0) / frame.dx
     reach_x = h / frame.dx + more + extra
+    reach_y = h / frame.dy + more + extra
+    return reach_x, reach_y, (rec["x"] - x0) / frame.dx, (rec["y"] - y0) / frame.dy
+
+
+def spans(rec: np.ndarray, type_reach, frame):
+    """(lo, hi) row spans of the records (``index, x, y, fields...`` in the cuboid frame, a
+    ``pipeline.frame.Frame``), and the mask of those inside the image's columns."""
+    reach_x, reach_y, c, r = _reach_px(rec, type_reach, frame)
     inside = (c + reach_x > 0) & (c - reach_x < frame.shape[1])
     return r - reach_y, r + reach_y, inside
+
+
+def column_spans(rec: np.ndarray, type_reach, frame):
+    """(lo, hi) column spans of the records, as ``spans`` gives their rows: a window of columns
+    [c0, c1) takes the records with lo < c1 and hi > c0."""
+    reach_x, _, c, _ = _reach_px(rec, type_reach, frame)
+    return c - reach_x, c + reach_x
 
 
 @dataclass(frozen=True)

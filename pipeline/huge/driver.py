@@ -212,7 +212,7 @@ def _run(args, comm, scratch: Scratch) -> int:
     del records
     tiles_dir = scratch.make(comm, stages, args.out)
     stripe = Stripe(job.scene, fr, dec.rows(comm.rank), particles, job.reach, args.accuracy,
-                    args.threads, args.chunk_mb)
+                    args.threads, args.chunk_mb, layout)
     lims, cache = limits.global_limits(comm, stages, job.limit_plan, stripe, args.cache_mb)
     log(f"limits {json.dumps(lims)}")
     with stages("render", check=True):

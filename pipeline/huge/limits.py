@@ -60,7 +60,8 @@ def _reduce(comm, layer, parts: list):
 
 def global_limits(comm, stages, limit_plan: LimitPlan, stripe, cache_mb: float):
     """Collective: (layer name -> limits, identical to ``limits.frame_limits`` on the whole
-    frame; the maps kept by chunk of rows for ``Stripe.render``)."""
+    frame; the maps kept by chunk of rows and held columns for ``Stripe.render``). Each chunk's
+    own columns (not the halo the neighbouring window renders too) give the statistics."""
     from ..limits import compute_limits, layer_value
     from ..scene import DENSITY
     cache: dict = {}
@@ -71,15 +72,18 @@ def global_limits(comm, stages, limit_plan: LimitPlan, stripe, cache_mb: float):
         nx = stripe.frame.shape[1]
         fields = sum(len(v) for v in stripe.scene.raster_quantities().values())
         keep = (stripe.b - stripe.a) * nx * 8 * (1 + fields) <= cache_mb * 2**20
-        for rows in stripe.chunks(stripe.a, stripe.b):
-            maps = stripe.raster(rows, stages)
-            if keep:
-                cache[rows] = maps
-            for layer in limit_plan.computed:
-                mass, means = maps[layer.species]
-                for key, values in (("m", mass), ("v", layer_value(layer, mass, means))):
-                    stats.setdefault((layer.name, key), []).append(
-                        _positive_or_extremes(layer, values))
+        for window in stripe.windows():
+            cols = stripe.held(window)
+            own = slice(window[0] - cols[0], window[1] - cols[0])
+            for rows in stripe.chunks(stripe.a, stripe.b, cols):
+                maps = stripe.raster(rows, stages, cols=cols)
+                if keep:
+                    cache[rows, cols] = maps
+                for layer in limit_plan.computed:
+                    mass, means = maps[layer.species]
+                    for key, values in (("m", mass), ("v", layer_value(layer, mass, means))):
+                        stats.setdefault((layer.name, key), []).append(
+                            _positive_or_extremes(layer, values[:, own]))
     out = {}
     for layer in limit_plan.computed:
         m = _reduce(comm, layer, stats.get((layer.name, "m"), []))

@@ -27,8 +27,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--local-levels", type=int, default=None,
                         help="pyramid levels each rank writes itself (default: from the size)")
     parser.add_argument("--chunk-mb", type=float, default=2048.0,
-                        help="memory of one chunk of rows being rendered, per rank (tall chunks "
-                        "amortise each particle's per-window raster set-up)")
+                        help="memory of one chunk being rendered, per rank: rows x columns, as "
+                        "square as the tiles allow, so tall chunks amortise each particle's "
+                        "per-window raster set-up whatever the frame's width")
     parser.add_argument("--cache-mb", type=float, default=1024.0,
                         help="keep a rank's raster maps between the limits pass and the render "
                         "when they fit this (else rasterise twice)")
