@@ -5,9 +5,13 @@ take Gauss points, the number of those points).
     .venv/bin/python bench/accuracy_vs_time.py [--quick]
 
 Error: worst L1 = Σ|M − M_exact| / Σ M_exact of one particle over supports 0.1 … 100 pixels at
-random sub-pixel offsets (exact preset as reference). Time: CPU seconds of one thread for a
-realistic scene (log-normal supports, median 3 px). Writes bench/results/accuracy_vs_time.md
-(table) and .json, and docs/accuracy_vs_time.png (plot).
+random sub-pixel offsets (exact preset as reference), and on a log colour scale (issue 28) the
+worst holes, lit pixels and log10 p99.9 of one particle over 0.01 … 1000 px
+(bench/log_accuracy_bench.py's maps and measures: the default preset's thresholds for every
+configuration; each preset's own, and every kernel, in the table per preset and kernel). Time: CPU
+seconds of one thread for a realistic scene (log-normal supports, median 3 px), per configuration
+and per preset and kernel. Writes bench/results/accuracy_vs_time.md (tables) and .json, and
+docs/accuracy_vs_time.png (plot: L1 and log10 p99.9 against time).
 
     .venv/bin/python bench/accuracy_vs_time.py --by-support [--quick] [--base DIR] [--report-only]
 
@@ -34,10 +38,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from raster_common import (RESULTS, ErrorCurve, machine, particle_cost,  # noqa: E402
                            realistic_scene, timed, write_doc_section)
 
+from pipeline.kernel import NAMES  # noqa: E402
 from pipeline.raster import PRESETS, Accuracy, rasterize  # noqa: E402
+import log_accuracy_bench as log_bench  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZES = [0.1, 0.3, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 40.0, 100.0]
+
+
+def log_measure(acc, kernel="cubic", thresholds="default", supports=None):
+    """Worst holes, lit pixels and log10 p99.9 of one particle over log_accuracy_bench's supports
+    and sub-pixel offsets (its 256² maps; exact ones cached), at the thresholds of the preset
+    `thresholds` (log_accuracy_bench.TARGETS)."""
+    worst = {"holes": 0, "lit": 0, "log_p999": 0.0}
+    for h in supports or log_bench.SUPPORTS:
+        for (x, y) in log_bench.placements(h):
+            m = log_bench.measures(log_bench.render(x, y, h, acc, kernel),
+                                   log_bench.exact_map(x, y, h, kernel), x, y, h, thresholds)
+            for k in worst:
+                worst[k] = max(worst[k], m[k])
+    return worst
 
 
 def configurations():
@@ -195,18 +215,34 @@ def main(argv=None):
         return by_support(args.quick, base)
     n, side = (50_000, 1024) if args.quick else (200_000, 2048)
     curve = ErrorCurve(SIZES if not args.quick else SIZES[:7], seed=3, threads=2)
+    log_supports = log_bench.QUICK if args.quick else log_bench.SUPPORTS
     x, y, h, m, _ = realistic_scene(n, side)
     rows = []
     for family, label, acc in configurations():
         worst = max(max(curve.l1(hp, acc)) for hp in curve.sizes)
+        logm = log_measure(acc, supports=log_supports)
         stats = {}
         wall, cpu, _ = timed(lambda: rasterize(x, y, h, m, (side, side), (0, side, 0, side),
                                                accuracy=acc, threads=1, stats=stats))
         rows.append({"family": family, "label": label, "accuracy": vars(acc), "worst_l1": worst,
-                     "cpu_s": cpu, "wall_s": wall,
+                     **logm, "cpu_s": cpu, "wall_s": wall,
                      "contributions_per_cpu_s": stats["contributions"] / cpu})
-        print(f"{label:28s} worst L1 {worst:.2e}   {cpu:.3f} s CPU ({wall:.3f} s wall)  "
+        print(f"{label:28s} worst L1 {worst:.2e}  log10 p99.9 {logm['log_p999']:.3g} (holes "
+              f"{logm['holes']}, lit {logm['lit']})  {cpu:.3f} s CPU ({wall:.3f} s wall)  "
               f"{stats['contributions'] / cpu:.3g} contributions per CPU second")
+    per_kernel = []                    # each preset and kernel, at the preset's own thresholds
+    for kernel in NAMES:
+        kcurve = ErrorCurve(curve.sizes, seed=3, threads=2, kernel=kernel)
+        for preset in ("fast", "default", "fine"):
+            worst = max(max(kcurve.l1(hp, preset)) for hp in kcurve.sizes)
+            logm = log_measure(preset, kernel, preset, log_supports)
+            _, cpu, _ = timed(lambda: rasterize(x, y, h, m, (side, side), (0, side, 0, side),
+                                                accuracy=preset, threads=1, kernel=kernel))
+            per_kernel.append({"preset": preset, "kernel": kernel, "worst_l1": worst, **logm,
+                               "log_target": log_bench.TARGETS[preset][2], "cpu_s": cpu})
+            print(f"{preset:8s} {kernel:10s} worst L1 {worst:.2e}  log10 p99.9 "
+                  f"{logm['log_p999']:.3g} (target {log_bench.TARGETS[preset][2]:g}; holes "
+                  f"{logm['holes']}, lit {logm['lit']})  {cpu:.3f} s CPU")
     stats = {}
     sub = slice(0, n // 20)
     wall, cpu, _ = timed(lambda: rasterize(x[sub], y[sub], h[sub], m[sub], (side, side),
@@ -219,44 +255,75 @@ def main(argv=None):
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "accuracy_vs_time.json").write_text(json.dumps(
         {"machine": info, "scene": {"particles": n, "image": side}, "sizes": curve.sizes,
-         "rows": rows, "exact": exact}, indent=1))
+         "log_supports": log_supports, "log_targets": log_bench.TARGETS, "rows": rows,
+         "per_kernel": per_kernel, "exact": exact}, indent=1))
     lines = [f"# Raster accuracy against time\n",
              f"Machine: {info['cpu']}, {info['cores']} cores — {info['note']}.  ",
              f"Error: worst L1 over one particle of support {curve.sizes[0]:g}–{curve.sizes[-1]:g} px "
-             f"at random sub-pixel offsets, against the exact preset. Time: one thread, {n} "
+             f"at random sub-pixel offsets, against the exact preset. Log scale (issue 28; "
+             f"bench/log_accuracy_bench.py): one particle of {log_supports[0]:g}–"
+             f"{log_supports[-1]:g} px on 256², worst holes (pixels ≤ 0 where exact ≥ t_pos × "
+             f"peak) / lit (pixels > t_pos × peak where exact is 0) / log10 p99.9 (of "
+             f"|log10(ours/exact)| where exact ≥ t_log × peak), at the default preset's "
+             f"thresholds (t_pos 1e-6, t_log 1e-5; target 0.01). Time: one thread, {n} "
              f"particles (log-normal supports, median 3 px) on a {side}² image.\n",
-             "| configuration | table_size | rank | large_support | large_points | worst L1 | CPU s | "
-             "contributions / CPU s |", "|---|---|---|---|---|---|---|---|"]
+             "| configuration | table_size | rank | large_support | large_points | worst L1 | "
+             "holes / lit / log10 p99.9 | CPU s | contributions / CPU s |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         a = r["accuracy"]
         lines.append(f"| {r['label']} | {a['table_size']} | {a['rank']} | {a['large_support']:g} | "
-                     f"{a['large_points']} | {r['worst_l1']:.1e} | {r['cpu_s']:.3f} | "
+                     f"{a['large_points']} | {r['worst_l1']:.1e} | {r['holes']} / {r['lit']} / "
+                     f"{r['log_p999']:.2g} | {r['cpu_s']:.3f} | "
                      f"{r['contributions_per_cpu_s']:.3g} |")
-    lines.append(f"| exact (reference) | – | – | – | – | ~1e-12 | {exact['cpu_s_scaled']:.1f} "
-                 f"(scaled from {n // 20}) | {exact['contributions_per_cpu_s']:.3g} |")
+    lines.append(f"| exact (reference) | – | – | – | – | ~1e-12 | 0 / 0 / 0 | "
+                 f"{exact['cpu_s_scaled']:.1f} (scaled from {n // 20}) | "
+                 f"{exact['contributions_per_cpu_s']:.3g} |")
+    lines += ["", "Per preset and kernel (the log measures at the preset's own thresholds: fast "
+              "1e-4 / 1e-3, default 1e-6 / 1e-5, fine 1e-8 / 1e-7; the scene with that kernel):",
+              "", "| preset | kernel | worst L1 | holes / lit / log10 p99.9 (target) | CPU s |",
+              "|---|---|---|---|---|"]
+    for r in per_kernel:
+        lines.append(f"| {r['preset']} | {r['kernel']} | {r['worst_l1']:.1e} | {r['holes']} / "
+                     f"{r['lit']} / {r['log_p999']:.2g} ({r['log_target']:g}) | "
+                     f"{r['cpu_s']:.3f} |")
     (RESULTS / "accuracy_vs_time.md").write_text("\n".join(lines) + "\n")
 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.2))
     markers = {"preset": "*", "rank": "D", "table_size": "o", "large_support": "s",
                "large_points": "^"}
     for family, marker in markers.items():
         sel = [r for r in rows if r["family"] == family]
-        ax.scatter([r["cpu_s"] for r in sel], [r["worst_l1"] for r in sel], marker=marker,
-                   s=140 if family == "preset" else 45, label=family.replace("_", " "))
-        for r in sel:
-            ax.annotate(r["label"], (r["cpu_s"], r["worst_l1"]), fontsize=7,
-                        xytext=(4, 3), textcoords="offset points")
+        for axis, key, low in ((ax, "worst_l1", 0.0), (bx, "log_p999", 1e-4)):
+            axis.scatter([r["cpu_s"] for r in sel], [max(r[key], low) for r in sel],
+                         marker=marker, s=140 if family == "preset" else 45,
+                         label=family.replace("_", " "))
+            for r in sel:
+                axis.annotate(r["label"], (r["cpu_s"], max(r[key], low)), fontsize=7,
+                              xytext=(4, 3), textcoords="offset points")
+    colours = {"fast": "tab:blue", "default": "tab:orange", "fine": "tab:green"}
+    for preset, colour in colours.items():
+        sel = [r for r in per_kernel if r["preset"] == preset]
+        bx.scatter([r["cpu_s"] for r in sel], [max(r["log_p999"], 1e-4) for r in sel],
+                   marker="x", color=colour, s=30,
+                   label=f"{preset}, each kernel (own thresholds)")
+        bx.axhline(log_bench.TARGETS[preset][2], color=colour, lw=0.8, ls="--")
     ax.axhline(1e-3, color="gray", lw=0.8, ls="--")
     ax.axhline(1e-2, color="gray", lw=0.8, ls=":")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"CPU seconds, one thread ({n} particles, {side}² image)")
+    for axis in (ax, bx):
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel(f"CPU seconds, one thread ({n} particles, {side}² image)")
+        axis.legend(fontsize=7)
     ax.set_ylabel("worst L1 error, one particle, 0.1–100 px")
+    bx.set_ylabel(f"worst log10 p99.9, one particle, {log_supports[0]:g}–{log_supports[-1]:g} px "
+                  "(dashed: targets)")
     ax.set_title(f"Raster accuracy vs time — {info['cpu']} (shared 2-core box)", fontsize=9)
-    ax.legend(fontsize=8)
+    bx.set_title("On a log colour scale (issue 28): default's thresholds; x: each preset and "
+                 "kernel at its own", fontsize=9)
     fig.tight_layout()
     out = ROOT / "docs" / "accuracy_vs_time.png"
     fig.savefig(out, dpi=110)
