@@ -74,13 +74,15 @@ GAS_DENSITY = SimpleNamespace(raster_quantities=lambda: {0: []})   # a scene of 
 
 
 def huge_chunk_shape(ny: int, nx: int, chunk_mb: float, ranks: int,
-                     scene=GAS_DENSITY) -> tuple:
+                     scene=GAS_DENSITY, whole_rows: bool = False) -> tuple:
     """(rows, columns) of a chunk of `pipeline huge` (pipeline.huge.stripe.Stripe.chunk_shape:
     rows × columns, about ``chunk_mb``, as square as the tile alignment allows) on an ny × nx
     still over ``ranks`` ranks (their local levels as the job picks them, 254 px tiles) for
-    ``scene`` (default: gas density alone, the paper's still)."""
+    ``scene`` (default: gas density alone, the paper's still); ``whole_rows``: as huge mode
+    made them before issue 24 item 2, whole rows of ``chunk_mb``."""
     from pipeline.huge.stripe import Stripe, TileLayout, auto_local_levels
-    layout = TileLayout(254, 1, "jpeg", 90, auto_local_levels(ny, 254, ranks))
+    layout = None if whole_rows else TileLayout(254, 1, "jpeg", 90,
+                                                auto_local_levels(ny, 254, ranks))
     stripe = Stripe(scene, SimpleNamespace(shape=(ny, nx)), (0, 1), {}, {}, chunk_mb=chunk_mb,
                     layout=layout)
     return stripe.chunk_shape()
@@ -410,7 +412,11 @@ def main(argv=None) -> int:
     mb_nx = int(round(math.sqrt(mb["pixels"] * mb["aspect"])))
     mb_chunk = huge_chunk_shape(int(round(mb["pixels"] / mb_nx)), mb_nx, mb["chunk_mb"],
                                 a["paper_table2"]["cores"])
+    # MassiveBlack's chunks as huge mode makes them (rows x columns), and as it made them before
+    # (issue 24 item 2: whole rows of --chunk-mb), for the same-run comparison
+    mb_rows = huge_chunk_shape(1, mb_nx, mb["chunk_mb"], 1, whole_rows=True)[0]
     windows = {"massiveblack": mb_chunk[0],
+               "massiveblack_whole_rows": mb_rows,
                "e5": raster_band_rows(a["e5"]["shape"][1]),
                "huge_bench": huge["chunk_rows"]}
     t0 = time.process_time()

@@ -281,7 +281,7 @@ class Stripe:
         """(rows, columns) of the first chunk (its held columns): the window a particle pays its
         raster set-up in (bench/huge_scaling.py)."""
         cols = self.held(self.windows()[0])
-        return self.chunks(0, 1 << 40, cols)[0][1], cols[1] - cols[0]
+        return self.chunk_rows(cols), cols[1] - cols[0]
 
     def held(self, window) -> tuple:
         """The columns a window's chunks render: its own and the layout's halo each side."""
@@ -292,9 +292,13 @@ class Stripe:
     def chunks(self, j0: int, j1: int, cols=None) -> list:
         """Rows [j0, j1) in chunks of about ``chunk_mb`` at the width of columns ``cols``
         (default: the whole frame)."""
-        c0, c1 = cols or (0, self.frame.shape[1])
-        step = max(1, int(self.chunk_mb * 2**20 // ((c1 - c0) * self.pixel_bytes())))
+        step = self.chunk_rows(cols)
         return [(c, min(j1, c + step)) for c in range(j0, j1, step)]
+
+    def chunk_rows(self, cols=None) -> int:
+        """Rows of a chunk of about ``chunk_mb`` at the width of columns ``cols``."""
+        c0, c1 = cols or (0, self.frame.shape[1])
+        return max(1, int(self.chunk_mb * 2**20 // ((c1 - c0) * self.pixel_bytes())))
 
     def subset(self, rows, cols=None) -> dict:
         """ptype -> {field: array} of the particles that can touch rows [r0, r1) (and columns
