@@ -17,6 +17,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -85,14 +86,14 @@ class Cluster:
         out = self.run("sinfo", "-h", "-N", "-o", "%N %T").stdout
         return dict(line.split() for line in out.splitlines())
 
-    def wait_idle(self, timeout=90):
-        """Every node back (booted if killed) and idle."""
-        for k in range(1, len(NODES) + 1):
-            if self.node("alive", k, check=False).returncode:
+    def wait_idle(self, timeout=90, nodes=NODES):
+        """Every node of ``nodes`` back (booted if killed) and idle."""
+        for k, name in enumerate(NODES, start=1):
+            if name in nodes and self.node("alive", k, check=False).returncode:
                 self.node("boot", k)
         deadline = time.time() + timeout
         while time.time() < deadline:
-            states = self.node_states()
+            states = {n: s for n, s in self.node_states().items() if n in nodes}
             if all(s == "idle" for s in states.values()):
                 return
             for name, s in states.items():
@@ -340,21 +341,17 @@ def _wait(predicate, timeout: float, what: str, every=0.5):
 
 
 def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, reference,
-                                                                     profile_run):
+                                                                     profile_run, time_limit_run):
     """node2 powered off while its job's command runs: Slurm marks node2 down and the job
     NODE_FAIL; Snakemake (retries: 2, the profile) deletes what the job left and submits it
     again, on node1; the run completes with every output byte for byte the reference's. (The
     run is the profile run's less one row of its Time Machine's videos, and asks for that row
-    alone: its one job is that row's video job; node1 is held by another user's job until
-    node2 is off, so that the video job starts there.)"""
-    cluster.wait_idle()
-    blocker = cluster.run("sbatch", "--parsable", "-w", "node1", "-c", "4", "-J", "other-user",
-                          "-o", "/dev/null", "--wrap", "sleep 600").stdout.strip().split(";")[0]
-    _wait(lambda: cluster.run("squeue", "-h", "-j", blocker, "-o", "%T").stdout.strip()
-          == "RUNNING", 60, "the other user's job to hold node1")
+    alone: its one job is that row's video job, asked onto node2 for its first attempt
+    (`-w node2`); the time-limit test's run goes on meanwhile on node1.)"""
     row = _video_row(profile_run[0])
-    work, _, proc = _profile_run(cluster, "node_lost", row, start_from=profile_run[0],
-                                 drop=(row,))
+    work, _, proc = _profile_run(cluster, "node_lost", row, "--set-resources",
+                                 "video:slurm_extra='-w node2' if attempt == 1 else ''",
+                                 start_from=profile_run[0], drop=(row,))
     try:
         def running_on_node2():   # a job step of the workflow's command (N.0) running on node2
             out = cluster.run("squeue", "-s", "-h", "-w", "node2", "-o", "%i", check=False).stdout
@@ -363,7 +360,6 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
         time.sleep(1.0)   # inside the stage command
         cluster.node("kill", 2)
         killed_at = time.time()
-        cluster.run("scancel", blocker)
         _wait(lambda: cluster.node_states().get("node2", "").startswith("down"), 90,
               "Slurm to mark node2 down")
         down_after = time.time() - killed_at
@@ -371,8 +367,7 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
     finally:
         if proc.poll() is None:
             proc.kill()
-        cluster.run("scancel", blocker, check=False)
-        cluster.wait_idle()
+        cluster.wait_idle(nodes=("node2",))   # node1 may still run the time-limit test's job
     assert proc.returncode == 0, text[-5000:]
     jobs = _jobs(text)
     rows = {int(r["JobID"]): r for r in cluster.sacct(jobs) if r["JobID"].isdigit()}
@@ -393,10 +388,11 @@ def test_a_lost_node_fails_its_jobs_and_the_retries_finish_elsewhere(cluster, re
 
 # ------------------------------------------------------------------------------- time limits
 
-def _stage_process(cluster, command: str) -> tuple[int, int, int, list[str]] | None:
+def _stage_process(cluster, command: str, nodes=range(1, len(NODES) + 1), cwd=None
+                   ) -> tuple[int, int, int, list[str]] | None:
     """(node k, pid there, Slurm job id, argv) of the newest `pipeline COMMAND` process running
-    on any node, or None."""
-    for k in range(1, len(NODES) + 1):
+    on any of ``nodes`` (numbers), in the folder ``cwd`` where given, or None."""
+    for k in nodes:
         found = cluster.node("exec", k, "pgrep", "-n", "-f", f"bin/pipeline {command} ",
                              check=False).stdout.split()
         if not found:
@@ -405,42 +401,77 @@ def _stage_process(cluster, command: str) -> tuple[int, int, int, list[str]] | N
         env = cluster.node("exec", k, "cat", f"/proc/{pid}/environ", check=False).stdout
         argv = cluster.node("exec", k, "cat", f"/proc/{pid}/cmdline", check=False).stdout
         job = re.search(r"(?:^|\0)SLURM_JOB_ID=(\d+)", env)
+        if cwd is not None and cluster.node("exec", k, "readlink", f"/proc/{pid}/cwd",
+                                            check=False).stdout.strip() != str(cwd):
+            continue
         if job:
             return k, pid, int(job[1]), argv.split("\0")
     return None
 
 
-def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(cluster, reference,
-                                                                             profile_run):
-    """A `video` job given 1 minute on its first attempt (runtimes are `minutes * attempt`; set
-    here by hand) whose encoder hangs (SIGSTOP, as on a stuck filesystem): Slurm ends it at the
-    limit (SIGTERM, then SIGKILL after KillWait), sacct says TIMEOUT; at that moment its output
-    does not exist (the stage renames its folder into place only when complete); Snakemake
-    submits it again with a longer limit and the run's outputs are the reference's. (The run
-    is the profile run's less one row of videos, asking for that row: one video job.)"""
+@pytest.fixture(scope="module")
+def time_limit_run(cluster, profile_run):
+    """The time-limit test's run, started before the node-lost test so that the two run at once
+    (each mostly waits: for Slurm's limit and its checks every 30 s, for a node to be marked
+    down, for the plugin's status checks). The profile run less one row of videos, asking for
+    that row: one video job, on node1 (`-w node1`), 1 minute on its first attempt (runtimes are
+    `minutes * attempt`; set here by hand). A thread hangs its encoder (SIGSTOP, as on a stuck
+    filesystem) and waits for Slurm to end it and for the run to finish; the test reads what it
+    saw. (that record, the thread)"""
     cluster.wait_idle()
     row = _video_row(profile_run[0])
     work, _, proc = _profile_run(cluster, "time_limit", row, "--set-resources",
                                  "video:runtime=1 if attempt == 1 else 10",
+                                 "video:slurm_extra='-w node1'",
                                  start_from=profile_run[0], drop=(row,))
+    seen = {"work": work, "proc": proc}
+
+    def hang_and_wait():
+        try:
+            k, pid, victim, argv = _wait(
+                lambda: _stage_process(cluster, "video", nodes=(1,), cwd=work), 600,
+                "a video job running on node1", every=0.1)
+            cluster.node("exec", k, "kill", "-STOP", str(pid))
+            stopped_at = time.time()
+            target = work / argv[argv.index("--out") + 1]
+            state = lambda: cluster.sacct([victim], ("JobID", "State", "Timelimit", "Elapsed"))[0]
+            ended = _wait(lambda: (r := state())["State"] == "TIMEOUT" and r, 180,
+                          f"job {victim} to reach its time limit")
+            seen.update(node=k, victim=victim, ended_after=time.time() - stopped_at,
+                        timelimit=ended["Timelimit"], target=target,
+                        target_existed=target.exists())
+            seen["text"] = _finish(work, proc)
+        except BaseException as err:   # re-raised by the test
+            seen["error"] = err
+
+    thread = threading.Thread(target=hang_and_wait, daemon=True)
+    thread.start()
+    yield seen, thread
+    if proc.poll() is None:
+        proc.kill()
+
+
+def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(cluster, reference,
+                                                                             time_limit_run):
+    """A `video` job given 1 minute on its first attempt whose encoder hangs (the run of
+    ``time_limit_run``): Slurm ends it at the limit (SIGTERM, then SIGKILL after KillWait),
+    sacct says TIMEOUT; at that moment its output does not exist (the stage renames its folder
+    into place only when complete); Snakemake submits it again with a longer limit and the
+    run's outputs are the reference's."""
+    seen, thread = time_limit_run
     try:
-        k, pid, victim, argv = _wait(lambda: _stage_process(cluster, "video"), 600,
-                                     "a video job running on a node", every=0.1)
-        cluster.node("exec", k, "kill", "-STOP", str(pid))
-        stopped_at = time.time()
-        target = work / argv[argv.index("--out") + 1]
-        state = lambda: cluster.sacct([victim], ("JobID", "State", "Timelimit", "Elapsed"))[0]
-        row = _wait(lambda: (r := state())["State"] == "TIMEOUT" and r, 180,
-                    f"job {victim} to reach its time limit")
-        ended_after = time.time() - stopped_at
-        assert row["Timelimit"] == "00:01:00", row
-        assert not target.exists(), f"{target} looks done after the job was killed"
-        text = _finish(work, proc)
+        thread.join(timeout=900)
+        assert not thread.is_alive(), "the time-limit run did not finish in 900 s"
+        if "error" in seen:
+            raise seen["error"]
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        if seen["proc"].poll() is None:
+            seen["proc"].kill()
         cluster.wait_idle()
-    assert proc.returncode == 0, text[-5000:]
+    work, text, victim = seen["work"], seen["text"], seen["victim"]
+    assert seen["timelimit"] == "00:01:00", seen
+    assert not seen["target_existed"], f"{seen['target']} looked done after the job was killed"
+    assert seen["proc"].returncode == 0, text[-5000:]
     jobs = _jobs(text)
     rows = {int(r["JobID"]): r for r in cluster.sacct(jobs, ("JobID", "State", "Timelimit"))
             if r["JobID"].isdigit()}
@@ -448,8 +479,8 @@ def test_a_job_at_its_time_limit_leaves_nothing_done_and_its_retry_completes(clu
     assert len(again) == 1, (victim, jobs)
     assert rows[again[0]]["State"] == "COMPLETED" and rows[again[0]]["Timelimit"] == "00:10:00"
     got = _outputs(work / "out")
-    print(f"job {victim} (node{k}) ended {ended_after:.0f} s after its encoder hung, at its "
-          f"1-minute limit; rerun as {again[0]}; left under temporary names: "
+    print(f"job {victim} (node{seen['node']}) ended {seen['ended_after']:.0f} s after its encoder "
+          f"hung, at its 1-minute limit; rerun as {again[0]}; left under temporary names: "
           f"{_temporaries(work / 'out')}")
     assert sorted(got) == sorted(reference), set(got) ^ set(reference)
     assert [name for name in reference if got[name] != reference[name]] == []
