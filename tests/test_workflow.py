@@ -394,6 +394,38 @@ def test_huge_mode_under_mpiexec_gives_the_staged_frames(tmp_path):
         assert max(np.abs(a[k] - b[k]).max() for k in a) <= 1, snap
 
 
+def test_frames_in_flight_stay_bounded_small_run(tmp_path):
+    """The fast suite's check of the bound (issue 24 item 8): 5 frames of 128 px to their
+    pyramids on 2 cores, 1 thread per job: the real scheduler never has more frames'
+    intermediates on disk than the plan's printed bound (2), and starts with the reference."""
+    import threading
+    config = small_config(tmp_path, snapshots=5, width=128, video=(128, 72))
+    proc = subprocess.Popen(snakemake_command(tmp_path, config, "--cores", "2",
+                                              "out/pyramids/frames.txt"),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seen, first = [], []
+
+    def watch():
+        work = tmp_path / "out" / "work"
+        while proc.poll() is None:
+            names = {e.split(".")[0] for e in (os.listdir(work) if work.exists() else [])
+                     if e.endswith((".particles", ".maps.exr", ".layers"))}
+            if names and not first:
+                first.append(sorted(names))
+            seen.append(len(names))
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    out = proc.communicate(timeout=600)[0]
+    thread.join()
+    assert proc.returncode == 0, out[-3000:]
+    assert "at most 2 frame(s) in flight" in out
+    assert 1 <= max(seen) <= 2
+    assert first[0] == ["snap_004"]                  # the demo scene's reference: the last
+    assert len(list((tmp_path / "out" / "pyramids").glob("snap_*.dzi"))) == 5
+
+
 @pytest.mark.slow
 def test_frames_in_flight_stay_within_the_plans_bound(tmp_path):
     """A run of many frames on 2 cores with 1 thread per job: the plan prints at most 2 frames
