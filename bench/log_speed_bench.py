@@ -1,6 +1,6 @@
 """The speed targets of issue 28, measured in one run (one thread, CPU seconds):
 
-    .venv/bin/python bench/log_speed_bench.py [--quick] [--base LIB] [--no-write]
+    .venv/bin/python bench/log_speed_bench.py [--quick] [--base LIB] [--no-write] [--tag TAG]
 
   * a scene of 1e6 particles (0.25e6 with --quick) uniform over a 2048² plane of unit pixels,
     log-normal supports of median 12 px (σ_ln 0.8): fast, default and fine against swiftsimio's
@@ -13,7 +13,8 @@
 
 With --base LIB (another build's libgaepsi.so, e.g. main's before a change), the scene and the
 per-particle costs are measured with it too, in child processes alternated with this checkout's,
-so that a change's cost is read from one run. Writes bench/results/log_speed.json.
+so that a change's cost is read from one run. Writes bench/results/log_speed.json (with --tag,
+log_speed_TAG.json: e.g. a --quick --base comparison beside the full run).
 """
 from __future__ import annotations
 
@@ -95,6 +96,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--base", help="another build's libgaepsi.so, measured alongside")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--tag", default="", help="write log_speed_TAG.json instead")
     a = ap.parse_args(argv)
     n, side, repeat = (250_000, 2048, 2) if a.quick else (1_000_000, 2048, 3)
     supports = [3.0, 12.0, 100.0] if a.quick else SUPPORTS
@@ -134,9 +136,10 @@ def main(argv=None):
     print(f"load {load0} -> {os.getloadavg()}; {res['wall_s']:.0f} s")
     if not a.no_write:
         RESULTS.mkdir(exist_ok=True)
-        tmp = RESULTS / "log_speed.json.tmp"
+        name = "log_speed" + (f"_{a.tag}" if a.tag else "") + ".json"
+        tmp = RESULTS / (name + ".tmp")
         tmp.write_text(json.dumps(res, indent=1))
-        tmp.replace(RESULTS / "log_speed.json")
+        tmp.replace(RESULTS / name)
     return res
 
 
