@@ -23,6 +23,7 @@ from pathlib import Path
 HOST = socket.gethostname().replace("/", "_")
 # .<name>.tmp-<host>-<pid>-<random>[suffix]  (mkstemp's random part: 8 of [a-z0-9_])
 _TEMP = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<host>.+)-(?P<pid>\d+)-[a-z0-9_]{8}")
+TEMP_NAME = _TEMP     # (public: the tests tell temporaries from outputs by it)
 
 
 def _umask() -> int:

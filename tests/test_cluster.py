@@ -221,7 +221,7 @@ CONFIG = {"snapshots": 2, "width": 256, "video": (256, 144)}
 SUBMITTED = re.compile(r"^Job (\S+) has been submitted with SLURM jobid (\d+) \(log: (\S+?)\)\.?$", re.M)
 
 
-TEMP = re.compile(r"^\.(.+)\.tmp-\d+-")   # pipeline.atomic's temporary names
+from pipeline.atomic import TEMP_NAME as TEMP  # noqa: E402  (the atomic writers' temporary names)
 
 
 def _outputs(out: Path) -> dict[str, bytes]:
@@ -234,7 +234,7 @@ def _outputs(out: Path) -> dict[str, bytes]:
 
 
 def _temporaries(out: Path) -> list[str]:
-    """What killed jobs left under pipeline.atomic's temporary names (``.NAME.tmp-PID-*``,
+    """What killed jobs left under pipeline.atomic's temporary names (``.NAME.tmp-HOST-PID-*``,
     beside the output they were to become): never an output's own name."""
     return sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if TEMP.match(p.name))
 
