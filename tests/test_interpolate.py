@@ -7,7 +7,6 @@ GADGET-4 run (/work/sim, GAEPSI_SIM_RUN) and the shared SWIFT files where they e
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,10 +18,11 @@ import pytest
 from pipeline import interpolate, snapshot
 from pipeline.errors import InputError
 
+from conftest import sim_output
+
 RNG = np.random.default_rng(22)
 BOX = 1000.0                       # kpc/h
 OM, OL, HP = 0.3, 0.7, 0.7
-SIM_RUN = Path(os.environ.get("GAEPSI_SIM_RUN", "/work/sim/gadget4/run/output"))
 
 
 def e_of_a(a):
@@ -502,20 +502,11 @@ def test_real_swift_cosmological_internal_energy_and_temperature(shared_data, tm
     assert periodic_error(x, xr, box).max() < 1e-3 * box / 16
 
 
-def _sim(k):
-    path = SIM_RUN / f"snapshot_{k:03d}.hdf5"
-    if not path.exists():
-        pytest.skip(f"{path} is absent: the GADGET-4 run of the shared ICs lives outside the "
-                    "repository (bench/gadget4/run.sh GADGET4_SOURCE makes it; GAEPSI_SIM_RUN names "
-                    "another output folder)")
-    return path
-
-
 @pytest.mark.parametrize("k, d", [(20, 1), (40, 4)])
 def test_real_gadget4_run_midpoint(k, d):
     """The GADGET-4 run of the shared ICs: snapshots k−d and k+d interpolated to snapshot k's
     a land far closer to it than the straight line between them."""
-    sa, sr, sb = (snapshot.open(_sim(j)) for j in (k - d, k, k + d))
+    sa, sr, sb = (snapshot.open(sim_output(j)) for j in (k - d, k, k + d))
     parts, _ = interpolate.between(sa, sb, scale_factor=interpolate.epoch(sr).a, needs={1: []})
     x = parts[1]["Coordinates"][np.argsort(parts[1]["ParticleIDs"])]
     box = sr.header["BoxSize"]

@@ -37,6 +37,8 @@ import unyt
 import pipeline.snapshot as snapshot
 from pipeline.constants import GYR_S
 
+from conftest import gadget4_output
+
 RTOL = 1e-6
 SWIFT = ("swift_cosmo_uniform_0000.hdf5", "swift_cosmo_uniform_0060.hdf5", "swift_cosmo_uniform_0119.hdf5",
          "swift_evrard_0000.hdf5", "swift_evrard_0004.hdf5", "swift_evrard_0008.hdf5",
@@ -199,9 +201,7 @@ def test_gadget4_against_pynbody(shared_data, name):
     """A real GADGET-4 run's outputs: pynbody takes a and h from the file and declares the
     physical units (kpc a h^-1, km a^1/2 s^-1, 1e10 Msol h^-1, h^2 a^-3 density, support radius
     kpc a h^-1); in_units of the file's nominal units applies them."""
-    path = shared_data / name
-    if not path.exists():
-        pytest.skip(f"{path} is absent: the GADGET-4 fixtures came to ../shared/data with issue 21")
+    path = gadget4_output(name)     # the shared folder's copy, else the run's own output
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ref = pynbody.load(str(path))

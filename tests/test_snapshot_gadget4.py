@@ -1,4 +1,5 @@
-"""A real GADGET-4 run (../shared/data/gadget4_lcdm_gas_*.hdf5; its README row): the shared
+"""A real GADGET-4 run (../shared/data/gadget4_lcdm_gas_*.hdf5 where the shared folder has them,
+else outputs 000, 013, 040, 080 of the run itself: conftest.gadget4_output): the shared
 lcdm_gas ICs run by GADGET-4, read as its writer defines them (docs/formats.md, "GADGET-4
 (HDF5)"), checked against what the run was set up to produce and through render and the
 workflow. Against pynbody: tests/test_reference_readers.py."""
@@ -17,6 +18,7 @@ from pipeline import snapshot
 from pipeline.cli import main
 from pipeline.snapshot import derived
 from pipeline.snapshot.cosmology import Cosmology
+from conftest import gadget4_output
 from test_workflow_util import job_stats, snakemake
 
 # z = 10, 6.45 (a first run of the same set-up: README), 2.32, 0
@@ -30,10 +32,8 @@ G4_BOLTZMANN, G4_PROTONMASS, G4_XH = 1.38065e-16, 1.67262178e-24, 0.76
 
 
 def g4_path(shared_data, name):
-    path = shared_data / name
-    if not path.exists():
-        pytest.skip(f"{path} is absent: the GADGET-4 fixtures came to ../shared/data with issue 21")
-    return path
+    """The output ``name`` (conftest.gadget4_output: the shared folder's copy, else the run's own)."""
+    return gadget4_output(name)
 
 
 @pytest.mark.parametrize("name", G4)
@@ -159,6 +159,10 @@ README = {
 def test_gadget4_outputs_hold_what_the_readme_says(shared_data, name):
     from test_snapshot_swift2026 import as_stated
     said = README[name]
+    path = shared_data / name
+    if name.endswith("_013.hdf5") and not path.exists():
+        pytest.skip(f"{path} is absent: the README's row is about that copy, output 13 of a first run "
+                    "of the set-up (the run's own output 13 differs in the digits stated)")
     path = g4_path(shared_data, name)
     snap = snapshot.open(path, ionisation="neutral")
     assert as_stated(snap.scale_factor, said["a"]) and as_stated(snap.redshift, said["z"])
