@@ -394,14 +394,11 @@ def test_huge_mode_under_mpiexec_gives_the_staged_frames(tmp_path):
         assert max(np.abs(a[k] - b[k]).max() for k in a) <= 1, snap
 
 
-def test_frames_in_flight_stay_bounded_small_run(tmp_path):
-    """The fast suite's check of the bound (issue 24 item 8): 5 frames of 128 px to their
-    pyramids on 2 cores, 1 thread per job: the real scheduler never has more frames'
-    intermediates on disk than the plan's printed bound (2), and starts with the reference."""
+def _run_watching_work(tmp_path, config, targets, every: float, timeout: float):
+    """Run the workflow on 2 cores, sampling out/work every ``every`` s: (the process, its output,
+    the number of frames with intermediates there at each sample, the first frames seen)."""
     import threading
-    config = small_config(tmp_path, snapshots=5, width=128, video=(128, 72))
-    proc = subprocess.Popen(snakemake_command(tmp_path, config, "--cores", "2",
-                                              "out/pyramids/frames.txt"),
+    proc = subprocess.Popen(snakemake_command(tmp_path, config, "--cores", "2", *targets),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen, first = [], []
 
@@ -413,12 +410,21 @@ def test_frames_in_flight_stay_bounded_small_run(tmp_path):
             if names and not first:
                 first.append(sorted(names))
             seen.append(len(names))
-            time.sleep(0.02)
+            time.sleep(every)
 
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
-    out = proc.communicate(timeout=600)[0]
+    out = proc.communicate(timeout=timeout)[0]
     thread.join()
+    return proc, out, seen, first
+
+
+def test_frames_in_flight_stay_bounded_small_run(tmp_path):
+    """The fast suite's check of the bound (issue 24 item 8): 5 frames of 128 px to their
+    pyramids on 2 cores, 1 thread per job: the real scheduler never has more frames'
+    intermediates on disk than the plan's printed bound (2), and starts with the reference."""
+    config = small_config(tmp_path, snapshots=5, width=128, video=(128, 72))
+    proc, out, seen, first = _run_watching_work(tmp_path, config, ("out/pyramids/frames.txt",), 0.02, 600)
     assert proc.returncode == 0, out[-3000:]
     assert "at most 2 frame(s) in flight" in out
     assert 1 <= max(seen) <= 2
@@ -431,26 +437,8 @@ def test_frames_in_flight_stay_within_the_plans_bound(tmp_path):
     """A run of many frames on 2 cores with 1 thread per job: the plan prints at most 2 frames
     in flight, and sampling out/work during the run never sees more frames' intermediates (a
     particles folder, maps or layers) than that; the first frame to start is the reference."""
-    import threading
     config = small_config(tmp_path, snapshots=10, width=256, video=(256, 144))
-    proc = subprocess.Popen(snakemake_command(tmp_path, config, "--cores", "2"),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    seen, first = [], []
-
-    def watch():
-        work = tmp_path / "out" / "work"
-        while proc.poll() is None:
-            names = {e.split(".")[0] for e in (os.listdir(work) if work.exists() else [])
-                     if e.endswith((".particles", ".maps.exr", ".layers"))}
-            if names and not first:
-                first.append(sorted(names))
-            seen.append(len(names))
-            time.sleep(0.05)
-
-    thread = threading.Thread(target=watch, daemon=True)
-    thread.start()
-    out = proc.communicate(timeout=900)[0]
-    thread.join()
+    proc, out, seen, first = _run_watching_work(tmp_path, config, (), 0.05, 900)
     assert proc.returncode == 0, out[-3000:]
     assert "at most 2 frame(s) in flight" in out
     assert max(seen) <= 2 and max(seen) >= 1
